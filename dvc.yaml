@@ -1,0 +1,132 @@
+# nodempc pipeline. Each stage: a thin script in stages/ over the library in src/nodempc/.
+# A stage lists the params it reads, so changing one reruns that stage and what depends on it only.
+stages:
+  collect:
+    cmd: python stages/collect.py --out data/raw/transitions.parquet --metrics metrics/collect.json
+    deps:
+      - stages/collect.py
+      - src/nodempc/acrobot.py
+      - src/nodempc/data.py
+    params:
+      - seed
+      - collect
+    outs:
+      - data/raw/transitions.parquet
+    metrics:
+      - metrics/collect.json:
+          cache: false
+
+  split:
+    cmd: python stages/split.py --input data/raw/transitions.parquet --train data/split/train.parquet
+      --test data/split/test.parquet --metrics metrics/split.json
+    deps:
+      - stages/split.py
+      - src/nodempc/data.py
+      - data/raw/transitions.parquet
+    params:
+      - seed
+      - split
+    outs:
+      - data/split/train.parquet
+      - data/split/test.parquet
+    metrics:
+      - metrics/split.json:
+          cache: false
+
+  train:
+    foreach: ${models}
+    do:
+      cmd: python stages/train.py --model ${item} --out data/models/${item}
+        --metrics metrics/train/${item}.json --curve metrics/train/${item}_loss.csv
+      deps:
+        - stages/train.py
+        - src/nodempc/features.py
+        - src/nodempc/fit.py
+        - src/nodempc/training.py
+        - src/nodempc/models
+        - data/split/train.parquet
+        - data/split/test.parquet
+      params:
+        - seed
+        - train.common
+        - train.${item}
+      outs:
+        - data/models/${item}
+      metrics:
+        - metrics/train/${item}.json:
+            cache: false
+      plots:
+        - metrics/train/${item}_loss.csv:
+            cache: false
+            x: iteration
+            y: loss
+            title: ${item} training loss (standardised MSE)
+        - metrics/train/${item}_val.csv:
+            cache: false
+            x: iteration
+            y: val_loss
+            title: ${item} validation loss
+
+  horizon:
+    cmd: python stages/horizon.py --models data/models --metrics metrics/horizon.json --figures metrics/figures/horizon
+    deps:
+      - stages/horizon.py
+      - src/nodempc/evaluation.py
+      - src/nodempc/planning
+      - src/nodempc/control.py
+      - data/models
+    params:
+      - seed
+      - models
+      - collect.max_energy
+      - horizon
+      - mpc.planner
+      - mpc.cost
+    metrics:
+      - metrics/horizon.json:
+          cache: false
+    outs:
+      - metrics/figures/horizon:
+          cache: false
+
+  mpc:
+    cmd: python stages/mpc.py --models data/models --metrics metrics/mpc.json --figures metrics/figures/mpc
+    deps:
+      - stages/mpc.py
+      - src/nodempc/planning
+      - src/nodempc/control.py
+      - data/models
+    params:
+      - models
+      - mpc
+    metrics:
+      - metrics/mpc.json:
+          cache: false
+    outs:
+      - metrics/figures/mpc:
+          cache: false
+
+  report:
+    cmd: python stages/report.py --metrics metrics --out report/README.md
+    deps:
+      - stages/report.py
+      - src/nodempc/report.py
+      - src/nodempc/plotting.py
+      - metrics/train
+      - metrics/horizon.json
+      - metrics/mpc.json
+      - metrics/figures/horizon
+      - metrics/figures/mpc
+    params:
+      - models
+      - report
+      - collect
+      - split
+      - train.common
+      - horizon
+      - mpc
+    outs:
+      - report/README.md:
+          cache: false
+      - report/figures/learning_curves.png:
+          cache: false

@@ -1,0 +1,1 @@
+"""nodempc: learned-dynamics model predictive control on Gymnasium's Acrobot-v1."""

@@ -1,0 +1,242 @@
+"""The schema of params.yaml: strict, frozen pydantic models.
+
+Every stage validates the whole file before it touches any output, so a typo anywhere fails
+early with one line naming the key and what is allowed (``ParamsError``).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from nodempc.models.node import ADAPTIVE_METHODS, FIXED_STEP_METHODS
+
+PosInt = Annotated[int, Field(gt=0)]
+PosFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+Fraction = Annotated[float, Field(gt=0, lt=1)]
+Activation = Literal["relu", "elu", "tanh", "silu"]
+Device = Literal["auto", "cpu", "cuda"]
+ModelName = Literal["gru", "mlp", "node"]
+StartKind = Literal["reset", "energy_bounded", "box"]
+OdeMethod = Literal[FIXED_STEP_METHODS + ADAPTIVE_METHODS]  # type: ignore[valid-type]
+EvalSet = Literal["reset", "energy_bounded", "swing_up"]
+
+
+class ParamsError(ValueError):
+    """params.yaml is missing, unreadable or invalid; the message is one line naming the key."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class CollectParams(_Strict):
+    """Random-action transitions of Acrobot-v1."""
+
+    samples: PosInt = 50_000
+    episode_length: PosInt = 100  # [steps] transitions per trajectory
+    start: Literal["reset", "energy_bounded", "box", "mixture"] = "mixture"
+    mixture: dict[StartKind, Annotated[float, Field(ge=0, le=1)]] = {"reset": 0.5, "energy_bounded": 0.5}
+    max_energy: float = 20.0  # [J] bound of energy_bounded starts; upright rest is 19.6 J
+
+    @model_validator(mode="after")
+    def _mixture_sums_to_one(self) -> CollectParams:
+        if self.start == "mixture" and not math.isclose(sum(self.mixture.values()), 1.0, abs_tol=1e-9):
+            raise ValueError(f"collect.mixture: fractions must sum to 1, got {sum(self.mixture.values()):g}")
+        if self.samples < self.episode_length:
+            raise ValueError("collect.samples: must be at least collect.episode_length")
+        return self
+
+
+class SplitParams(_Strict):
+    """Train/test split by episode."""
+
+    test_fraction: Fraction = 0.2
+
+
+class CommonTrainParams(_Strict):
+    """Training settings shared by every model, so that they are compared on equal terms."""
+
+    seeds: PosInt = 1  # models trained per architecture, with seeds seed, seed+1, ...
+    device: Device = "auto"
+    iterations: PosInt = 10_000
+    batch_size: PosInt = 64
+    optimizer: Literal["adam", "adamw", "rmsprop", "sgd"] = "adam"
+    lr: PosFloat = 1e-3
+    lr_schedule: Literal["constant", "cosine"] = "cosine"
+    weight_decay: NonNegFloat = 0.0
+    grad_clip: NonNegFloat = 1.0  # max gradient norm; 0 turns clipping off
+    val_fraction: Fraction = 0.1  # of the training episodes, for picking the best checkpoint
+    eval_every: PosInt = 500  # [iterations] validation and checkpoint interval
+    log_every: PosInt = 10  # [iterations] training-loss points logged to MLflow
+    rollout_steps: PosInt = 1  # K of the multi-step loss (1 = one-step loss)
+    features: Literal["trig", "raw"] = "trig"
+    target: Literal["delta", "next"] = "delta"
+    action_input: Literal["onehot", "index"] = "onehot"
+    wrap_outputs: bool = True
+
+
+class MLPParams(_Strict):
+    hidden: list[PosInt] = [256, 256, 256]
+    activation: Activation = "silu"
+
+
+class NODEParams(_Strict):
+    hidden: list[PosInt] = [128, 128]
+    activation: Activation = "silu"
+    method: OdeMethod = "rk4"
+    step_size: PosFloat | None = None  # [s] fixed-step solvers; None = one step per control period
+    rtol: PosFloat = 1e-7
+    atol: PosFloat = 1e-9
+    mechanical_prior: bool = True
+    action: Literal["zoh", "state"] = "zoh"
+
+
+class GRUParams(_Strict):
+    hidden_size: PosInt = 128
+    head: list[PosInt] = [128]
+    activation: Activation = "silu"
+    window: PosInt = 8  # [steps] length of the training windows
+
+
+class TrainParams(_Strict):
+    common: CommonTrainParams = CommonTrainParams()
+    mlp: MLPParams = MLPParams()
+    node: NODEParams = NODEParams()
+    gru: GRUParams = GRUParams()
+
+
+class HorizonParams(_Strict):
+    """Open-loop prediction from held-out starts."""
+
+    steps: PosInt = 100
+    threshold: PosFloat = 0.5  # [rad] larger wrapped angle error that ends the valid horizon
+    starts: PosInt = 100  # trajectories per evaluation set
+    sets: list[EvalSet] = ["reset", "energy_bounded", "swing_up"]
+    swing_up_episodes: PosInt = 4  # true-dynamics MPC episodes whose states form the swing_up set
+    report_steps: list[PosInt] = [1, 10, 25, 50, 100]
+
+    @model_validator(mode="after")
+    def _steps_cover_report(self) -> HorizonParams:
+        if not self.sets:
+            raise ValueError("horizon.sets: must name at least one set")
+        if max(self.report_steps) > self.steps:
+            raise ValueError(f"horizon.report_steps: must be <= horizon.steps ({self.steps})")
+        return self
+
+
+class PlannerParams(_Strict):
+    method: Literal["cem", "random_shooting"] = "cem"
+    horizon: PosInt = 20  # [steps]
+    samples: PosInt = 300  # action sequences per iteration
+    iterations: PosInt = 3
+    elite_fraction: Fraction = 0.1
+    smoothing: Annotated[float, Field(ge=0, le=1)] = 0.5  # weight of the new elite frequencies
+    prob_floor: Annotated[float, Field(ge=0, lt=1.0 / 3)] = 0.02
+    warm_start: bool = True
+    keep_best: bool = True
+
+
+class CostParams(_Strict):
+    kind: Literal["height", "energy", "hybrid", "time", "report"] = "hybrid"
+    height_weight: NonNegFloat = 1.0
+    energy_weight: NonNegFloat = 1.0
+
+
+class MPCParams(_Strict):
+    controllers: list[Literal["oracle", "random", "gru", "mlp", "node"]] = ["oracle", "gru", "mlp", "node", "random"]
+    episodes: PosInt = 10
+    seed: int = 1000
+    max_steps: Annotated[int, Field(gt=0, le=500)] = 500  # Acrobot-v1's own limit
+    start: Literal["reset", "box"] = "reset"
+    device: Device = "cpu"
+    threads: PosInt = 1  # torch intra-op threads while planning
+    planner: PlannerParams = PlannerParams()
+    cost: CostParams = CostParams()
+    gif: bool = True
+
+    @model_validator(mode="after")
+    def _non_empty(self) -> MPCParams:
+        if not self.controllers:
+            raise ValueError("mpc.controllers: must name at least one controller")
+        return self
+
+
+class ReportParams(_Strict):
+    title: str = "nodempc: learned-dynamics MPC on Acrobot-v1"
+
+
+class Params(_Strict):
+    seed: int = 0
+    models: list[ModelName] = ["gru", "mlp", "node"]
+    collect: CollectParams = CollectParams()
+    split: SplitParams = SplitParams()
+    train: TrainParams = TrainParams()
+    horizon: HorizonParams = HorizonParams()
+    mpc: MPCParams = MPCParams()
+    report: ReportParams = ReportParams()
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> Params:
+        if not self.models:
+            raise ValueError("models: must name at least one model")
+        if len(set(self.models)) != len(self.models):
+            raise ValueError("models: names must be unique")
+        missing = [c for c in self.mpc.controllers if c not in ("oracle", "random") and c not in self.models]
+        if missing:
+            raise ValueError(f"mpc.controllers: {missing} are not trained; add them to models {list(self.models)}")
+        return self
+
+
+def _format(err: ValidationError, source: str) -> str:
+    first = err.errors()[0]
+    key = ".".join(str(p) for p in first["loc"]) or "<root>"
+    msg = first["msg"]
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    elif first["type"] == "value_error":
+        msg = msg.removeprefix("Value error, ")
+        return f"{source}: {msg}"
+    got = first.get("input")
+    got_s = "" if isinstance(got, dict) or first["type"] == "extra_forbidden" else f" (got {got!r})"
+    more = f" [+{len(err.errors()) - 1} more]" if len(err.errors()) > 1 else ""
+    return f"{source}: {key}: {msg}{got_s}{more}"
+
+
+def parse_params(raw: Any, source: str = "params.yaml") -> Params:
+    """Validate a params mapping; raise ``ParamsError`` with one line naming the first bad key."""
+    if not isinstance(raw, dict):
+        raise ParamsError(f"{source}: expected a mapping of sections, got {type(raw).__name__}")
+    try:
+        return Params.model_validate(raw)
+    except ValidationError as err:
+        raise ParamsError(_format(err, source)) from None
+
+
+def load_params(path: str | Path = "params.yaml") -> Params:
+    """Read and validate params.yaml."""
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ParamsError(f"{path}: file not found") from None
+    except yaml.YAMLError as err:
+        raise ParamsError(f"{path}: not valid YAML: {str(err).splitlines()[0]}") from None
+    return parse_params(raw, str(path))
+
+
+def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1}, for MLflow params."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out

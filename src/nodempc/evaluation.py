@@ -1,0 +1,98 @@
+"""Open-loop prediction over a horizon: evaluation sets, rollouts and horizon metrics."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from nodempc import acrobot
+from nodempc.data import rollout_true, sample_starts
+from nodempc.models import TransitionModel
+
+
+@dataclass
+class EvalSet:
+    """Held-out true trajectories: states (N, T + 1, 4) under actions (N, T)."""
+
+    name: str
+    states: np.ndarray
+    actions: np.ndarray
+
+
+def random_action_set(name: str, kind: str, n: int, steps: int, seed: int, max_energy: float) -> EvalSet:
+    """``n`` fresh random-action trajectories of ``steps`` from the start distribution ``kind``."""
+    rng = np.random.default_rng(seed)
+    starts = sample_starts(kind, n, rng, max_energy)
+    actions = rng.integers(0, acrobot.N_ACTIONS, size=(n, steps))
+    return EvalSet(name, rollout_true(starts, actions), actions)
+
+
+def windows_of(name: str, trajectories: Sequence[tuple[np.ndarray, np.ndarray]], steps: int, stride: int) -> EvalSet:
+    """Cut (states (T + 1, 4), actions (T,)) trajectories into windows of ``steps`` every ``stride``."""
+    states, actions = [], []
+    for s, a in trajectories:
+        for t0 in range(0, len(a) - steps + 1, stride):
+            states.append(s[t0 : t0 + steps + 1])
+            actions.append(a[t0 : t0 + steps])
+    if not states:
+        raise ValueError(f"{name}: trajectories shorter than the horizon of {steps} steps")
+    return EvalSet(name, np.stack(states), np.stack(actions))
+
+
+@torch.inference_mode()
+def predict(model: TransitionModel, eval_set: EvalSet, device: torch.device | str = "cpu") -> np.ndarray:
+    """Roll the model out open loop from each start: -> (N, T + 1, 4) with the true start first."""
+    s0 = torch.as_tensor(eval_set.states[:, 0], dtype=torch.float32, device=device)
+    a = torch.as_tensor(eval_set.actions, device=device)
+    preds = model.rollout(s0, a).double().cpu().numpy()
+    return np.concatenate([eval_set.states[:, :1], preds], 1)
+
+
+def angle_error(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """The larger wrapped angle error [rad] of (..., 4) states -> (...)."""
+    diff = np.abs(acrobot.wrap_angle(pred[..., :2] - true[..., :2]))
+    return diff.max(-1)
+
+
+def valid_horizon(err: np.ndarray, threshold: float) -> np.ndarray:
+    """First step (1-based) where the error passes ``threshold``, capped at the horizon: (N, T + 1) -> (N,)."""
+    over = err[:, 1:] > threshold
+    horizon = over.shape[1]
+    return np.where(over.any(1), over.argmax(1) + 1, horizon)
+
+
+def horizon_metrics(pred: np.ndarray, true: np.ndarray, threshold: float, report_steps: Sequence[int]) -> dict[str, float]:
+    """Medians over starts of the angle error at ``report_steps``, and the valid horizon."""
+    if not np.isfinite(pred).all():
+        raise FloatingPointError("rollout produced NaN or infinite states")
+    err = angle_error(pred, true)  # (N, T + 1)
+    out = {f"angle_err_{k}": float(np.median(err[:, k])) for k in report_steps}
+    out["valid_horizon"] = float(np.median(valid_horizon(err, threshold)))
+    out["state_rmse_1"] = float(np.sqrt(np.mean((pred[:, 1] - true[:, 1]) ** 2)))
+    return out
+
+
+def error_curve(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Median over starts of the angle error at each step: (T + 1,)."""
+    return np.median(angle_error(pred, true), 0)
+
+
+def perturbed_truth(eval_set: EvalSet, scale: float, seed: int) -> np.ndarray:
+    """The exact dynamics from starts perturbed by N(0, scale^2): the chaos floor of the horizon."""
+    rng = np.random.default_rng(seed)
+    s0 = eval_set.states[:, 0] + scale * rng.standard_normal(eval_set.states[:, 0].shape)
+    return rollout_true(acrobot.wrap_and_clip(s0), eval_set.actions)
+
+
+def aggregate_seeds(per_seed: Sequence[dict[str, float]]) -> dict[str, float]:
+    """Mean over seeds of each metric, with its standard deviation as ``<metric>_std``."""
+    out: dict[str, float] = {}
+    for key in per_seed[0]:
+        vals = np.array([m[key] for m in per_seed])
+        out[key] = float(vals.mean())
+        out[f"{key}_std"] = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
+    out["seeds"] = len(per_seed)
+    return out

@@ -1,0 +1,109 @@
+"""Inputs and targets of the transition models, and their normalisation.
+
+A model never sees raw wrapped angles: ``trig`` features are
+[cos th1, sin th1, cos th2, sin th2, dth1, dth2], standardised with statistics of
+the training set; the target is the wrapped state change over one step,
+standardised too. ``Codec`` holds those statistics as buffers, so they are saved
+and loaded with the model's ``state_dict``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+from torch import nn
+
+from nodempc import acrobot
+
+FeatureKind = Literal["trig", "raw"]
+TargetKind = Literal["delta", "next"]
+ActionInput = Literal["onehot", "index"]
+
+_MIN_STD = 1e-6  # a constant feature (e.g. cos of a fixed angle) must not divide by zero
+
+
+def state_features(states: torch.Tensor, kind: FeatureKind) -> torch.Tensor:
+    """(..., 4) states -> (..., 6) trig features or (..., 4) raw states."""
+    if kind == "raw":
+        return states
+    th1, th2 = states[..., 0], states[..., 1]
+    return torch.stack([th1.cos(), th1.sin(), th2.cos(), th2.sin(), states[..., 2], states[..., 3]], -1)
+
+
+def state_difference(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """a - b for (..., 4) states, with the angle components wrapped into [-pi, pi]."""
+    diff = a - b
+    return torch.cat([acrobot.wrap_angle(diff[..., :2]), diff[..., 2:]], -1)
+
+
+class Codec(nn.Module):
+    """Encodes (state, action) into network inputs and decodes network outputs into next states.
+
+    Args:
+        features: ``trig`` (cos/sin of the angles and the velocities) or ``raw`` (the state).
+        target: ``delta`` (wrapped state change) or ``next`` (the next state itself).
+        action_input: ``onehot`` (3 columns) or ``index`` (the action number 0/1/2 as one column).
+        wrap_outputs: wrap angles and clip velocities after each prediction.
+    """
+
+    def __init__(
+        self,
+        features: FeatureKind = "trig",
+        target: TargetKind = "delta",
+        action_input: ActionInput = "onehot",
+        wrap_outputs: bool = True,
+    ) -> None:
+        super().__init__()
+        self.features, self.target, self.action_input, self.wrap_outputs = features, target, action_input, wrap_outputs
+        n_feat = 6 if features == "trig" else 4
+        self.register_buffer("feat_mean", torch.zeros(n_feat))
+        self.register_buffer("feat_std", torch.ones(n_feat))
+        self.register_buffer("target_mean", torch.zeros(acrobot.STATE_DIM))
+        self.register_buffer("target_std", torch.ones(acrobot.STATE_DIM))
+
+    @property
+    def feature_dim(self) -> int:
+        return self.feat_mean.numel()
+
+    @property
+    def input_dim(self) -> int:
+        return self.feature_dim + (acrobot.N_ACTIONS if self.action_input == "onehot" else 1)
+
+    def fit(self, states: np.ndarray, next_states: np.ndarray) -> None:
+        """Set the normalisation statistics from training transitions (N, 4) -> (N, 4)."""
+        s = torch.as_tensor(states, dtype=torch.float64)
+        feats = state_features(s, self.features)
+        targets = self._raw_target(s, torch.as_tensor(next_states, dtype=torch.float64))
+        self.feat_mean.copy_(feats.mean(0))
+        self.feat_std.copy_(feats.std(0).clamp_min(_MIN_STD))
+        self.target_mean.copy_(targets.mean(0))
+        self.target_std.copy_(targets.std(0).clamp_min(_MIN_STD))
+
+    def _raw_target(self, states: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
+        return state_difference(next_states, states) if self.target == "delta" else next_states
+
+    def encode_state(self, states: torch.Tensor) -> torch.Tensor:
+        """(B, 4) states -> (B, F) standardised features."""
+        return (state_features(states, self.features) - self.feat_mean) / self.feat_std
+
+    def encode_action(self, actions: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+        """(B,) integer actions -> (B, 3) one-hot or (B, 1) index columns."""
+        if self.action_input == "onehot":
+            return nn.functional.one_hot(actions.long(), acrobot.N_ACTIONS).to(dtype)
+        return actions.to(dtype)[..., None]
+
+    def encode(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """(B, 4) states and (B,) actions -> (B, input_dim) network inputs."""
+        return torch.cat([self.encode_state(states), self.encode_action(actions, states.dtype)], -1)
+
+    def target_norm(self, states: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
+        """The standardised training target for the transition states -> next_states, (B, 4)."""
+        return (self._raw_target(states, next_states) - self.target_mean) / self.target_std
+
+    def decode(self, states: torch.Tensor, out_norm: torch.Tensor) -> torch.Tensor:
+        """Standardised network output (B, 4) -> next states (B, 4), kept inside the valid box."""
+        raw = out_norm * self.target_std + self.target_mean
+        nxt = states + raw if self.target == "delta" else raw
+        return acrobot.wrap_and_clip(nxt) if self.wrap_outputs else nxt

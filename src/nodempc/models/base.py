@@ -1,0 +1,90 @@
+"""The contract every transition model fulfils, and the pieces they share."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from nodempc.features import Codec
+
+Hidden = torch.Tensor | None
+
+_ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "elu": nn.ELU, "tanh": nn.Tanh, "silu": nn.SiLU}
+
+
+def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str) -> nn.Sequential:
+    """A plain multilayer perceptron in_dim -> hidden... -> out_dim; the last layer starts near zero."""
+    if activation not in _ACTIVATIONS:
+        raise ValueError(f"unknown activation {activation!r}; choose one of {sorted(_ACTIVATIONS)}")
+    layers: list[nn.Module] = []
+    dims = [in_dim, *hidden]
+    for a, b in zip(dims[:-1], dims[1:], strict=True):
+        layers += [nn.Linear(a, b), _ACTIVATIONS[activation]()]
+    last = nn.Linear(dims[-1], out_dim)
+    # A small last layer makes every model start as "no change", a sane prior for a delta target.
+    nn.init.uniform_(last.weight, -1e-3, 1e-3)
+    nn.init.zeros_(last.bias)
+    return nn.Sequential(*layers, last)
+
+
+class TransitionModel(nn.Module):
+    """A learned model of the Acrobot's transition over one control step.
+
+    Contract (all tensors on the model's device, float32):
+      * ``forward_norm(states (B, 4), actions (B,), hidden)`` -> ``(out (B, 4), hidden)``: the raw
+        network output in the codec's standardised target space, which the training loss compares.
+      * ``step(states (B, 4), actions (B,), hidden)`` -> ``(next_states (B, 4), hidden)``: physical
+        next states, wrapped and clipped into the valid box.
+      * ``rollout(states (B, 4), actions (B, H))`` -> ``(B, H, 4)``: the states after each action,
+        each prediction fed back as the next input.
+    ``hidden`` is None for memoryless models (MLP, NODE) and the GRU's (B, hidden_size) state otherwise.
+    """
+
+    recurrent: bool = False
+
+    def __init__(self, codec: Codec) -> None:
+        super().__init__()
+        self.codec = codec
+
+    def initial_hidden(self, batch: int) -> Hidden:
+        return None
+
+    def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden) -> tuple[torch.Tensor, Hidden]:
+        raise NotImplementedError
+
+    def filter(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
+        """Hidden state after reading observed (B, L, 4) states and (B, L) actions (None if memoryless)."""
+        if not self.recurrent or actions.shape[1] == 0:
+            return self.initial_hidden(states.shape[0])
+        hidden = self.initial_hidden(states.shape[0])
+        for t in range(actions.shape[1]):
+            _, hidden = self.forward_norm(states[:, t], actions[:, t], hidden)
+        return hidden
+
+    def sequence_norm(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Teacher-forced outputs: (B, L, 4) true input states and (B, L) actions -> (B, L, 4)."""
+        b, length = actions.shape
+        if not self.recurrent:  # memoryless: every step of every window in one batch
+            out, _ = self.forward_norm(states.reshape(b * length, -1), actions.reshape(-1), None)
+            return out.reshape(b, length, -1)
+        hidden, outs = self.initial_hidden(b), []
+        for t in range(length):
+            out, hidden = self.forward_norm(states[:, t], actions[:, t], hidden)
+            outs.append(out)
+        return torch.stack(outs, 1)
+
+    def step(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> tuple[torch.Tensor, Hidden]:
+        out, hidden = self.forward_norm(states, actions, hidden)
+        return self.codec.decode(states, out), hidden
+
+    def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor:
+        """Open-loop prediction: (B, 4) states, (B, H) actions -> (B, H, 4); ``hidden`` as from ``filter``."""
+        if hidden is None:
+            hidden = self.initial_hidden(states.shape[0])
+        preds = []
+        for t in range(actions.shape[1]):
+            states, hidden = self.step(states, actions[:, t], hidden)
+            preds.append(states)
+        return torch.stack(preds, 1)  # (B, H, 4)

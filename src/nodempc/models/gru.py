@@ -1,0 +1,54 @@
+"""GRU transition model: a recurrent state carries what one observation does not."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from nodempc import acrobot
+from nodempc.features import Codec
+from nodempc.models.base import Hidden, TransitionModel, mlp
+
+
+class GRUModel(TransitionModel):
+    """h_t = GRU([features(s_t), a_t], h_{t-1});  out_t = head([h_t, features(s_t), a_t]).
+
+    Trained on trajectory windows from a zero hidden state, and rolled out the same way, feeding its
+    own predictions back as the next input.
+
+    Args:
+        codec: input/target encoding with its normalisation statistics.
+        hidden_size: size of the GRU state.
+        head: widths of the hidden layers of the output head.
+        activation: activation of the head.
+        window: training window length [steps] (used by the trainer, recorded with the model).
+    """
+
+    recurrent = True
+
+    def __init__(
+        self, codec: Codec, hidden_size: int = 128, head: Sequence[int] = (128,), activation: str = "silu", window: int = 16
+    ) -> None:
+        super().__init__(codec)
+        self.hidden_size, self.window = hidden_size, window
+        self.gru = nn.GRU(codec.input_dim, hidden_size, batch_first=True)
+        self.head = mlp(hidden_size + codec.input_dim, head, acrobot.STATE_DIM, activation)
+
+    def initial_hidden(self, batch: int) -> Hidden:
+        return torch.zeros(batch, self.hidden_size, device=self.codec.feat_mean.device)
+
+    def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden) -> tuple[torch.Tensor, Hidden]:
+        x = self.codec.encode(states, actions)  # (B, input_dim)
+        if hidden is None:
+            hidden = self.initial_hidden(states.shape[0])
+        _, h = self.gru(x[:, None], hidden[None])  # h: (1, B, hidden_size)
+        hidden = h[0]
+        return self.head(torch.cat([hidden, x], -1)), hidden
+
+    def sequence_norm(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        b, length = actions.shape
+        x = self.codec.encode(states.reshape(b * length, -1), actions.reshape(-1)).reshape(b, length, -1)
+        h, _ = self.gru(x)  # (B, L, hidden_size), one fused call over the window
+        return self.head(torch.cat([h, x], -1))

@@ -1,0 +1,28 @@
+"""MLP transition model: predicts the standardised state change over one control step."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from nodempc import acrobot
+from nodempc.features import Codec
+from nodempc.models.base import Hidden, TransitionModel, mlp
+
+
+class MLPModel(TransitionModel):
+    """(state features, action) -> standardised target, by a feed-forward network.
+
+    Args:
+        codec: input/target encoding with its normalisation statistics.
+        hidden: widths of the hidden layers.
+        activation: ``relu``, ``elu``, ``tanh`` or ``silu``.
+    """
+
+    def __init__(self, codec: Codec, hidden: Sequence[int] = (256, 256, 256), activation: str = "silu") -> None:
+        super().__init__(codec)
+        self.net = mlp(codec.input_dim, hidden, acrobot.STATE_DIM, activation)
+
+    def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden) -> tuple[torch.Tensor, Hidden]:
+        return self.net(self.codec.encode(states, actions)), None

@@ -1,0 +1,42 @@
+"""Sampling MPC: optimisers over action sequences, swing-up costs and the receding-horizon loop."""
+
+from __future__ import annotations
+
+import torch
+
+from nodempc.config import CostParams, PlannerParams
+from nodempc.models import TransitionModel
+from nodempc.planning.costs import COSTS, make_cost
+from nodempc.planning.mpc import ModelDynamics, MPCController, RandomController, TrueDynamics
+from nodempc.planning.optimizers import CEM, RandomShooting
+
+
+def make_controller(
+    kind: str,
+    planner: PlannerParams,
+    cost: CostParams,
+    model: TransitionModel | None = None,
+    seed: int = 0,
+    device: torch.device | str = "cpu",
+) -> MPCController | RandomController:
+    """Build a controller: ``random``, ``oracle`` (true dynamics) or a learned ``model``'s MPC."""
+    if kind == "random":
+        return RandomController(seed)
+    if kind == "oracle":
+        dynamics = TrueDynamics(device)
+    elif model is not None:
+        dynamics = ModelDynamics(model.to(device))
+    else:
+        raise ValueError(f"controller {kind!r} needs a trained model")
+    if planner.method == "cem":
+        opt = CEM(planner.samples, planner.iterations, planner.elite_fraction, planner.smoothing, planner.prob_floor)
+    else:
+        opt = RandomShooting(planner.samples, planner.iterations)
+    context = getattr(model, "window", 0) - 1 if model is not None and model.recurrent else 0
+    return MPCController(
+        dynamics, make_cost(cost.kind, cost.height_weight, cost.energy_weight), opt, planner.horizon,
+        warm_start=planner.warm_start, keep_best=planner.keep_best, context=context, seed=seed, device=device,
+    )
+
+
+__all__ = ["CEM", "COSTS", "MPCController", "ModelDynamics", "RandomController", "RandomShooting", "TrueDynamics", "make_controller", "make_cost"]

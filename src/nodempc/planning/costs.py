@@ -1,0 +1,59 @@
+"""Swing-up costs over predicted trajectories (lower is better).
+
+All but ``report`` treat reaching the line as absorbing: a sequence pays nothing from the first
+predicted state above the line on, as the episode would have ended there.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from nodempc import acrobot
+
+CostFn = Callable[[torch.Tensor], torch.Tensor]
+COSTS = ("height", "energy", "hybrid", "time", "report")
+
+
+def alive_mask(states: torch.Tensor) -> torch.Tensor:
+    """(M, H, 4) predicted states -> (M, H) 1.0 while no state up to and including t is terminal."""
+    reached = acrobot.is_terminal(states)  # (M, H)
+    return (~(reached.cumsum(1) > 0)).to(states.dtype)
+
+
+def height_gap(states: torch.Tensor) -> torch.Tensor:
+    """(2 - tip height) / 4 in [0, 1]: 0 with the tip straight up."""
+    return (2.0 - acrobot.tip_height(states)) / 4.0
+
+
+def energy_gap(states: torch.Tensor) -> torch.Tensor:
+    """|E - E_upright| / (2 E_upright): 0 at the energy of upright rest, 1 hanging still."""
+    return (acrobot.energy(states) - acrobot.UPRIGHT_ENERGY).abs() / (2 * acrobot.UPRIGHT_ENERGY)
+
+
+def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0) -> CostFn:
+    """Build a cost (M, H, 4) -> (M,).
+
+    * ``height``: summed height gap while alive.
+    * ``energy``: summed energy gap while alive.
+    * ``hybrid``: one per step alive (time to the line) plus weighted height and energy gaps.
+    * ``time``: steps alive (time to the line), with the final height gap as a tie-break.
+    * ``report``: the report's L2 of (tip height - 1) over the horizon, not absorbing.
+    """
+    if kind == "report":
+        return lambda s: ((acrobot.tip_height(s) - 1.0) ** 2).sum(1)
+    if kind == "height":
+        return lambda s: (alive_mask(s) * height_gap(s)).sum(1)
+    if kind == "energy":
+        return lambda s: (alive_mask(s) * energy_gap(s)).sum(1)
+    if kind == "hybrid":
+        return lambda s: (alive_mask(s) * (1.0 + height_weight * height_gap(s) + energy_weight * energy_gap(s))).sum(1)
+    if kind == "time":
+
+        def time_cost(s: torch.Tensor) -> torch.Tensor:
+            alive = alive_mask(s)
+            return alive.sum(1) + 0.5 * alive[:, -1] * height_gap(s[:, -1])
+
+        return time_cost
+    raise ValueError(f"unknown cost {kind!r}; choose one of {COSTS}")

@@ -1,0 +1,154 @@
+"""MLflow tracking: one run per stage (and per trained model), grouped under a pipeline run.
+
+The store defaults to ``sqlite:///<repo>/mlflow.db`` with artifacts in ``<repo>/mlartifacts``, both
+absolute, where ``<repo>`` is ``DVC_ROOT`` when DVC sets it (a ``dvc exp run --queue`` worker runs in
+a temporary copy but DVC points ``DVC_ROOT`` at the parent repository), so every worker logs to one
+store. ``MLFLOW_TRACKING_URI`` overrides it.
+
+Runs of one pipeline execution share the tag ``nodempc.pipeline`` = <git commit>-<params digest>
+(and the DVC experiment name when there is one); each is nested under a parent run of that name, so
+the MLflow UI shows them together.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import os
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+os.environ.setdefault("DO_NOT_TRACK", "1")
+
+import mlflow  # noqa: E402
+from mlflow.entities import Metric, RunStatus  # noqa: E402
+from mlflow.tracking import MlflowClient  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+EXPERIMENT = "nodempc"
+PIPELINE_TAG = "nodempc.pipeline"
+STAGE_TAG = "nodempc.stage"
+_BATCH = 1000  # MLflow's limit of metrics per log_batch call
+
+
+def repo_root() -> Path:
+    """The project root: DVC's parent repo for queued experiments, else the working directory."""
+    return Path(os.environ.get("DVC_ROOT") or os.getcwd()).resolve()
+
+
+def tracking_uri() -> str:
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / 'mlflow.db'}"
+
+
+def git_commit(cwd: Path | None = None) -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, check=True, timeout=10)
+        return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def git_dirty(cwd: Path | None = None) -> bool:
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd, capture_output=True, text=True, timeout=10)
+        return bool(out.stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        return False
+
+
+def pipeline_key(params: dict[str, Any]) -> str:
+    """Name shared by the runs of one pipeline execution: experiment or commit, plus a params digest."""
+    digest = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:8]
+    exp = os.environ.get("DVC_EXP_NAME")
+    return f"{exp}-{digest}" if exp else f"{git_commit()[:8]}-{digest}"
+
+
+def _experiment_id(client: MlflowClient) -> str:
+    exp = client.get_experiment_by_name(EXPERIMENT)
+    if exp is not None:
+        return exp.experiment_id
+    artifacts = (repo_root() / "mlartifacts").as_uri() if not os.environ.get("MLFLOW_TRACKING_URI") else None
+    try:
+        return client.create_experiment(EXPERIMENT, artifact_location=artifacts)
+    except mlflow.exceptions.MlflowException:  # created meanwhile by a concurrent worker
+        return client.get_experiment_by_name(EXPERIMENT).experiment_id
+
+
+def _parent_run(client: MlflowClient, experiment_id: str, key: str, tags: dict[str, str]) -> str:
+    found = client.search_runs([experiment_id], f"tags.`{PIPELINE_TAG}` = '{key}' and tags.`nodempc.role` = 'pipeline'", max_results=1)
+    if found:
+        return found[0].info.run_id
+    run = client.create_run(experiment_id, run_name=f"pipeline {key}", tags={**tags, "nodempc.role": "pipeline"})
+    client.set_terminated(run.info.run_id, "FINISHED")
+    return run.info.run_id
+
+
+class StageRun:
+    """A live MLflow run of one stage: params, batched metrics, figures and files."""
+
+    def __init__(self, client: MlflowClient, run_id: str) -> None:
+        self.client, self.run_id = client, run_id
+        self._pending: list[Metric] = []
+
+    def log_params(self, params: dict[str, Any]) -> None:
+        items = [mlflow.entities.Param(k, str(v)[:6000]) for k, v in params.items()]
+        for i in range(0, len(items), 100):
+            self.client.log_batch(self.run_id, params=items[i : i + 100])
+
+    def log_metrics(self, metrics: dict[str, float], step: int = 0) -> None:
+        """Queue metrics; they are written in batches (one sqlite call per 1000 points)."""
+        now = int(time.time() * 1000)
+        self._pending += [Metric(k, float(v), now, step) for k, v in metrics.items() if v is not None]
+        if len(self._pending) >= _BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        for i in range(0, len(self._pending), _BATCH):
+            self.client.log_batch(self.run_id, metrics=self._pending[i : i + _BATCH])
+        self._pending = []
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        self.client.log_artifact(self.run_id, str(path), artifact_path)
+
+    def set_tags(self, tags: dict[str, str]) -> None:
+        for k, v in tags.items():
+            self.client.set_tag(self.run_id, k, v)
+
+
+@contextlib.contextmanager
+def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, tags: dict[str, str] | None = None) -> Iterator[StageRun]:
+    """Open an MLflow run for a stage, nested under this pipeline execution's parent run.
+
+    The run ends FINISHED on success, KILLED on KeyboardInterrupt/SystemExit from a signal, and
+    FAILED on any other exception (which is re-raised).
+    """
+    client = MlflowClient(tracking_uri())
+    experiment_id = _experiment_id(client)
+    key = pipeline_key(params)
+    common = {PIPELINE_TAG: key, "nodempc.git_commit": git_commit(), "nodempc.git_dirty": str(git_dirty())}
+    if os.environ.get("DVC_EXP_NAME"):
+        common["nodempc.dvc_experiment"] = os.environ["DVC_EXP_NAME"]
+    parent = _parent_run(client, experiment_id, key, common)
+    run_tags = {**common, STAGE_TAG: stage, "mlflow.parentRunId": parent, **(tags or {})}
+    run = client.create_run(experiment_id, run_name=run_name or stage, tags=run_tags)
+    live = StageRun(client, run.info.run_id)
+    status = RunStatus.to_string(RunStatus.FAILED)
+    try:
+        yield live
+        live.flush()
+        status = RunStatus.to_string(RunStatus.FINISHED)
+    except KeyboardInterrupt:
+        status = RunStatus.to_string(RunStatus.KILLED)
+        raise
+    finally:
+        with contextlib.suppress(Exception):
+            live.flush()
+        client.set_terminated(live.run_id, status)
+        log.info("MLflow run %s (%s) ended %s in %s", run_name or stage, live.run_id[:8], status, tracking_uri())

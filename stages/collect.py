@@ -1,0 +1,38 @@
+"""Stage collect: random-action transitions of Acrobot-v1 to Parquet."""
+
+import argparse
+import logging
+import time
+from collections import Counter
+
+from nodempc import tracking
+from nodempc.cli import run_stage
+from nodempc.config import Params, flatten
+from nodempc.data import collect, write_table
+from nodempc.io import write_json
+
+log = logging.getLogger("nodempc.collect")
+
+
+def main(params: Params, args: argparse.Namespace) -> None:
+    p = params.collect
+    with tracking.stage_run("collect", params.model_dump()) as run:
+        run.log_params(flatten({"seed": params.seed, "collect": p.model_dump()}))
+        tic = time.perf_counter()
+        table = collect(p.samples, p.episode_length, p.start, p.mixture, p.max_energy, params.seed, progress=True)
+        seconds = time.perf_counter() - tic
+        write_table(table, args.out)
+        starts = Counter(table["start"].to_pylist())
+        metrics = {"rows": table.num_rows, "episodes": len(set(table["episode"].to_pylist())), "seconds": seconds}
+        metrics.update({f"rows_{k}": v for k, v in sorted(starts.items())})
+        write_json(args.metrics, metrics)
+        run.log_metrics({f"collect/{k}": v for k, v in metrics.items()})
+        run.log_artifact(args.metrics)
+        log.info("wrote %d transitions (%s) to %s in %.2f s", table.num_rows, dict(starts), args.out, seconds)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--out", default="data/raw/transitions.parquet")
+    parser.add_argument("--metrics", default="metrics/collect.json")
+    run_stage("collect", main, parser)

@@ -1,0 +1,90 @@
+"""Stage horizon: open-loop prediction of every model over the horizon from held-out starts."""
+
+import argparse
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from nodempc import evaluation, plotting, tracking
+from nodempc.cli import run_stage
+from nodempc.config import Params, flatten
+from nodempc.control import closed_loop_true
+from nodempc.data import sample_starts
+from nodempc.io import write_json
+from nodempc.planning import make_controller
+from nodempc.training import CheckpointError, load_checkpoint
+
+log = logging.getLogger("nodempc.horizon")
+PERTURBATIONS = (1e-2, 1e-4)  # [rad, rad/s] start errors of the exact-dynamics reference rows
+
+
+def eval_sets(params: Params) -> list[evaluation.EvalSet]:
+    """The held-out sets, seeded apart from the training data (seed + 1_000_003 ...)."""
+    h, seed = params.horizon, params.seed + 1_000_003
+    sets = []
+    for i, name in enumerate(h.sets):
+        if name in ("reset", "energy_bounded"):
+            sets.append(evaluation.random_action_set(name, name, h.starts, h.steps, seed + i, params.collect.max_energy))
+            continue
+        rng = np.random.default_rng(seed + i)
+        trajs = []
+        for k, start in enumerate(sample_starts("reset", h.swing_up_episodes, rng)):
+            ctrl = make_controller("oracle", params.mpc.planner, params.mpc.cost, seed=seed + i + k)
+            trajs.append(closed_loop_true(ctrl, start, 2 * h.steps))
+        stride = max(1, (h.steps * h.swing_up_episodes) // h.starts)
+        sets.append(evaluation.windows_of(name, trajs, h.steps, stride))
+    return sets
+
+
+def main(params: Params, args: argparse.Namespace) -> None:
+    h = params.horizon
+    paths = {m: sorted((Path(args.models) / m).glob("seed*.pt")) for m in params.models}
+    for m, found in paths.items():
+        if not found:
+            raise CheckpointError(f"{Path(args.models) / m}: no model files (run: dvc repro train@{m})")
+    models = {m: [load_checkpoint(p)[0] for p in found] for m, found in paths.items()}
+    with tracking.stage_run("horizon", params.model_dump()) as run:
+        run.log_params(flatten({"seed": params.seed, "models": params.models, "horizon": h.model_dump()}))
+        sets = eval_sets(params)
+        results: dict[str, dict[str, dict]] = {m: {} for m in [*models, *[f"exact_{e:g}" for e in PERTURBATIONS]]}
+        curves: dict[str, dict[str, np.ndarray]] = {}
+        for es in sets:
+            curves[es.name] = {}
+            first: dict[str, np.ndarray] = {}
+            for m, seeds in models.items():
+                per_seed, per_curve = [], []
+                for k, model in enumerate(seeds):
+                    pred = evaluation.predict(model, es)
+                    try:
+                        per_seed.append(evaluation.horizon_metrics(pred, es.states, h.threshold, h.report_steps))
+                    except FloatingPointError as err:
+                        raise FloatingPointError(f"model {m} seed {k} on set {es.name}: {err}") from None
+                    per_curve.append(evaluation.error_curve(pred, es.states))
+                    first.setdefault(m, pred[0])
+                results[m][es.name] = evaluation.aggregate_seeds(per_seed)
+                curves[es.name][m] = np.stack(per_curve)
+                log.info("%s on %s (%d starts): valid horizon %.1f steps", m, es.name, len(es.states), results[m][es.name]["valid_horizon"])
+            for eps in PERTURBATIONS:
+                ref = evaluation.perturbed_truth(es, eps, params.seed)
+                results[f"exact_{eps:g}"][es.name] = evaluation.horizon_metrics(ref, es.states, h.threshold, h.report_steps)
+                curves[es.name][f"exact_{eps:g}"] = evaluation.error_curve(ref, es.states)[None]
+            plotting.trajectories(es.states[0], first, f"100-step open-loop prediction, {es.name} start (seed 0 models)",
+                                  Path(args.figures) / f"traj_{es.name}.png")
+        plotting.error_vs_step(curves, h.threshold, Path(args.figures) / "error.png")
+        write_json(args.metrics, results)
+        for m, by_set in results.items():
+            for set_name, metrics in by_set.items():
+                run.log_metrics({f"horizon/{m}/{set_name}/{k}": v for k, v in metrics.items() if not k.startswith("angle_err_") or k.endswith("_50")})
+        run.log_artifact(args.metrics)
+        for fig in sorted(Path(args.figures).glob("*.png")):
+            run.log_artifact(fig, "figures")
+        log.info("read %s; wrote %s and figures in %s", args.models, args.metrics, args.figures)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--models", default="data/models")
+    parser.add_argument("--metrics", default="metrics/horizon.json")
+    parser.add_argument("--figures", default="metrics/figures/horizon")
+    run_stage("horizon", main, parser)

@@ -1,0 +1,52 @@
+"""Stage report: report/README.md with every table and figure of the pipeline."""
+
+import argparse
+import csv
+import json
+import logging
+import os
+from pathlib import Path
+
+from nodempc import plotting, tracking
+from nodempc.cli import run_stage
+from nodempc.config import Params
+from nodempc.data import DataError
+from nodempc.io import write_text
+from nodempc.report import render
+
+log = logging.getLogger("nodempc.report")
+
+
+def _json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise DataError(f"{path}: cannot read metrics ({err}); run dvc repro") from None
+
+
+def _curve(path: Path, column: str) -> list[tuple[int, float]]:
+    with path.open() as f:
+        return [(int(r["iteration"]), float(r[column])) for r in csv.DictReader(f)]
+
+
+def main(params: Params, args: argparse.Namespace) -> None:
+    metrics, out = Path(args.metrics), Path(args.out)
+    train = {m: _json(metrics / "train" / f"{m}.json") for m in params.models}
+    curves = {m: _curve(metrics / "train" / f"{m}_loss.csv", "loss") for m in params.models}
+    vals = {m: _curve(metrics / "train" / f"{m}_val.csv", "val_loss") for m in params.models}
+    with tracking.stage_run("report", params.model_dump()) as run:
+        plotting.loss_curves(curves, vals, out.parent / "figures" / "learning_curves.png")
+        revision = tracking.git_commit()[:12] + (" (with uncommitted changes)" if tracking.git_dirty() else "")
+        text = render(params.model_dump(), train, _json(metrics / "horizon.json"), _json(metrics / "mpc.json"), revision,
+                      figures=os.path.relpath(metrics / "figures", out.parent))
+        write_text(out, text)
+        run.log_artifact(out)
+        run.log_artifact(out.parent / "figures" / "learning_curves.png", "figures")
+        log.info("read %s; wrote %s", metrics, out)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--metrics", default="metrics")
+    parser.add_argument("--out", default="report/README.md")
+    run_stage("report", main, parser)

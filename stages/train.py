@@ -1,0 +1,89 @@
+"""Stage train@<model>: train one transition model with several seeds on the split data."""
+
+import argparse
+import csv
+import logging
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from nodempc import tracking
+from nodempc.cli import run_stage
+from nodempc.config import Params, ParamsError, flatten
+from nodempc.data import read_table
+from nodempc.fit import CodecConfig, fit_seeds
+from nodempc.io import atomic_path, write_json
+from nodempc.seeding import resolve_device
+from nodempc.training import TrainConfig
+
+log = logging.getLogger("nodempc.train")
+
+
+def main(params: Params, args: argparse.Namespace) -> None:
+    name, common = args.model, params.train.common
+    if name not in params.models:
+        raise ParamsError(f"train: model {name!r} is not in models {list(params.models)}")
+    arch = getattr(params.train, name).model_dump()
+    gru_window = arch["window"] if name == "gru" else 1
+    train_table, test_table = read_table(args.train), read_table(args.test)
+    device = resolve_device(common.device)
+    cfg_keys = TrainConfig.__dataclass_fields__
+    cfg = TrainConfig(**{k: v for k, v in common.model_dump().items() if k in cfg_keys})
+    codec = CodecConfig(common.features, common.target, common.action_input, common.wrap_outputs)
+    seeds = [params.seed + k for k in range(common.seeds)]
+    tmp_dir = Path(args.out).with_name(f".{Path(args.out).name}.tmp")
+    shutil.rmtree(tmp_dir, ignore_errors=True)
+    with tracking.stage_run("train", params.model_dump(), run_name=f"train@{name}", tags={"nodempc.model": name}) as run:
+        run.log_params(flatten({"model": name, "seed": params.seed, "train": {"common": common.model_dump(), name: arch}}))
+        run.set_tags({"nodempc.device": str(device)})
+        results = fit_seeds(
+            name, arch, codec, cfg, train_table, test_table, common.val_fraction, seeds, tmp_dir, device, gru_window,
+            on_log=lambda k, it, m: run.log_metrics({f"seed{k}/{key}": v for key, v in m.items()}, step=it),
+        )
+        # Publish the model folder only once every seed has trained (the old one stays until then).
+        shutil.rmtree(args.out, ignore_errors=True)
+        tmp_dir.rename(args.out)
+        test = np.array([r.test_mse for r in results])
+        metrics = {
+            "test_mse": float(test.mean()), "test_mse_std": float(test.std(ddof=1)) if len(test) > 1 else 0.0,
+            "test_mse_per_seed": test.tolist(), "train_seconds": sum(r.result.seconds for r in results),
+            "train_seconds_per_seed": [r.result.seconds for r in results], "iterations": cfg.iterations,
+            "parameters": results[0].parameters, "seeds": seeds, "best_iteration": [r.result.best_iteration for r in results],
+            "best_val_loss": [r.result.best_val_loss for r in results], "device": str(device),
+        }
+        write_json(args.metrics, metrics)
+        with atomic_path(args.curve) as tmp, tmp.open("w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(["iteration", "loss", *[f"loss_seed{k}" for k in range(len(results))]])
+            for row in zip(*[r.result.curve for r in results], strict=True):
+                losses = [loss for _, loss in row]
+                writer.writerow([row[0][0], f"{np.mean(losses):.6g}", *[f"{v:.6g}" for v in losses]])
+        val_path = Path(args.curve).with_name(f"{name}_val.csv")
+        with atomic_path(val_path) as tmp, tmp.open("w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(["iteration", "val_loss", *[f"val_loss_seed{k}" for k in range(len(results))]])
+            for row in zip(*[r.result.val_curve for r in results], strict=True):
+                losses = [loss for _, loss in row]
+                writer.writerow([row[0][0], f"{np.mean(losses):.6g}", *[f"{v:.6g}" for v in losses]])
+        run.log_metrics({f"train/{k}": v for k, v in metrics.items() if isinstance(v, int | float)})
+        for path in (args.metrics, args.curve, val_path):
+            run.log_artifact(path)
+        for r in results:
+            run.log_artifact(Path(args.out) / r.path.name, "model")
+        log.info("read %s, %s; wrote %s and %s", args.train, args.test, args.out, args.metrics)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--model", required=True, help="one of params.yaml's models")
+    parser.add_argument("--train", default="data/split/train.parquet")
+    parser.add_argument("--test", default="data/split/test.parquet")
+    parser.add_argument("--out", default=None, help="model folder (default: data/models/<model>)")
+    parser.add_argument("--metrics", default=None, help="default: metrics/train/<model>.json")
+    parser.add_argument("--curve", default=None, help="default: metrics/train/<model>_loss.csv")
+    args_ = parser.parse_known_args()[0]
+    for key, default in (("out", "data/models/{}"), ("metrics", "metrics/train/{}.json"), ("curve", "metrics/train/{}_loss.csv")):
+        if getattr(args_, key) is None:
+            parser.set_defaults(**{key: default.format(args_.model)})
+    run_stage("train", main, parser)
