@@ -140,6 +140,7 @@ class PlannerParams(_Strict):
     prob_floor: Annotated[float, Field(ge=0, lt=1.0 / 3)] = 0.02
     warm_start: bool = True
     keep_best: bool = True
+    stale_best: bool = False  # the report's bug: the best cost is never reset between steps
 
 
 class CostParams(_Strict):

@@ -70,11 +70,18 @@ def pipeline_key(params: dict[str, Any]) -> str:
     return f"{exp}-{digest}" if exp else f"{git_commit()[:8]}-{digest}"
 
 
+def artifact_root(uri: str) -> str | None:
+    """Artifacts live beside a sqlite store (``<db folder>/mlartifacts``); other stores keep their default."""
+    if uri.startswith("sqlite:///"):
+        return (Path(uri.removeprefix("sqlite:///")).parent / "mlartifacts").resolve().as_uri()
+    return None
+
+
 def _experiment_id(client: MlflowClient) -> str:
     exp = client.get_experiment_by_name(EXPERIMENT)
     if exp is not None:
         return exp.experiment_id
-    artifacts = (repo_root() / "mlartifacts").as_uri() if not os.environ.get("MLFLOW_TRACKING_URI") else None
+    artifacts = artifact_root(client.tracking_uri)
     try:
         return client.create_experiment(EXPERIMENT, artifact_location=artifacts)
     except mlflow.exceptions.MlflowException:  # created meanwhile by a concurrent worker

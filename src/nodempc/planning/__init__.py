@@ -35,7 +35,7 @@ def make_controller(
     context = getattr(model, "window", 0) - 1 if model is not None and model.recurrent else 0
     return MPCController(
         dynamics, make_cost(cost.kind, cost.height_weight, cost.energy_weight), opt, planner.horizon,
-        warm_start=planner.warm_start, keep_best=planner.keep_best, context=context, seed=seed, device=device,
+        warm_start=planner.warm_start, keep_best=planner.keep_best, context=context, stale_best=planner.stale_best, seed=seed, device=device,
     )
 
 

@@ -71,6 +71,8 @@ class MPCController:
         warm_start: start each plan from the previous distribution shifted by one step.
         keep_best: add the previous best plan (shifted) to the first batch of candidates.
         context: observed steps fed to a recurrent model before each plan.
+        stale_best: reproduce the report's planner bug: the best (sequence, cost) is kept across steps
+            and only replaced by a cheaper plan, although its cost was computed from an older state.
         seed: seed of the optimiser's sampling.
     """
 
@@ -83,11 +85,13 @@ class MPCController:
         warm_start: bool = True,
         keep_best: bool = True,
         context: int = 0,
+        stale_best: bool = False,
         seed: int = 0,
         device: torch.device | str = "cpu",
     ) -> None:
         self.dynamics, self.cost, self.optimizer, self.horizon = dynamics, cost, optimizer, horizon
-        self.warm_start, self.keep_best, self.device = warm_start, keep_best, torch.device(device)
+        self.warm_start, self.keep_best, self.stale_best = warm_start, keep_best, stale_best
+        self.device = torch.device(device)
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self._history: deque[tuple[np.ndarray, int]] = deque(maxlen=max(context, 0))
         self._context = context
@@ -99,6 +103,7 @@ class MPCController:
     def reset(self) -> None:
         self.probs = self._uniform(self.horizon)
         self.best: torch.Tensor | None = None
+        self._best_cost = float("inf")
         self._history.clear()
 
     def observe(self, state: np.ndarray, action: int) -> None:
@@ -124,8 +129,10 @@ class MPCController:
         if self.keep_best and self.best is not None:
             candidates = torch.cat([self.best[1:], self.best[-1:]])[None]  # (1, H)
         result = self.optimizer.optimize(objective, probs, self.generator, candidates)
-        self.probs, self.best = result.probs, result.best
-        return int(result.best[0])
+        self.probs = result.probs
+        if not self.stale_best or result.best_cost < self._best_cost:
+            self.best, self._best_cost = result.best, result.best_cost
+        return int(self.best[0])
 
 
 class RandomController:

@@ -1,0 +1,88 @@
+"""params.yaml validation: every bad value fails with one line naming the key."""
+
+import copy
+from pathlib import Path
+
+import pytest
+import yaml
+
+from nodempc.config import Params, ParamsError, load_params, parse_params
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT = yaml.safe_load((ROOT / "params.yaml").read_text())
+
+
+def test_params_yaml_is_valid_and_matches_the_schema_defaults():
+    assert load_params(ROOT / "params.yaml") == Params()
+
+
+def _set(path: str, value):
+    def apply(p):
+        *parents, leaf = path.split(".")
+        for key in parents:
+            p = p[key]
+        p[leaf] = value
+
+    return apply
+
+
+def _delete_key_add(p):
+    p["train"]["mlp"]["hiden"] = [3]
+
+
+BAD = [
+    (_set("collect.sampels", 10), "collect.sampels: unknown key"),
+    (_delete_key_add, "train.mlp.hiden: unknown key"),
+    (_set("extra_section", {}), "extra_section: unknown key"),
+    (_set("collect.samples", "many"), "collect.samples: Input should be a valid integer"),
+    (_set("collect.samples", 0), "collect.samples: Input should be greater than 0"),
+    (_set("collect.samples", -5), "collect.samples: Input should be greater than 0"),
+    (_set("train.common.batch_size", 0), "train.common.batch_size"),
+    (_set("train.common.lr", "1e-3"), "train.common.lr: Input should be a valid number"),
+    (_set("train.common.lr", -1.0), "train.common.lr: Input should be greater than 0"),
+    (_set("split.test_fraction", 1.0), "split.test_fraction: Input should be less than 1"),
+    (_set("split.test_fraction", 0.0), "split.test_fraction: Input should be greater than 0"),
+    (_set("models", ["gru", "transformer"]), "models.1: Input should be 'gru', 'mlp' or 'node'"),
+    (_set("models", []), "models: must name at least one model"),
+    (_set("train.node.method", "rk5"), "train.node.method: Input should be"),
+    (_set("mpc.cost.kind", "reward"), "mpc.cost.kind: Input should be"),
+    (_set("collect.start", "uniform"), "collect.start: Input should be"),
+    (_set("collect.mixture", {"reset": 0.5, "box": 0.2}), "collect.mixture: fractions must sum to 1"),
+    (_set("collect.mixture", {"reset": 0.5, "gaussian": 0.5}), "collect.mixture.gaussian"),
+    (_set("mpc.planner.horizon", 0), "mpc.planner.horizon: Input should be greater than 0"),
+    (_set("horizon.steps", 0), "horizon.steps: Input should be greater than 0"),
+    (_set("mpc.controllers", []), "mpc.controllers: must name at least one controller"),
+    (_set("mpc.controllers", ["oracle", "lstm"]), "mpc.controllers.1"),
+    (_set("mpc.max_steps", 501), "mpc.max_steps: Input should be less than or equal to 500"),
+    (_set("train.common.device", "tpu"), "train.common.device"),
+    (_set("train.common.wrap_outputs", "yes"), "train.common.wrap_outputs: Input should be a valid boolean"),
+    (_set("horizon.report_steps", [1, 200]), "horizon.report_steps: must be <= horizon.steps"),
+]
+
+
+@pytest.mark.parametrize(("mutate", "expected"), BAD, ids=[e for _, e in BAD])
+def test_bad_params_fail_with_one_line_naming_the_key(mutate, expected):
+    raw = copy.deepcopy(DEFAULT)
+    mutate(raw)
+    with pytest.raises(ParamsError) as info:
+        parse_params(raw)
+    msg = str(info.value)
+    assert expected in msg and "\n" not in msg and msg.startswith("params.yaml: ")
+
+
+def test_controller_must_be_a_trained_model():
+    raw = copy.deepcopy(DEFAULT)
+    raw["models"] = ["mlp"]
+    with pytest.raises(ParamsError, match=r"mpc.controllers: \['gru', 'node'\] are not trained"):
+        parse_params(raw)
+
+
+def test_unreadable_files(tmp_path):
+    with pytest.raises(ParamsError, match="file not found"):
+        load_params(tmp_path / "nope.yaml")
+    (tmp_path / "bad.yaml").write_text("seed: [1,\n")
+    with pytest.raises(ParamsError, match="not valid YAML"):
+        load_params(tmp_path / "bad.yaml")
+    (tmp_path / "list.yaml").write_text("- 1\n")
+    with pytest.raises(ParamsError, match="expected a mapping"):
+        load_params(tmp_path / "list.yaml")

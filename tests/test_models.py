@@ -1,0 +1,144 @@
+"""Transition models: shapes, encodings, the NODE integrator, training and checkpoints."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from nodempc import acrobot
+from nodempc.data import collect, to_windows
+from nodempc.features import Codec
+from nodempc.models import MODELS, build_model
+from nodempc.models.node import NODEModel
+from nodempc.training import (
+    CheckpointError,
+    DivergenceError,
+    TrainConfig,
+    evaluate_loss,
+    load_checkpoint,
+    save_checkpoint,
+    train_model,
+)
+
+SMALL = {"mlp": {"hidden": [32, 32]}, "node": {"hidden": [32, 32]}, "gru": {"hidden_size": 16, "head": [16], "window": 4}}
+
+
+@pytest.fixture(scope="module")
+def data():
+    table = collect(3000, 50, "mixture", {"reset": 0.5, "energy_bounded": 0.5}, 20.0, seed=0)
+    one = to_windows(table, 1)
+    return table, one
+
+
+def _codec(one, **kw):
+    codec = Codec(**kw)
+    codec.fit(one[0][:, 0], one[0][:, 1])
+    return codec
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_shapes_and_valid_rollouts(name, data):
+    _, one = data
+    model = build_model(name, _codec(one), **SMALL[name])
+    s = torch.as_tensor(acrobot.STATE_HIGH * (2 * np.random.default_rng(0).random((7, 4)) - 1), dtype=torch.float32)
+    a = torch.randint(0, 3, (7, 12))
+    nxt, _ = model.step(s, a[:, 0])
+    assert nxt.shape == (7, 4)
+    with torch.no_grad():  # a big random output must still land in the valid box
+        for p in model.parameters():
+            p.normal_(0, 3.0)
+    roll = model.rollout(s, a)
+    assert roll.shape == (7, 12, 4) and torch.isfinite(roll).all()
+    assert (roll.abs() <= torch.as_tensor(acrobot.STATE_HIGH, dtype=torch.float32) + 1e-5).all()
+
+
+def test_codec_round_trip(data):
+    _, one = data
+    codec = _codec(one)
+    s = torch.as_tensor(one[0][:200, 0], dtype=torch.float32)
+    n = torch.as_tensor(one[0][:200, 1], dtype=torch.float32)
+    back = codec.decode(s, codec.target_norm(s, n))
+    diff = back - n
+    diff[:, :2] = acrobot.wrap_angle(diff[:, :2])
+    assert diff.abs().max() < 1e-5
+    t = codec.target_norm(torch.as_tensor(one[0][:, 0]), torch.as_tensor(one[0][:, 1]))
+    assert torch.allclose(t.mean(0), torch.zeros(4, dtype=t.dtype), atol=1e-6) and torch.allclose(t.std(0), torch.ones(4, dtype=t.dtype), atol=1e-3)
+
+
+class _Linear(nn.Module):
+    """dy/dt = A y, a rotation plus decay with the known solution expm(A t) y0."""
+
+    def __init__(self):
+        super().__init__()
+        self.A = torch.tensor([[-0.1, 1.0, 0, 0], [-1.0, -0.1, 0, 0], [0, 0, -0.5, 0], [0, 0, 0, 0.2]], dtype=torch.float64)
+        self.actions = None
+        self.nfe = 0
+
+    def forward(self, t, y):  # noqa: ARG002
+        return y @ self.A.T
+
+
+@pytest.mark.parametrize(("method", "kw", "tol"), [("rk4", {"step_size": 0.01}, 1e-9), ("dopri5", {"rtol": 1e-9, "atol": 1e-11}, 1e-8)])
+def test_node_integrator_known_solution(method, kw, tol):
+    model = NODEModel(Codec(), hidden=[4], method=method, **kw)
+    model.field = _Linear()
+    y0 = torch.tensor([[1.0, 0.0, 2.0, -1.0]], dtype=torch.float64)
+    times = torch.tensor([0.0, 0.5, 2.0], dtype=torch.float64)
+    got = model.integrate(y0, torch.zeros(1, dtype=torch.long), times)  # (T, 1, 4)
+    for i, t in enumerate(times):
+        exact = torch.linalg.matrix_exp(model.field.A * t) @ y0[0]
+        assert torch.allclose(got[i, 0], exact, atol=tol, rtol=0)
+
+
+def _fit(name, data, seed=0, iterations=300, **cfg):
+    table, one = data
+    length = SMALL[name].get("window", 1)
+    windows = to_windows(table, length)
+    torch.manual_seed(seed)
+    model = build_model(name, _codec(one), **SMALL[name])
+    res = train_model(name, model, windows, windows, TrainConfig(iterations=iterations, eval_every=100, **cfg),
+                      torch.Generator().manual_seed(seed), torch.device("cpu"), progress=False)
+    return res, windows
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_brief_training_beats_no_change(name, data):
+    res, windows = _fit(name, data)
+    s, a = torch.as_tensor(windows[0], dtype=torch.float32), torch.as_tensor(windows[1])
+    loss = evaluate_loss(res.model, s, a, free_run=False)
+    codec = res.model.codec
+    no_change = float(torch.mean(((torch.zeros(4) - codec.target_mean) / codec.target_std - codec.target_norm(s[:, :-1], s[:, 1:])) ** 2))
+    assert loss < 0.5 * no_change
+    assert res.curve[-1][1] < res.curve[0][1]
+
+
+def test_seeded_training_is_deterministic(data):
+    a, _ = _fit("mlp", data, seed=5, iterations=50)
+    b, _ = _fit("mlp", data, seed=5, iterations=50)
+    for (ka, va), (kb, vb) in zip(a.model.state_dict().items(), b.model.state_dict().items(), strict=True):
+        assert ka == kb and torch.equal(va, vb)
+    c, _ = _fit("mlp", data, seed=6, iterations=50)
+    assert not torch.equal(c.model.net[0].weight, a.model.net[0].weight)
+
+
+def test_divergence_is_reported(data):
+    with pytest.raises(DivergenceError, match=r"model 'mlp' diverged at iteration \d+"):
+        _fit("mlp", data, iterations=200, lr=1e6, grad_clip=0.0, optimizer="sgd")
+
+
+def test_checkpoint_round_trip_and_errors(data, tmp_path):
+    res, windows = _fit("node", data, iterations=20)
+    save_checkpoint(tmp_path / "m.pt", "node", res.model, SMALL["node"], {"seed": 0})
+    loaded, payload = load_checkpoint(tmp_path / "m.pt")
+    s = torch.as_tensor(windows[0][:5, 0], dtype=torch.float32)
+    a = torch.as_tensor(windows[1][:5])
+    assert torch.equal(loaded.rollout(s, a), res.model.rollout(s, a)) and payload["meta"]["seed"] == 0
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "none.pt")
+    (tmp_path / "bad.pt").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="not a readable model file"):
+        load_checkpoint(tmp_path / "bad.pt")
+    payload["arch"] = {"hidden": [64, 64]}  # weights of another configuration
+    torch.save(payload, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="does not match its recorded configuration"):
+        load_checkpoint(tmp_path / "other.pt")
