@@ -17,6 +17,7 @@ train:
   common:                    # shared by all models: same data, same step budget
     seeds: 1
     device: auto             # auto | cpu | cuda
+    workers: 2               # seeds trained side by side in processes (CPU); results do not depend on it
     iterations: 10000
     batch_size: 64
     optimizer: adam          # adam | adamw | rmsprop | sgd
@@ -53,9 +54,9 @@ train:
 horizon:
   steps: 100                 # [steps] open-loop prediction length
   threshold: 0.5             # [rad] angle error that ends the valid horizon
-  starts: 100                # starts per evaluation set
+  starts: 100                # starts per random-start set (reset, energy_bounded)
   sets: [reset, energy_bounded, swing_up]
-  swing_up_episodes: 4       # true-dynamics MPC runs whose states form the swing_up set
+  swing_up_episodes: 8       # true-dynamics MPC swing-ups from reset; starts at steps 0, 5, 10, 15 of each
   report_steps: [1, 10, 25, 50, 100]
 
 mpc:

@@ -17,6 +17,7 @@ from nodempc.training import CheckpointError, load_checkpoint
 
 log = logging.getLogger("nodempc.horizon")
 PERTURBATIONS = (1e-2, 1e-4)  # [rad, rad/s] start errors of the exact-dynamics reference rows
+SWING_UP_OFFSETS = (0, 5, 10, 15)  # [steps] starts along each swing-up; it reaches the line after ~65
 
 
 def eval_sets(params: Params) -> list[evaluation.EvalSet]:
@@ -31,9 +32,8 @@ def eval_sets(params: Params) -> list[evaluation.EvalSet]:
         trajs = []
         for k, start in enumerate(sample_starts("reset", h.swing_up_episodes, rng)):
             ctrl = make_controller("oracle", params.mpc.planner, params.mpc.cost, seed=seed + i + k)
-            trajs.append(closed_loop_true(ctrl, start, 2 * h.steps))
-        stride = max(1, (h.steps * h.swing_up_episodes) // h.starts)
-        sets.append(evaluation.windows_of(name, trajs, h.steps, stride))
+            trajs.append(closed_loop_true(ctrl, start, h.steps + SWING_UP_OFFSETS[-1]))
+        sets.append(evaluation.windows_of(name, trajs, h.steps, SWING_UP_OFFSETS))
     return sets
 
 

@@ -38,16 +38,22 @@ def main(params: Params, args: argparse.Namespace) -> None:
         run.log_params(flatten({"model": name, "seed": params.seed, "train": {"common": common.model_dump(), name: arch}}))
         run.set_tags({"nodempc.device": str(device)})
         results = fit_seeds(
-            name, arch, codec, cfg, train_table, test_table, common.val_fraction, seeds, tmp_dir, device, gru_window,
-            on_log=lambda k, it, m: run.log_metrics({f"seed{k}/{key}": v for key, v in m.items()}, step=it),
+            name, arch, codec, cfg, train_table, test_table, common.val_fraction, seeds, tmp_dir, device, gru_window, common.workers
         )
+        for k, r in enumerate(results):  # the curves, step by step, in batches (one sqlite call per 1000 points)
+            for it, loss in r.result.curve:
+                run.log_metrics({f"seed{k}/train/loss": loss}, step=it)
+            for it, loss in r.result.val_curve:
+                run.log_metrics({f"seed{k}/train/val_loss": loss}, step=it)
         # Publish the model folder only once every seed has trained (the old one stays until then).
         shutil.rmtree(args.out, ignore_errors=True)
         tmp_dir.rename(args.out)
-        test = np.array([r.test_mse for r in results])
+        test = np.array([r.test_mse["all"] for r in results])
         metrics = {
             "test_mse": float(test.mean()), "test_mse_std": float(test.std(ddof=1)) if len(test) > 1 else 0.0,
-            "test_mse_per_seed": test.tolist(), "train_seconds": sum(r.result.seconds for r in results),
+            "test_mse_per_seed": test.tolist(),
+            **{f"test_mse_{kind}": float(np.mean([r.test_mse[kind] for r in results])) for kind in results[0].test_mse if kind != "all"},
+            "train_seconds": sum(r.result.seconds for r in results),
             "train_seconds_per_seed": [r.result.seconds for r in results], "iterations": cfg.iterations,
             "parameters": results[0].parameters, "seeds": seeds, "best_iteration": [r.result.best_iteration for r in results],
             "best_val_loss": [r.result.best_val_loss for r in results], "device": str(device),

@@ -142,3 +142,36 @@ def test_checkpoint_round_trip_and_errors(data, tmp_path):
     torch.save(payload, tmp_path / "other.pt")
     with pytest.raises(CheckpointError, match="does not match its recorded configuration"):
         load_checkpoint(tmp_path / "other.pt")
+
+
+def test_fused_rk4_matches_torchdiffeq(data):
+    _, one = data
+    model = build_model("node", _codec(one), **SMALL["node"])
+    s = torch.as_tensor(one[0][:64, 0], dtype=torch.float32)
+    a = torch.randint(0, 3, (64,))
+    with torch.no_grad():
+        assert model._fusable
+        fused = model._fused_rk4(s, a)
+        times = torch.tensor([0.0, acrobot.DT])
+        reference = model.integrate(s, a, times)[-1]
+    assert torch.allclose(fused, reference, atol=1e-6, rtol=0)
+    assert not model._fusable  # with autograd on, training goes through odeint
+
+
+def test_seeds_in_worker_processes_match_serial_training(data, tmp_path):
+    from nodempc.data import split_by_episode
+    from nodempc.fit import CodecConfig, fit_seeds
+
+    table, _ = data
+    train, test = split_by_episode(table, 0.2, seed=0)
+    cfg = TrainConfig(iterations=40, eval_every=20, batch_size=16)
+    runs = {}
+    for workers in (1, 2):
+        runs[workers] = fit_seeds("mlp", SMALL["mlp"], CodecConfig(), cfg, train, test, 0.2, [3, 4], tmp_path / str(workers),
+                                  torch.device("cpu"), 1, workers=workers, progress=False)
+    for serial, parallel in zip(runs[1], runs[2], strict=True):
+        assert serial.seed == parallel.seed and serial.test_mse == parallel.test_mse
+        assert set(serial.test_mse) == {"all", "reset", "energy_bounded"}
+        a, b = load_checkpoint(serial.path)[0], load_checkpoint(parallel.path)[0]
+        assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True))
+    assert runs[1][0].test_mse != runs[1][1].test_mse  # the two seeds differ

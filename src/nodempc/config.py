@@ -64,6 +64,7 @@ class CommonTrainParams(_Strict):
 
     seeds: PosInt = 1  # models trained per architecture, with seeds seed, seed+1, ...
     device: Device = "auto"
+    workers: PosInt = 2  # seeds trained side by side in processes (CPU)
     iterations: PosInt = 10_000
     batch_size: PosInt = 64
     optimizer: Literal["adam", "adamw", "rmsprop", "sgd"] = "adam"
@@ -116,9 +117,9 @@ class HorizonParams(_Strict):
 
     steps: PosInt = 100
     threshold: PosFloat = 0.5  # [rad] larger wrapped angle error that ends the valid horizon
-    starts: PosInt = 100  # trajectories per evaluation set
+    starts: PosInt = 100  # trajectories per random-start evaluation set
     sets: list[EvalSet] = ["reset", "energy_bounded", "swing_up"]
-    swing_up_episodes: PosInt = 4  # true-dynamics MPC episodes whose states form the swing_up set
+    swing_up_episodes: PosInt = 8  # true-dynamics MPC swing-ups from reset; 4 starts along each form the swing_up set
     report_steps: list[PosInt] = [1, 10, 25, 50, 100]
 
     @model_validator(mode="after")

@@ -30,11 +30,11 @@ def random_action_set(name: str, kind: str, n: int, steps: int, seed: int, max_e
     return EvalSet(name, rollout_true(starts, actions), actions)
 
 
-def windows_of(name: str, trajectories: Sequence[tuple[np.ndarray, np.ndarray]], steps: int, stride: int) -> EvalSet:
-    """Cut (states (T + 1, 4), actions (T,)) trajectories into windows of ``steps`` every ``stride``."""
+def windows_of(name: str, trajectories: Sequence[tuple[np.ndarray, np.ndarray]], steps: int, offsets: Sequence[int]) -> EvalSet:
+    """Cut (states (T + 1, 4), actions (T,)) trajectories into windows of ``steps`` starting at ``offsets``."""
     states, actions = [], []
     for s, a in trajectories:
-        for t0 in range(0, len(a) - steps + 1, stride):
+        for t0 in (o for o in offsets if o + steps <= len(a)):
             states.append(s[t0 : t0 + steps + 1])
             actions.append(a[t0 : t0 + steps])
     if not states:

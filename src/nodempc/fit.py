@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute  # noqa: F401  (pa.compute)
 import torch
+from tqdm import tqdm
 
 from nodempc.data import DataError, split_by_episode, to_windows
 from nodempc.features import Codec
@@ -34,7 +37,7 @@ class SeedResult:
     seed: int
     path: Path
     result: TrainResult
-    test_mse: float
+    test_mse: dict[str, float]  # "all" and one entry per start distribution in the test split
     parameters: int
 
 
@@ -43,6 +46,62 @@ def _windows(table: pa.Table, length: int, what: str) -> tuple[np.ndarray, np.nd
     if windows[0].shape[0] == 0:
         raise DataError(f"{what}: no trajectory window of {length} steps; collect longer episodes or shorten the window")
     return windows
+
+
+@dataclass(frozen=True)
+class _Job:
+    """Everything one seed's training needs; picklable, so a worker process can run it."""
+
+    k: int
+    seed: int
+    name: str
+    arch: dict[str, Any]
+    codec_cfg: CodecConfig
+    cfg: TrainConfig
+    train_w: tuple[np.ndarray, np.ndarray]
+    val_w: tuple[np.ndarray, np.ndarray]
+    test_w: dict[str, tuple[np.ndarray, np.ndarray]]
+    one_step: np.ndarray
+    out_dir: Path
+    device: str
+    progress: bool
+
+
+def _test_windows(table: pa.Table, length: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Test windows overall and per start distribution (the ``start`` column)."""
+    out = {"all": _windows(table, length, "test split")}
+    for kind in sorted(set(table["start"].to_pylist())):
+        out[kind] = to_windows(table.filter(pa.compute.equal(table["start"], kind)), length)
+    return {k: w for k, w in out.items() if len(w[0])}
+
+
+def _fit_one(job: _Job) -> SeedResult:
+    # One thread per training: the small matmuls gain little from two, and a fixed thread count
+    # keeps CPU results identical however many seeds run side by side.
+    torch.set_num_threads(1)
+    device = torch.device(job.device)
+    gen = seed_everything(job.seed)
+    codec = Codec(**asdict(job.codec_cfg))
+    codec.fit(job.one_step[:, 0], job.one_step[:, 1])
+    model = build_model(job.name, codec, **job.arch)
+    n_params = sum(p.numel() for p in model.parameters())
+    log.info("training %s seed %d: %d parameters, %d windows", job.name, job.seed, n_params, len(job.train_w[0]))
+    res = train_model(f"{job.name}/seed{job.seed}", model, job.train_w, job.val_w, job.cfg, gen, device, progress=job.progress)
+    test_mse = {
+        kind: evaluate_loss(res.model, torch.as_tensor(w[0], dtype=torch.float32, device=device), torch.as_tensor(w[1], device=device), False)
+        for kind, w in job.test_w.items()
+    }
+    path = job.out_dir / f"seed{job.k}.pt"
+    meta = {"seed": job.seed, "train": asdict(job.cfg), "test_mse": test_mse, "best_iteration": res.best_iteration}
+    res.model = res.model.cpu()
+    save_checkpoint(path, job.name, res.model, job.arch, meta)
+    log.info("%s seed %d: test MSE %.3g (best iteration %d) in %.1f s -> %s",
+             job.name, job.seed, test_mse["all"], res.best_iteration, res.seconds, path)
+    return SeedResult(job.seed, path, res, test_mse, n_params)
+
+
+def _init_worker() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s [train worker] %(message)s", datefmt="%H:%M:%S")
 
 
 def fit_seeds(
@@ -57,37 +116,34 @@ def fit_seeds(
     out_dir: str | Path,
     device: torch.device,
     gru_window: int,
-    on_log: Callable[[int, int, dict[str, float]], None] | None = None,
+    workers: int = 1,
+    progress: bool = True,
 ) -> list[SeedResult]:
     """Train ``name`` once per seed on the same data; save ``out_dir/seed<k>.pt`` for each.
 
     The validation episodes (``val_fraction`` of the training episodes) pick the best checkpoint;
-    the test table gives ``test_mse``, the standardised one-step (teacher-forced) MSE.
+    the test table gives ``test_mse``, the standardised one-step (teacher-forced) MSE. With
+    ``workers`` > 1, seeds train in that many processes at once (CPU only); results are identical.
     """
     length = window_length(name, cfg.rollout_steps, gru_window)
     fit_part, val_part = split_by_episode(train_table, val_fraction, seeds[0])
-    train_w = _windows(fit_part, length, "train split")
-    val_w = _windows(val_part, length, "validation split")
-    test_w = _windows(test_table, length, "test split")
-    one_step = to_windows(fit_part, 1)[0]  # (N, 2, 4): normalisation statistics from training data only
-    out_dir = Path(out_dir)
-    results = []
-    for k, seed in enumerate(seeds):
-        gen = seed_everything(seed)
-        codec = Codec(**asdict(codec_cfg))
-        codec.fit(one_step[:, 0], one_step[:, 1])
-        model = build_model(name, codec, **arch)
-        n_params = sum(p.numel() for p in model.parameters())
-        log.info("training %s seed %d: %d parameters, %d windows of %d steps", name, seed, n_params, len(train_w[0]), length)
-        res = train_model(
-            f"{name}/seed{seed}", model, train_w, val_w, cfg, gen, device,
-            on_log=(lambda it, m, k=k: on_log(k, it, m)) if on_log else None,
-        )
-        s_test = torch.as_tensor(test_w[0], dtype=torch.float32, device=device)
-        test_mse = evaluate_loss(res.model, s_test, torch.as_tensor(test_w[1], device=device), free_run=False)
-        path = out_dir / f"seed{k}.pt"
-        meta = {"seed": seed, "train": asdict(cfg), "test_mse": test_mse, "best_iteration": res.best_iteration}
-        save_checkpoint(path, name, res.model.cpu(), arch, meta)
-        results.append(SeedResult(seed, path, res, test_mse, n_params))
-        log.info("%s seed %d: test MSE %.3g (best iteration %d) in %.1f s -> %s", name, seed, test_mse, res.best_iteration, res.seconds, path)
-    return results
+    common = {
+        "name": name, "arch": arch, "codec_cfg": codec_cfg, "cfg": cfg,
+        "train_w": _windows(fit_part, length, "train split"), "val_w": _windows(val_part, length, "validation split"),
+        "test_w": _test_windows(test_table, length),
+        "one_step": to_windows(fit_part, 1)[0],  # (N, 2, 4): normalisation statistics from training data only
+        "out_dir": Path(out_dir), "device": str(device),
+    }
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    parallel = workers > 1 and len(seeds) > 1 and device.type == "cpu"
+    jobs = [_Job(k=k, seed=seed, progress=progress and not parallel, **common) for k, seed in enumerate(seeds)]
+    if not parallel:
+        return [_fit_one(job) for job in jobs]
+    log.info("training %d seeds of %s in %d worker processes", len(seeds), name, workers)
+    ctx = multiprocessing.get_context("spawn")  # fork after torch has started threads is unsafe
+    with ProcessPoolExecutor(min(workers, len(seeds)), mp_context=ctx, initializer=_init_worker) as pool:
+        futures = [pool.submit(_fit_one, job) for job in jobs]
+        done = tqdm(as_completed(futures), total=len(futures), desc=f"train {name} seeds", disable=not progress)
+        for _ in done:
+            pass
+        return [f.result() for f in futures]

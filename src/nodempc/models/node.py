@@ -113,7 +113,32 @@ class NODEModel(TransitionModel):
         y0 = torch.cat([states, actions.to(states.dtype)[:, None]], -1)  # (B, 5)
         return odeint(self.field, y0, times, **self._options(float(times[1] - times[0])))[..., :4]
 
+    @property
+    def _fusable(self) -> bool:
+        """One rk4 step per control period, outside autograd: the fused step gives the same numbers."""
+        return self.method == "rk4" and self.action == "zoh" and self.step_size in (None, self.dt) and not torch.is_grad_enabled()
+
+    def _fused_rk4(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """torchdiffeq's rk4 step (the 3/8 rule of ``rk4_alt_step_func``) without its per-call bookkeeping.
+
+        Planning calls the model H x iterations times per action; odeint's Python overhead per call
+        was about half of the NODE's planning time. ``tests/test_models.py`` checks it against odeint.
+        """
+        f, dt, t = self.field, self.dt, None
+        f.actions = actions
+        try:
+            k1 = f(t, states)
+            k2 = f(t, states + dt * k1 / 3)
+            k3 = f(t, states + dt * (k2 - k1 / 3))
+            k4 = f(t, states + dt * (k1 - k2 + k3))
+        finally:
+            f.actions = None
+        return states + (k1 + 3 * (k2 + k3) + k4) * dt * 0.125
+
     def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden) -> tuple[torch.Tensor, Hidden]:
-        times = torch.tensor([0.0, self.dt], dtype=states.dtype, device=states.device)
-        end = self.integrate(states, actions, times)[-1]  # (B, 4)
+        if self._fusable:
+            end = self._fused_rk4(states, actions)
+        else:
+            times = torch.tensor([0.0, self.dt], dtype=states.dtype, device=states.device)
+            end = self.integrate(states, actions, times)[-1]  # (B, 4)
         return self.codec.target_norm(states, end), None
