@@ -7,7 +7,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := 1
 
-.PHONY: venv repro test ui lint lock clean-venv
+.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench
 
 venv: $(STAMP)
 
@@ -18,11 +18,25 @@ $(STAMP): requirements.lock pyproject.toml
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
+RUN := PATH=$(CURDIR)/$(BIN):$$PATH
+
 repro: venv
-	PATH=$(CURDIR)/$(BIN):$$PATH $(BIN)/dvc repro
+	$(RUN) python -m nodempc.config params.yaml
+	$(RUN) dvc repro
+
+# The report's own setup as a DVC experiment (presets/ablation.yaml, step as-reported).
+as-reported: venv
+	$(RUN) python -m nodempc.presets run as-reported
+
+# Every ablation step from as-reported to the defaults, queued, two at a time; then `dvc exp show`.
+ablation: venv
+	$(RUN) python -m nodempc.presets ablation 2
+
+bench: venv
+	$(RUN) python benchmarks/latency.py
 
 test: venv
-	PATH=$(CURDIR)/$(BIN):$$PATH $(BIN)/python -m pytest -q
+	$(RUN) python -m pytest -q
 
 lint: venv
 	$(BIN)/ruff check src stages tests benchmarks

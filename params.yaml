@@ -15,13 +15,13 @@ split:
 
 train:
   common:                    # shared by all models: same data, same step budget
-    seeds: 1
+    seeds: 3                 # models per architecture (seed, seed+1, ...); horizon metrics give mean and sd
     device: auto             # auto | cpu | cuda
     workers: 2               # seeds trained side by side in processes (CPU); results do not depend on it
     iterations: 10000
-    batch_size: 64
+    batch_size: 256          # transitions per step (a GRU window of L steps counts L)
     optimizer: adam          # adam | adamw | rmsprop | sgd
-    lr: 1.0e-3
+    lr: 3.0e-3
     lr_schedule: cosine      # constant | cosine
     weight_decay: 0.0
     grad_clip: 1.0           # max gradient norm; 0 = off
@@ -61,7 +61,7 @@ horizon:
 
 mpc:
   controllers: [oracle, gru, mlp, node, random]
-  episodes: 10
+  episodes: 20
   seed: 1000                 # episode i resets Acrobot-v1 with seed + i
   max_steps: 500             # Acrobot-v1's own limit
   start: reset               # reset (Gymnasium's) | box (uniform over the state box, as the report)
@@ -69,8 +69,8 @@ mpc:
   threads: 1                 # torch threads while planning
   planner:
     method: cem              # cem | random_shooting
-    horizon: 20              # [steps]
-    samples: 300             # sequences per iteration
+    horizon: 15              # [steps]
+    samples: 200             # sequences per iteration
     iterations: 3
     elite_fraction: 0.1
     smoothing: 0.5           # weight of the elite frequencies in the update

@@ -63,6 +63,10 @@ def rollout_flops(model: TransitionModel, m: int, h: int) -> float:
     return 2.0 * macs * evals * m * h
 
 
+def _fmt(x: float | None, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--params", default="params.yaml")
@@ -113,7 +117,7 @@ def main() -> None:
         "",
         "| model | one M x H rollout [ms], 1 thread | GFLOP/s in its layers | share of the 1-thread peak |",
         "|---|---|---|---|",
-        *[f"| {n} | {ms:.1f} | {'-' if g is None else f'{g:.1f}'} | {'-' if g is None else f'{100 * g / peaks[1]:.0f}%'} |" for n, ms, g in roll_rows],
+        *[f"| {n} | {ms:.1f} | {_fmt(g, '.1f')} | {_fmt(None if g is None else 100 * g / peaks[1], '.0f')}% |" for n, ms, g in roll_rows],
         "",
     ]
     Path(args.out).write_text("\n".join(lines))

@@ -1,9 +1,9 @@
 """Stage train@<model>: train one transition model with several seeds on the split data."""
 
 import argparse
-import csv
 import logging
 import shutil
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +13,7 @@ from nodempc.cli import run_stage
 from nodempc.config import Params, ParamsError, flatten
 from nodempc.data import read_table
 from nodempc.fit import CodecConfig, fit_seeds
-from nodempc.io import atomic_path, write_json
+from nodempc.io import write_csv, write_json
 from nodempc.seeding import resolve_device
 from nodempc.training import TrainConfig
 
@@ -24,18 +24,20 @@ def main(params: Params, args: argparse.Namespace) -> None:
     name, common = args.model, params.train.common
     if name not in params.models:
         raise ParamsError(f"train: model {name!r} is not in models {list(params.models)}")
-    arch = getattr(params.train, name).model_dump()
+    model_params = getattr(params.train, name)
+    arch = model_params.model_dump(exclude={"optimizer", "lr"})
+    overrides = {k: getattr(model_params, k) for k in ("optimizer", "lr") if getattr(model_params, k) is not None}
     gru_window = arch["window"] if name == "gru" else 1
     train_table, test_table = read_table(args.train), read_table(args.test)
     device = resolve_device(common.device)
     cfg_keys = TrainConfig.__dataclass_fields__
-    cfg = TrainConfig(**{k: v for k, v in common.model_dump().items() if k in cfg_keys})
+    cfg = TrainConfig(**{**{k: v for k, v in common.model_dump().items() if k in cfg_keys}, **overrides})
     codec = CodecConfig(common.features, common.target, common.action_input, common.wrap_outputs)
     seeds = [params.seed + k for k in range(common.seeds)]
     tmp_dir = Path(args.out).with_name(f".{Path(args.out).name}.tmp")
     shutil.rmtree(tmp_dir, ignore_errors=True)
     with tracking.stage_run("train", params.model_dump(), run_name=f"train@{name}", tags={"nodempc.model": name}) as run:
-        run.log_params(flatten({"model": name, "seed": params.seed, "train": {"common": common.model_dump(), name: arch}}))
+        run.log_params(flatten({"model": name, "seed": params.seed, "train": {"common": common.model_dump(), name: arch}, "effective": asdict(cfg)}))
         run.set_tags({"nodempc.device": str(device)})
         results = fit_seeds(
             name, arch, codec, cfg, train_table, test_table, common.val_fraction, seeds, tmp_dir, device, gru_window, common.workers
@@ -59,19 +61,11 @@ def main(params: Params, args: argparse.Namespace) -> None:
             "best_val_loss": [r.result.best_val_loss for r in results], "device": str(device),
         }
         write_json(args.metrics, metrics)
-        with atomic_path(args.curve) as tmp, tmp.open("w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(["iteration", "loss", *[f"loss_seed{k}" for k in range(len(results))]])
-            for row in zip(*[r.result.curve for r in results], strict=True):
-                losses = [loss for _, loss in row]
-                writer.writerow([row[0][0], f"{np.mean(losses):.6g}", *[f"{v:.6g}" for v in losses]])
         val_path = Path(args.curve).with_name(f"{name}_val.csv")
-        with atomic_path(val_path) as tmp, tmp.open("w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(["iteration", "val_loss", *[f"val_loss_seed{k}" for k in range(len(results))]])
-            for row in zip(*[r.result.val_curve for r in results], strict=True):
-                losses = [loss for _, loss in row]
-                writer.writerow([row[0][0], f"{np.mean(losses):.6g}", *[f"{v:.6g}" for v in losses]])
+        for path, curves, column in ((args.curve, [r.result.curve for r in results], "loss"),
+                                     (val_path, [r.result.val_curve for r in results], "val_loss")):
+            rows = [[row[0][0], np.mean([v for _, v in row]), *[v for _, v in row]] for row in zip(*curves, strict=True)]
+            write_csv(path, ["iteration", column, *[f"{column}_seed{k}" for k in range(len(results))]], rows)
         run.log_metrics({f"train/{k}": v for k, v in metrics.items() if isinstance(v, int | float)})
         for path in (args.metrics, args.curve, val_path):
             run.log_artifact(path)

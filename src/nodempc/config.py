@@ -62,13 +62,13 @@ class SplitParams(_Strict):
 class CommonTrainParams(_Strict):
     """Training settings shared by every model, so that they are compared on equal terms."""
 
-    seeds: PosInt = 1  # models trained per architecture, with seeds seed, seed+1, ...
+    seeds: PosInt = 3  # models trained per architecture, with seeds seed, seed+1, ...
     device: Device = "auto"
     workers: PosInt = 2  # seeds trained side by side in processes (CPU)
     iterations: PosInt = 10_000
-    batch_size: PosInt = 64
+    batch_size: PosInt = 256  # transitions per step (a GRU window of L steps counts L)
     optimizer: Literal["adam", "adamw", "rmsprop", "sgd"] = "adam"
-    lr: PosFloat = 1e-3
+    lr: PosFloat = 3e-3
     lr_schedule: Literal["constant", "cosine"] = "cosine"
     weight_decay: NonNegFloat = 0.0
     grad_clip: NonNegFloat = 1.0  # max gradient norm; 0 turns clipping off
@@ -82,12 +82,19 @@ class CommonTrainParams(_Strict):
     wrap_outputs: bool = True
 
 
-class MLPParams(_Strict):
+class _ModelParams(_Strict):
+    """Per-model overrides of the shared optimiser (the report trained its GRU with SGD, the others with RMSprop)."""
+
+    optimizer: Literal["adam", "adamw", "rmsprop", "sgd"] | None = None
+    lr: PosFloat | None = None
+
+
+class MLPParams(_ModelParams):
     hidden: list[PosInt] = [256, 256, 256]
     activation: Activation = "silu"
 
 
-class NODEParams(_Strict):
+class NODEParams(_ModelParams):
     hidden: list[PosInt] = [128, 128]
     activation: Activation = "silu"
     method: OdeMethod = "rk4"
@@ -98,7 +105,7 @@ class NODEParams(_Strict):
     action: Literal["zoh", "state"] = "zoh"
 
 
-class GRUParams(_Strict):
+class GRUParams(_ModelParams):
     hidden_size: PosInt = 128
     head: list[PosInt] = [128]
     activation: Activation = "silu"
@@ -133,8 +140,8 @@ class HorizonParams(_Strict):
 
 class PlannerParams(_Strict):
     method: Literal["cem", "random_shooting"] = "cem"
-    horizon: PosInt = 20  # [steps]
-    samples: PosInt = 300  # action sequences per iteration
+    horizon: PosInt = 15  # [steps]
+    samples: PosInt = 200  # action sequences per iteration
     iterations: PosInt = 3
     elite_fraction: Fraction = 0.1
     smoothing: Annotated[float, Field(ge=0, le=1)] = 0.5  # weight of the new elite frequencies
@@ -152,7 +159,7 @@ class CostParams(_Strict):
 
 class MPCParams(_Strict):
     controllers: list[Literal["oracle", "random", "gru", "mlp", "node"]] = ["oracle", "gru", "mlp", "node", "random"]
-    episodes: PosInt = 10
+    episodes: PosInt = 20
     seed: int = 1000
     max_steps: Annotated[int, Field(gt=0, le=500)] = 500  # Acrobot-v1's own limit
     start: Literal["reset", "box"] = "reset"
@@ -242,3 +249,12 @@ def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[key] = v
     return out
+
+
+if __name__ == "__main__":  # `python -m nodempc.config params.yaml`: validate before `dvc repro` deletes outputs
+    import sys
+
+    try:
+        load_params(sys.argv[1] if len(sys.argv) > 1 else "params.yaml")
+    except ParamsError as err:
+        raise SystemExit(f"error: {err}") from None

@@ -33,7 +33,7 @@ class TrainConfig:
     """Optimisation settings; see ``CommonTrainParams`` in config.py for their meaning."""
 
     iterations: int = 10_000
-    batch_size: int = 64
+    batch_size: int = 64  # transitions per step: windows of L steps count L each
     optimizer: str = "adam"
     lr: float = 1e-3
     lr_schedule: str = "cosine"
@@ -123,6 +123,9 @@ def train_model(
     s_val = torch.as_tensor(val[0], dtype=torch.float32, device=device)
     a_val = torch.as_tensor(val[1], device=device)
     free_run = cfg.rollout_steps > 1
+    # The batch counts transitions, so that every model sees the same number of targets per step:
+    # a window of L steps holds L of them.
+    n_windows = max(1, cfg.batch_size // a_train.shape[1])
     opt = _optimizer(cfg, model.parameters())
     if cfg.lr_schedule == "cosine":
         sched: Any = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.iterations, eta_min=cfg.lr * 0.01)
@@ -134,7 +137,7 @@ def train_model(
     bar = tqdm(range(1, cfg.iterations + 1), desc=f"train {name}", disable=not progress, mininterval=2.0)
     for it in bar:
         model.train()
-        idx = torch.randint(0, s_train.shape[0], (cfg.batch_size,), generator=generator)
+        idx = torch.randint(0, s_train.shape[0], (n_windows,), generator=generator)
         loss = sequence_loss(model, s_train[idx].to(device), a_train[idx].to(device), free_run)
         if not torch.isfinite(loss):
             raise DivergenceError(f"model {name!r} diverged at iteration {it}: loss is {float(loss)}")

@@ -1,0 +1,102 @@
+# The report's own setup and the steps from it to the default params.yaml, one change at a time.
+# Each step's overrides add to those of the steps before it; the last step equals the defaults.
+# Run: `make as-reported` (step 0 only) or `make ablation` (every step, as queued DVC experiments).
+as-reported:
+  doc: "The report's code: uniform full-box one-step samples, raw inputs and targets, tiny nets, the report's planner"
+  set:
+    collect.samples: 50000
+    collect.episode_length: 1
+    collect.start: box
+    split.test_fraction: 0.5
+    train.common.seeds: 1
+    train.common.features: raw
+    train.common.target: next
+    train.common.action_input: index
+    train.common.wrap_outputs: false
+    train.common.optimizer: rmsprop
+    train.common.lr: 0.001
+    train.common.lr_schedule: constant
+    train.common.grad_clip: 0
+    train.common.batch_size: 64
+    train.common.iterations: 10000
+    train.mlp.hidden: [10, 6]
+    train.mlp.activation: relu
+    train.node.hidden: [10, 20]
+    train.node.activation: elu
+    train.node.method: dopri5
+    train.node.action: state
+    train.node.mechanical_prior: false
+    train.gru.hidden_size: 30
+    train.gru.head: []
+    train.gru.window: 1
+    train.gru.optimizer: sgd
+    mpc.episodes: 10
+    mpc.start: box
+    mpc.max_steps: 100
+    mpc.planner.method: random_shooting
+    mpc.planner.horizon: 50
+    mpc.planner.samples: 4
+    mpc.planner.iterations: 5
+    mpc.planner.warm_start: false
+    mpc.planner.keep_best: false
+    mpc.planner.stale_best: true
+    mpc.cost.kind: report
+data-coverage:
+  doc: "Random-action trajectories from a reset / energy-bounded mixture, split 80/20 by episode"
+  set:
+    collect.episode_length: 100
+    collect.start: mixture
+    split.test_fraction: 0.2
+features-targets:
+  doc: "cos/sin and velocity inputs, one-hot action, standardised wrapped-delta target, wrap and clip"
+  set:
+    train.common.features: trig
+    train.common.target: delta
+    train.common.action_input: onehot
+    train.common.wrap_outputs: true
+zero-order-hold:
+  doc: "NODE holds the action constant over the step (rk4), with the mechanical prior"
+  set:
+    train.node.action: zoh
+    train.node.method: rk4
+    train.node.mechanical_prior: true
+model-training:
+  doc: "Default widths, Adam 3e-3 cosine, batch 256, gradient clipping, 3 seeds, GRU on 8-step windows"
+  set:
+    train.common.seeds: 3
+    train.common.optimizer: adam
+    train.common.lr: 0.003
+    train.common.lr_schedule: cosine
+    train.common.grad_clip: 1.0
+    train.common.batch_size: 256
+    train.mlp.hidden: [256, 256, 256]
+    train.mlp.activation: silu
+    train.node.hidden: [128, 128]
+    train.node.activation: silu
+    train.gru.hidden_size: 128
+    train.gru.head: [128]
+    train.gru.window: 8
+    train.gru.optimizer: null
+evaluation-protocol:
+  doc: "Gymnasium's reset starts and its 500-step limit, 20 episodes"
+  set:
+    mpc.episodes: 20
+    mpc.start: reset
+    mpc.max_steps: 500
+planner-fixes:
+  doc: "CEM (200 x 3) with warm start, the previous best kept, the best cost reset each step"
+  set:
+    mpc.planner.method: cem
+    mpc.planner.samples: 200
+    mpc.planner.iterations: 3
+    mpc.planner.warm_start: true
+    mpc.planner.keep_best: true
+    mpc.planner.stale_best: false
+cost:
+  doc: "Hybrid swing-up cost: time to the line plus height and energy gaps, absorbing at the line"
+  set:
+    mpc.cost.kind: hybrid
+horizon:
+  doc: "Planning horizon 15 steps (the default)"
+  set:
+    mpc.planner.horizon: 15
