@@ -35,6 +35,39 @@ def _img(rel: str, alt: str) -> str:
     return f"![{alt}]({rel})"
 
 
+def findings(
+    train: Mapping[str, Mapping[str, Any]], horizon: Mapping[str, Mapping[str, Mapping[str, Any]]], mpc: Mapping[str, Mapping[str, Any]]
+) -> list[str]:
+    """Plain statements computed from the metrics (no number here is typed by hand)."""
+    out = []
+    models = [m for m in train if m in horizon]
+    for set_name in next(iter(horizon.values())):
+        vh = {m: horizon[m][set_name]["valid_horizon"] for m in models if set_name in horizon[m]}
+        if not vh:
+            continue
+        best = max(vh, key=vh.get)
+        parts = ", ".join(f"{m} {vh[m]:.3g} ± {horizon[m][set_name].get('valid_horizon_std', 0):.2g}" for m in models)
+        floor = {e: horizon[e][set_name]["valid_horizon"] for e in horizon if e.startswith("exact_") and set_name in horizon[e]}
+        floor_s = "; exact dynamics from perturbed starts: " + ", ".join(f"{e.removeprefix('exact_')} -> {v:.3g}" for e, v in floor.items())
+        out.append(f"- **Prediction, `{set_name}`**: valid horizon (steps) {parts}; longest: {best}{floor_s if floor else ''}.")
+    if "oracle" in mpc:
+        ref = mpc["oracle"]["mean_steps"]
+        for m in models:
+            if m in mpc:
+                d = mpc[m]
+                out.append(
+                    f"- **Control, {m}**: success {d['success_rate']:.0%} of {d['episodes']}, mean steps {d['mean_steps']:.1f} "
+                    f"({100 * (d['mean_steps'] - ref) / ref:+.1f}% vs the oracle's {ref:.1f}), mean return {d['mean_return']:.1f} "
+                    f"(QR-DQN {RL_ZOO['QR-DQN'][0]}), {d['ms_per_action']:.1f} ms per action."
+                )
+    if "node" in train and "mlp" in train:
+        cost = f"- **Cost of the NODE**: training {train['node']['train_seconds'] / train['mlp']['train_seconds']:.2g}x the MLP's time"
+        if "node" in mpc and "mlp" in mpc:
+            cost += f", planning {mpc['node']['ms_per_action'] / mpc['mlp']['ms_per_action']:.2g}x its time per action"
+        out.append(cost + f"; {train['node']['parameters']} parameters against {train['mlp']['parameters']}.")
+    return out
+
+
 def render(
     params: Mapping[str, Any],
     train: Mapping[str, Mapping[str, Any]],
@@ -76,9 +109,9 @@ def render(
         "one-step error on held-out episodes (teacher-forced over its training window for the GRU).",
         "",
         _table(
-            ["model", "parameters", "test MSE (mean ± sd over seeds)", "train time [s]", "best iteration"],
-            [[m, _f(d["parameters"]), _pm(d, "test_mse"), _f(d["train_seconds"], 3), ", ".join(map(str, d["best_iteration"]))]
-             for m, d in train.items()],
+            ["model", "parameters", "test MSE (mean ± sd over seeds)", "reset starts", "energy-bounded starts", "train time [s]", "best iteration"],
+            [[m, _f(d["parameters"]), _pm(d, "test_mse"), _f(d.get("test_mse_reset")), _f(d.get("test_mse_energy_bounded")),
+              _f(d["train_seconds"], 3), ", ".join(map(str, d["best_iteration"]))] for m, d in train.items()],
         ),
         "",
         _img(os.path.join(report_figures, "learning_curves.png"), "learning curves"),
@@ -122,6 +155,10 @@ def render(
         _img(fig("mpc/summary.png"), "MPC summary"),
         "",
         " ".join(_img(fig(f"mpc/{n}.gif"), f"{n} swing-up") for n in mpc if params["mpc"]["gif"]),
+        "",
+        "## Findings",
+        "",
+        *findings(train, horizon, mpc),
         "",
         "## Params",
         "",
