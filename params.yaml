@@ -34,7 +34,7 @@ train:
     action_input: onehot     # onehot | index
     wrap_outputs: true       # wrap angles and clip velocities after each prediction
   mlp:
-    hidden: [256, 256, 256]
+    hidden: [192, 192, 192]    # 3x192: within 1.4x of 3x256 in one-step error at half its planning cost
     activation: silu
   node:
     hidden: [128, 128]

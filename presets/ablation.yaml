@@ -69,7 +69,7 @@ model-training:
     train.common.lr_schedule: cosine
     train.common.grad_clip: 1.0
     train.common.batch_size: 256
-    train.mlp.hidden: [256, 256, 256]
+    train.mlp.hidden: [192, 192, 192]
     train.mlp.activation: silu
     train.node.hidden: [128, 128]
     train.node.activation: silu

@@ -39,9 +39,13 @@ def main(params: Params, args: argparse.Namespace) -> None:
     with tracking.stage_run("train", params.model_dump(), run_name=f"train@{name}", tags={"nodempc.model": name}) as run:
         run.log_params(flatten({"model": name, "seed": params.seed, "train": {"common": common.model_dump(), name: arch}, "effective": asdict(cfg)}))
         run.set_tags({"nodempc.device": str(device)})
-        results = fit_seeds(
-            name, arch, codec, cfg, train_table, test_table, common.val_fraction, seeds, tmp_dir, device, gru_window, common.workers
-        )
+        try:
+            results = fit_seeds(
+                name, arch, codec, cfg, train_table, test_table, common.val_fraction, seeds, tmp_dir, device, gru_window, common.workers
+            )
+        except BaseException:
+            shutil.rmtree(tmp_dir, ignore_errors=True)  # never leave half a model folder behind
+            raise
         for k, r in enumerate(results):  # the curves, step by step, in batches (one sqlite call per 1000 points)
             for it, loss in r.result.curve:
                 run.log_metrics({f"seed{k}/train/loss": loss}, step=it)

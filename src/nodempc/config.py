@@ -90,7 +90,7 @@ class _ModelParams(_Strict):
 
 
 class MLPParams(_ModelParams):
-    hidden: list[PosInt] = [256, 256, 256]
+    hidden: list[PosInt] = [192, 192, 192]
     activation: Activation = "silu"
 
 

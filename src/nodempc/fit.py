@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -141,9 +140,13 @@ def fit_seeds(
         return [_fit_one(job) for job in jobs]
     log.info("training %d seeds of %s in %d worker processes", len(seeds), name, workers)
     ctx = multiprocessing.get_context("spawn")  # fork after torch has started threads is unsafe
-    with ProcessPoolExecutor(min(workers, len(seeds)), mp_context=ctx, initializer=_init_worker) as pool:
-        futures = [pool.submit(_fit_one, job) for job in jobs]
-        done = tqdm(as_completed(futures), total=len(futures), desc=f"train {name} seeds", disable=not progress)
-        for _ in done:
-            pass
-        return [f.result() for f in futures]
+    pool = ctx.Pool(min(workers, len(seeds)), initializer=_init_worker)
+    try:
+        results = list(tqdm(pool.imap(_fit_one, jobs), total=len(jobs), desc=f"train {name} seeds", disable=not progress))
+    except BaseException:
+        pool.terminate()  # an interrupt or a failed seed stops the other workers at once
+        raise
+    finally:
+        pool.close()
+        pool.join()
+    return results

@@ -17,6 +17,7 @@ import hashlib
 import json
 import logging
 import os
+import socket
 import subprocess
 import time
 from collections.abc import Iterator
@@ -36,6 +37,44 @@ EXPERIMENT = "nodempc"
 PIPELINE_TAG = "nodempc.pipeline"
 STAGE_TAG = "nodempc.stage"
 _BATCH = 1000  # MLflow's limit of metrics per log_batch call
+_RETRIES = 8  # sqlite allows one writer at a time: concurrent queue workers retry a locked database
+
+
+def _retry(fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """Call an MLflow client method, retrying with backoff while the sqlite store is locked."""
+    for attempt in range(_RETRIES):
+        try:
+            return fn(*args, **kwargs)
+        except mlflow.exceptions.MlflowException as err:
+            if "locked" not in str(err).lower() or attempt == _RETRIES - 1:
+                raise
+            time.sleep(0.1 * 2**attempt)
+    raise AssertionError("unreachable")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def reap_orphans(client: MlflowClient, experiment_id: str) -> int:
+    """End as KILLED the RUNNING runs of this host whose process is gone (a stage killed by SIGKILL).
+
+    Returns the number of runs it ended.
+    """
+    host, n = socket.gethostname(), 0
+    for run in client.search_runs([experiment_id], "attributes.status = 'RUNNING'", max_results=200):
+        tags = run.data.tags
+        if tags.get("nodempc.host") == host and tags.get("nodempc.pid", "").isdigit() and not _pid_alive(int(tags["nodempc.pid"])):
+            _retry(client.set_terminated, run.info.run_id, "KILLED")
+            log.warning("MLflow run %s (%s) was left RUNNING by a killed process; marked KILLED", run.info.run_name, run.info.run_id[:8])
+            n += 1
+    return n
 
 
 def repo_root() -> Path:
@@ -107,7 +146,7 @@ class StageRun:
     def log_params(self, params: dict[str, Any]) -> None:
         items = [mlflow.entities.Param(k, str(v)[:6000]) for k, v in params.items()]
         for i in range(0, len(items), 100):
-            self.client.log_batch(self.run_id, params=items[i : i + 100])
+            _retry(self.client.log_batch, self.run_id, params=items[i : i + 100])
 
     def log_metrics(self, metrics: dict[str, float], step: int = 0) -> None:
         """Queue metrics; they are written in batches (one sqlite call per 1000 points)."""
@@ -118,15 +157,15 @@ class StageRun:
 
     def flush(self) -> None:
         for i in range(0, len(self._pending), _BATCH):
-            self.client.log_batch(self.run_id, metrics=self._pending[i : i + _BATCH])
+            _retry(self.client.log_batch, self.run_id, metrics=self._pending[i : i + _BATCH])
         self._pending = []
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
-        self.client.log_artifact(self.run_id, str(path), artifact_path)
+        _retry(self.client.log_artifact, self.run_id, str(path), artifact_path)
 
     def set_tags(self, tags: dict[str, str]) -> None:
         for k, v in tags.items():
-            self.client.set_tag(self.run_id, k, v)
+            _retry(self.client.set_tag, self.run_id, k, v)
 
 
 @contextlib.contextmanager
@@ -142,9 +181,11 @@ def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, t
     common = {PIPELINE_TAG: key, "nodempc.git_commit": git_commit(), "nodempc.git_dirty": str(git_dirty())}
     if os.environ.get("DVC_EXP_NAME"):
         common["nodempc.dvc_experiment"] = os.environ["DVC_EXP_NAME"]
-    parent = _parent_run(client, experiment_id, key, common)
-    run_tags = {**common, STAGE_TAG: stage, "mlflow.parentRunId": parent, **(tags or {})}
-    run = client.create_run(experiment_id, run_name=run_name or stage, tags=run_tags)
+    reap_orphans(client, experiment_id)
+    parent = _retry(_parent_run, client, experiment_id, key, common)
+    run_tags = {**common, STAGE_TAG: stage, "mlflow.parentRunId": parent, "nodempc.host": socket.gethostname(),
+                "nodempc.pid": str(os.getpid()), **(tags or {})}
+    run = _retry(client.create_run, experiment_id, run_name=run_name or stage, tags=run_tags)
     live = StageRun(client, run.info.run_id)
     status = RunStatus.to_string(RunStatus.FAILED)
     try:
@@ -157,5 +198,5 @@ def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, t
     finally:
         with contextlib.suppress(Exception):
             live.flush()
-        client.set_terminated(live.run_id, status)
+        _retry(client.set_terminated, live.run_id, status)
         log.info("MLflow run %s (%s) ended %s in %s", run_name or stage, live.run_id[:8], status, tracking_uri())

@@ -20,7 +20,7 @@ class MLPModel(TransitionModel):
         activation: ``relu``, ``elu``, ``tanh`` or ``silu``.
     """
 
-    def __init__(self, codec: Codec, hidden: Sequence[int] = (256, 256, 256), activation: str = "silu") -> None:
+    def __init__(self, codec: Codec, hidden: Sequence[int] = (192, 192, 192), activation: str = "silu") -> None:
         super().__init__(codec)
         self.net = mlp(codec.input_dim, hidden, acrobot.STATE_DIM, activation)
 
