@@ -30,7 +30,7 @@ as-reported:
     train.gru.head: []
     train.gru.window: 1
     train.gru.optimizer: sgd
-    mpc.episodes: 10
+    mpc.episodes: 3              # NODE-dopri5 plans at ~2 s per action: 3 x 100 steps take ~10 min
     mpc.start: box
     mpc.max_steps: 100
     mpc.planner.method: random_shooting

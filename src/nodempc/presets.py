@@ -65,7 +65,8 @@ def main(argv: list[str]) -> None:
     elif argv[:1] == ["args"] and len(argv) == 2:
         print(" ".join(f"'{f}'" for f in set_flags(overrides(steps, argv[1]))))
     elif argv[:1] == ["run"] and len(argv) == 2:
-        subprocess.run(["dvc", "exp", "run", "-n", argv[1], *set_flags(overrides(steps, argv[1]))], check=True)
+        # --temp: run in a temporary copy, leaving the workspace and its params.yaml as they are.
+        subprocess.run(["dvc", "exp", "run", "--temp", "-n", argv[1], *set_flags(overrides(steps, argv[1]))], check=True)
     elif argv[:1] == ["ablation"]:
         for i, name in enumerate(steps):
             subprocess.run(["dvc", "exp", "run", "--queue", "-n", f"ablation-{i}-{name}", *set_flags(overrides(steps, name))], check=True)
