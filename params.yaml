@@ -36,6 +36,8 @@ train:
   mlp:
     hidden: [192, 192, 192]    # 3x192: within 1.4x of 3x256 in one-step error at half its planning cost
     activation: silu
+    optimizer: null          # per-model overrides of train.common's optimizer and lr (null: shared)
+    lr: null
   node:
     hidden: [128, 128]
     activation: silu
@@ -45,11 +47,15 @@ train:
     atol: 1.0e-9
     mechanical_prior: true   # d(angle)/dt = velocity; learn only the accelerations
     action: zoh              # zoh (action held over the step) | state (the report's 5th ODE state)
+    optimizer: null
+    lr: null
   gru:
     hidden_size: 128
     head: [128]
     activation: silu
     window: 8                # [steps] training windows; also the context read before each plan
+    optimizer: null
+    lr: null
 
 horizon:
   steps: 100                 # [steps] open-loop prediction length
@@ -77,6 +83,7 @@ mpc:
     prob_floor: 0.02
     warm_start: true         # shift the previous distribution
     keep_best: true          # previous best plan, shifted, among the candidates
+    stale_best: false        # the report's bug: the best cost never reset between steps
   cost:
     kind: hybrid             # height | energy | hybrid | time | report
     height_weight: 1.0

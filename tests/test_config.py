@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from nodempc.config import Params, ParamsError, load_params, parse_params
+from nodempc.config import Params, ParamsError, flatten, load_params, parse_params
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = yaml.safe_load((ROOT / "params.yaml").read_text())
@@ -14,6 +14,21 @@ DEFAULT = yaml.safe_load((ROOT / "params.yaml").read_text())
 
 def test_params_yaml_is_valid_and_matches_the_schema_defaults():
     assert load_params(ROOT / "params.yaml") == Params()
+
+
+def test_params_yaml_spells_out_every_key():
+    # `dvc exp run -S key=value` can only set keys that params.yaml already holds.
+    assert set(flatten(DEFAULT)) == set(flatten(Params().model_dump()))
+
+
+def test_presets_are_valid_and_end_at_the_defaults():
+    from nodempc import presets
+
+    steps = presets.load(ROOT / "presets/ablation.yaml")
+    for name in steps:
+        parse_params(presets.apply(DEFAULT, presets.overrides(steps, name)))
+    assert parse_params(presets.apply(DEFAULT, presets.overrides(steps, list(steps)[-1]))) == Params()
+    assert parse_params(presets.apply(DEFAULT, presets.overrides(steps, "as-reported"))).train.node.method == "dopri5"
 
 
 def _set(path: str, value):
