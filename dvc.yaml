@@ -107,9 +107,12 @@ stages:
           cache: false
 
   report:
-    cmd: python stages/report.py --metrics metrics --out report/README.md
+    cmd: python stages/report.py --metrics metrics --out report/README.md --presets presets/results
+      --presets-spec presets/ablation.yaml
     deps:
       - stages/report.py
+      - presets/results
+      - presets/ablation.yaml
       - src/nodempc/report.py
       - src/nodempc/plotting.py
       - metrics/train

@@ -7,12 +7,14 @@ import logging
 import os
 from pathlib import Path
 
+import yaml
+
 from nodempc import plotting, tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params
 from nodempc.data import DataError
 from nodempc.io import write_text
-from nodempc.report import render
+from nodempc.report import presets_section, render
 
 log = logging.getLogger("nodempc.report")
 
@@ -37,8 +39,20 @@ def main(params: Params, args: argparse.Namespace) -> None:
     with tracking.stage_run("report", params.model_dump()) as run:
         plotting.loss_curves(curves, vals, out.parent / "figures" / "learning_curves.png")
         revision = tracking.git_commit()[:12] + (" (with uncommitted changes)" if tracking.git_dirty() else "")
-        text = render(params.model_dump(), train, _json(metrics / "horizon.json"), _json(metrics / "mpc.json"), revision,
-                      figures=os.path.relpath(metrics / "figures", out.parent))
+        horizon, mpc = _json(metrics / "horizon.json"), _json(metrics / "mpc.json")
+        steps = yaml.safe_load(Path(args.presets_spec).read_text())
+        runs = {}
+        for name in steps:  # exported preset experiments, in ablation order
+            d = Path(args.presets) / name
+            if (d / "metrics").is_dir():
+                runs[name] = {"params": yaml.safe_load((d / "params.yaml").read_text()), "horizon": _json(d / "metrics/horizon.json"),
+                              "mpc": _json(d / "metrics/mpc.json")}
+        section = []
+        if runs:
+            runs["default (this run)"] = {"params": params.model_dump(), "horizon": horizon, "mpc": mpc}
+            section = presets_section(runs, {n: s["doc"] for n, s in steps.items()}, os.path.relpath(args.presets, out.parent))
+        text = render(params.model_dump(), train, horizon, mpc, revision, figures=os.path.relpath(metrics / "figures", out.parent),
+                      presets=section)
         write_text(out, text)
         run.log_artifact(out)
         run.log_artifact(out.parent / "figures" / "learning_curves.png", "figures")
@@ -49,4 +63,6 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--metrics", default="metrics")
     parser.add_argument("--out", default="report/README.md")
+    parser.add_argument("--presets", default="presets/results", help="exported preset experiments")
+    parser.add_argument("--presets-spec", default="presets/ablation.yaml")
     run_stage("report", main, parser)

@@ -13,7 +13,7 @@ from conftest import ROOT, tiny_params
 from mlflow.tracking import MlflowClient
 
 BIN = Path(sys.executable).parent
-TRACKED = ["dvc.yaml", "params.yaml", "stages", "src", ".dvc/config", ".dvcignore", ".gitignore", "pyproject.toml"]
+TRACKED = ["dvc.yaml", "params.yaml", "stages", "src", "presets", ".dvc/config", ".dvcignore", ".gitignore", "pyproject.toml"]
 
 
 def _run(cmd, cwd, env, check=True):

@@ -5,12 +5,14 @@
     python -m nodempc.presets check                # every step gives valid params; the last = defaults
     python -m nodempc.presets run as-reported      # dvc exp run -n as-reported <its -S flags>
     python -m nodempc.presets ablation [JOBS]      # queue every step as an experiment, run JOBS at once
+    python -m nodempc.presets export NAME...       # copy an experiment's metrics/figures to presets/results/NAME
 """
 
 from __future__ import annotations
 
 import copy
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -57,6 +59,31 @@ def set_flags(sets: dict[str, Any]) -> list[str]:
     return flags
 
 
+RESULTS = Path("presets/results")
+EXPORTED = ("params.yaml", "metrics", "report/figures")  # what the report needs of an experiment
+
+
+def export(name: str, results: Path = RESULTS) -> Path:
+    """Copy the metrics and figures of the latest DVC experiment called ``name`` into presets/results/<name>.
+
+    DVC keeps each experiment as a git ref (refs/exps/...); its cache-less outputs (metrics/, the
+    figures) are committed there, so `git archive` brings them back without touching the workspace.
+    """
+    refs = subprocess.run(
+        ["git", "for-each-ref", "--sort=-committerdate", "--format=%(refname)", "refs/exps"], capture_output=True, text=True, check=True
+    ).stdout.split()
+    ref = next((r for r in refs if r.rsplit("/", 1)[-1] == name), None)
+    if ref is None:
+        raise SystemExit(f"no DVC experiment named {name!r}; run it first (python -m nodempc.presets run {name})")
+    out = results / name
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    archive = subprocess.run(["git", "archive", ref, *EXPORTED], capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(out)], input=archive, check=True)
+    (out / "SOURCE").write_text(f"{ref}\n")
+    return out
+
+
 def main(argv: list[str]) -> None:
     steps = load()
     if argv[:1] == ["list"]:
@@ -72,6 +99,9 @@ def main(argv: list[str]) -> None:
             subprocess.run(["dvc", "exp", "run", "--queue", "-n", f"ablation-{i}-{name}", *set_flags(overrides(steps, name))], check=True)
         subprocess.run(["dvc", "queue", "start", "-j", argv[1] if len(argv) > 1 else "2"], check=True)
         print("queued; follow with `dvc queue status`, compare with `dvc exp show`")
+    elif argv[:1] == ["export"] and len(argv) >= 2:
+        for name in argv[1:]:
+            print(f"{name}: exported to {export(name)}")
     elif argv[:1] == ["check"]:
         base = yaml.safe_load(Path("params.yaml").read_text())
         for name in steps:

@@ -61,10 +61,71 @@ def findings(
                     f"(QR-DQN {RL_ZOO['QR-DQN'][0]}), {d['ms_per_action']:.1f} ms per action."
                 )
     if "node" in train and "mlp" in train:
-        cost = f"- **Cost of the NODE**: training {train['node']['train_seconds'] / train['mlp']['train_seconds']:.2g}x the MLP's time"
+        cost = f"- **Cost of the NODE**: training {train['node']['train_seconds'] / train['mlp']['train_seconds']:.2f}x the MLP's time"
         if "node" in mpc and "mlp" in mpc:
-            cost += f", planning {mpc['node']['ms_per_action'] / mpc['mlp']['ms_per_action']:.2g}x its time per action"
+            cost += f", planning {mpc['node']['ms_per_action'] / mpc['mlp']['ms_per_action']:.2f}x its time per action"
         out.append(cost + f"; {train['node']['parameters']} parameters against {train['mlp']['parameters']}.")
+    return out
+
+
+def _cell_vh(horizon: Mapping[str, Any], model: str, set_name: str) -> str:
+    d = horizon.get(model, {}).get(set_name)
+    return "-" if d is None else _pm(d, "valid_horizon")
+
+
+def _cell_mpc(mpc: Mapping[str, Any], name: str) -> str:
+    d = mpc.get(name)
+    return "-" if d is None else f"{d['success_rate']:.0%} / {d['mean_steps']:.1f}"
+
+
+def presets_section(runs: Mapping[str, Mapping[str, Any]], docs: Mapping[str, str], root: str) -> list[str]:
+    """The ablation table (one row per exported preset, then this run) and the as-reported figures.
+
+    Args:
+        runs: {step name: {"params", "horizon", "mpc"}} in ablation order, "default (this run)" last.
+        docs: one-line description of each step.
+        root: path of presets/results relative to the report.
+    """
+    models = ["gru", "mlp", "node"]
+    controllers = ["oracle", *models, "random"]
+    rows_h, rows_c = [], []
+    for name, r in runs.items():
+        rows_h.append([f"`{name}`", *[_cell_vh(r["horizon"], m, s) for s in ("reset", "energy_bounded") for m in models]])
+        rows_c.append([f"`{name}`", *[_cell_mpc(r["mpc"], c) for c in controllers],
+                       f"{r['params']['mpc']['start']}, {r['params']['mpc']['max_steps']} steps, {r['params']['mpc']['episodes']} episodes"])
+    out = [
+        "## The report's setup, and the steps from it to this one",
+        "",
+        "Each row is a DVC experiment of `presets/ablation.yaml` (its changes add to those above it), exported with",
+        "`python -m nodempc.presets export`; the last row is this run. " + " ".join(f"`{n}`: {d}." for n, d in docs.items() if n in runs),
+        "",
+        "Valid horizon [steps] (mean ± sd over seeds):",
+        "",
+        _table(["step", *[f"{m} {s}" for s in ("reset", "energy-bounded") for m in models]], rows_h),
+        "",
+        "MPC success rate / mean steps per episode:",
+        "",
+        _table(["step", *controllers, "episodes"], rows_c),
+        "",
+    ]
+    if "as-reported" in runs:
+        base = os.path.join(root, "as-reported")
+        out += [
+            "### The report's figures, regenerated from the `as-reported` preset",
+            "",
+            "Learning curves (the report's Fig. 7), 100-step predictions from a reset start (its Fig. 8), error against",
+            "step, and the swing-up attempts (from uniform random starts over the whole state box, 100 steps, as the",
+            "report's MPC; such starts often carry enough energy to cross the line by themselves).",
+            "",
+            _img(os.path.join(base, "report/figures/learning_curves.png"), "as-reported learning curves"),
+            "",
+            _img(os.path.join(base, "metrics/figures/horizon/traj_reset.png"), "as-reported predictions"),
+            "",
+            _img(os.path.join(base, "metrics/figures/horizon/error.png"), "as-reported error against step"),
+            "",
+            _img(os.path.join(base, "metrics/figures/mpc/tip_height.png"), "as-reported MPC"),
+            "",
+        ]
     return out
 
 
@@ -76,6 +137,7 @@ def render(
     revision: str,
     figures: str,
     report_figures: str = "figures",
+    presets: list[str] | None = None,
 ) -> str:
     """Render the report as Markdown.
 
@@ -87,6 +149,7 @@ def render(
         revision: git commit the pipeline ran from.
         figures: path of metrics/figures relative to the report.
         report_figures: path of the report's own figures relative to the report.
+        presets: lines of ``presets_section``, placed before the findings.
     """
     fig = lambda name: os.path.join(figures, name)  # noqa: E731
     c, t = params["collect"], params["train"]["common"]
@@ -156,6 +219,7 @@ def render(
         "",
         " ".join(_img(fig(f"mpc/{n}.gif"), f"{n} swing-up") for n in mpc if params["mpc"]["gif"]),
         "",
+        *(presets or []),
         "## Findings",
         "",
         *findings(train, horizon, mpc),
