@@ -40,8 +40,11 @@ stages:
         --metrics metrics/train/${item}.json --curve metrics/train/${item}_loss.csv
       deps:
         - stages/train.py
+        - src/nodempc/acrobot.py
+        - src/nodempc/data.py
         - src/nodempc/features.py
         - src/nodempc/fit.py
+        - src/nodempc/seeding.py
         - src/nodempc/training.py
         - src/nodempc/models
         - data/split/train.parquet
@@ -71,9 +74,15 @@ stages:
     cmd: python stages/horizon.py --models data/models --metrics metrics/horizon.json --figures metrics/figures/horizon
     deps:
       - stages/horizon.py
+      - src/nodempc/acrobot.py
+      - src/nodempc/data.py
       - src/nodempc/evaluation.py
+      - src/nodempc/features.py
+      - src/nodempc/models
+      - src/nodempc/training.py
       - src/nodempc/planning
       - src/nodempc/control.py
+      - src/nodempc/plotting.py
       - data/models
     params:
       - seed
@@ -93,8 +102,13 @@ stages:
     cmd: python stages/mpc.py --models data/models --metrics metrics/mpc.json --figures metrics/figures/mpc
     deps:
       - stages/mpc.py
+      - src/nodempc/acrobot.py
+      - src/nodempc/features.py
+      - src/nodempc/models
+      - src/nodempc/training.py
       - src/nodempc/planning
       - src/nodempc/control.py
+      - src/nodempc/plotting.py
       - data/models
     params:
       - models

@@ -32,7 +32,7 @@ def eval_sets(params: Params) -> list[evaluation.EvalSet]:
         trajs = []
         for k, start in enumerate(sample_starts("reset", h.swing_up_episodes, rng)):
             ctrl = make_controller("oracle", params.mpc.planner, params.mpc.cost, seed=seed + i + k)
-            trajs.append(closed_loop_true(ctrl, start, h.steps + SWING_UP_OFFSETS[-1]))
+            trajs.append(closed_loop_true(ctrl, start, h.steps + SWING_UP_OFFSETS[-1], seed=seed + i + k))
         sets.append(evaluation.windows_of(name, trajs, h.steps, SWING_UP_OFFSETS))
     return sets
 
@@ -45,7 +45,9 @@ def main(params: Params, args: argparse.Namespace) -> None:
             raise CheckpointError(f"{Path(args.models) / m}: no model files (run: dvc repro train@{m})")
     models = {m: [load_checkpoint(p)[0] for p in found] for m, found in paths.items()}
     with tracking.stage_run("horizon", params.model_dump()) as run:
-        run.log_params(flatten({"seed": params.seed, "models": params.models, "horizon": h.model_dump()}))
+        run.log_params(flatten({"seed": params.seed, "models": params.models, "horizon": h.model_dump(),
+                                "collect": {"max_energy": params.collect.max_energy},
+                                "mpc": {"planner": params.mpc.planner.model_dump(), "cost": params.mpc.cost.model_dump()}}))
         sets = eval_sets(params)
         results: dict[str, dict[str, dict]] = {m: {} for m in [*models, *[f"exact_{e:g}" for e in PERTURBATIONS]]}
         curves: dict[str, dict[str, np.ndarray]] = {}

@@ -27,7 +27,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
     models = {c: load_checkpoint(Path(args.models) / c / "seed0.pt", device)[0] for c in p.controllers if c in params.models}
     summary, tips = {}, {}
     with tracking.stage_run("mpc", params.model_dump()) as run:
-        run.log_params(flatten({"mpc": p.model_dump()}))
+        run.log_params(flatten({"models": params.models, "mpc": p.model_dump()}))
         for name in p.controllers:
             ctrl = make_controller(name, p.planner, p.cost, models.get(name), seed=p.seed, device=device)
             episodes = []

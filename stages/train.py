@@ -46,14 +46,14 @@ def main(params: Params, args: argparse.Namespace) -> None:
         except BaseException:
             shutil.rmtree(tmp_dir, ignore_errors=True)  # never leave half a model folder behind
             raise
+        # Publish the model folder only once every seed has trained (the old one stays until then).
+        shutil.rmtree(args.out, ignore_errors=True)
+        tmp_dir.rename(args.out)
         for k, r in enumerate(results):  # the curves, step by step, in batches (one sqlite call per 1000 points)
             for it, loss in r.result.curve:
                 run.log_metrics({f"seed{k}/train/loss": loss}, step=it)
             for it, loss in r.result.val_curve:
                 run.log_metrics({f"seed{k}/train/val_loss": loss}, step=it)
-        # Publish the model folder only once every seed has trained (the old one stays until then).
-        shutil.rmtree(args.out, ignore_errors=True)
-        tmp_dir.rename(args.out)
         test = np.array([r.test_mse["all"] for r in results])
         metrics = {
             "test_mse": float(test.mean()), "test_mse_std": float(test.std(ddof=1)) if len(test) > 1 else 0.0,

@@ -18,7 +18,7 @@ ENV_ID = "Acrobot-v1"
 
 
 class Controller(Protocol):
-    def reset(self) -> None: ...
+    def reset(self, seed: int | None = None) -> None: ...
     def observe(self, state: np.ndarray, action: int) -> None: ...
     def act(self, state: np.ndarray) -> int: ...
 
@@ -51,7 +51,7 @@ def run_episode(controller: Controller, seed: int, max_steps: int = acrobot.MAX_
             rng = np.random.default_rng(seed)
             env.unwrapped.state = rng.uniform(-acrobot.STATE_HIGH, acrobot.STATE_HIGH)
             obs = env.unwrapped._get_ob()
-        controller.reset()
+        controller.reset(seed)
         states, actions, timings, ret, terminated = [env.unwrapped.state.astype(np.float64)], [], [], 0.0, False
         for _ in range(max_steps):
             state = acrobot.state_from_observation(obs)
@@ -131,12 +131,12 @@ def render_gif(states: np.ndarray, path: str | Path, every: int = 1, size: int =
         frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps) * every, loop=0)
 
 
-def closed_loop_true(controller: Controller, start: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+def closed_loop_true(controller: Controller, start: np.ndarray, steps: int, seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Run ``controller`` on the exact batched dynamics for ``steps``, ignoring termination.
 
     Returns (states (steps + 1, 4), actions (steps,)): the states a swing-up visits, and beyond.
     """
-    controller.reset()
+    controller.reset(seed)
     states, actions = [np.asarray(start, dtype=np.float64)], []
     for _ in range(steps):
         a = controller.act(states[-1])

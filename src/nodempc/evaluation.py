@@ -58,7 +58,11 @@ def angle_error(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
 
 
 def valid_horizon(err: np.ndarray, threshold: float) -> np.ndarray:
-    """First step (1-based) where the error passes ``threshold``, capped at the horizon: (N, T + 1) -> (N,)."""
+    """First step (1-based) where the error passes ``threshold``, capped at the horizon: (N, T + 1) -> (N,).
+
+    As the issue defines it: a start whose error first passes at step k scores k; one that never
+    passes scores T (so failing first at step T and never failing both score T).
+    """
     over = err[:, 1:] > threshold
     horizon = over.shape[1]
     return np.where(over.any(1), over.argmax(1) + 1, horizon)
@@ -71,7 +75,9 @@ def horizon_metrics(pred: np.ndarray, true: np.ndarray, threshold: float, report
     err = angle_error(pred, true)  # (N, T + 1)
     out = {f"angle_err_{k}": float(np.median(err[:, k])) for k in report_steps}
     out["valid_horizon"] = float(np.median(valid_horizon(err, threshold)))
-    out["state_rmse_1"] = float(np.sqrt(np.mean((pred[:, 1] - true[:, 1]) ** 2)))
+    diff = pred[:, 1] - true[:, 1]
+    diff[:, :2] = acrobot.wrap_angle(diff[:, :2])
+    out["state_rmse_1"] = float(np.sqrt(np.mean(diff**2)))
     return out
 
 

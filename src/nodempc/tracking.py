@@ -196,7 +196,9 @@ def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, t
         status = RunStatus.to_string(RunStatus.KILLED)
         raise
     finally:
-        with contextlib.suppress(Exception):
+        try:  # never let bookkeeping replace the stage's own error
             live.flush()
-        _retry(client.set_terminated, live.run_id, status)
+            _retry(client.set_terminated, live.run_id, status)
+        except Exception as err:  # noqa: BLE001
+            log.warning("could not finish MLflow run %s: %s", live.run_id[:8], err)
         log.info("MLflow run %s (%s) ended %s in %s", run_name or stage, live.run_id[:8], status, tracking_uri())

@@ -100,7 +100,10 @@ class MPCController:
     def _uniform(self, steps: int) -> torch.Tensor:
         return torch.full((steps, acrobot.N_ACTIONS), 1.0 / acrobot.N_ACTIONS, dtype=torch.float64, device=self.device)
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode; with ``seed`` the sampling restarts from it, so each episode replays alone."""
+        if seed is not None:
+            self.generator.manual_seed(seed)
         self.probs = self._uniform(self.horizon)
         self.best: torch.Tensor | None = None
         self._best_cost = float("inf")
@@ -141,8 +144,9 @@ class RandomController:
     def __init__(self, seed: int = 0) -> None:
         self.rng = np.random.default_rng(seed)
 
-    def reset(self) -> None:
-        pass
+    def reset(self, seed: int | None = None) -> None:
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
 
     def observe(self, state: np.ndarray, action: int) -> None:
         pass

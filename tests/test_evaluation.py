@@ -1,0 +1,58 @@
+"""Horizon metrics and swing-up costs on hand-made inputs with known answers."""
+
+import numpy as np
+import pytest
+import torch
+
+from nodempc import acrobot
+from nodempc.evaluation import EvalSet, angle_error, horizon_metrics, perturbed_truth, valid_horizon, windows_of
+from nodempc.planning.costs import energy_gap, height_gap, make_cost
+
+
+def test_valid_horizon_known_answers():
+    err = np.array([[0, 0.1, 0.2, 0.6, 0.1], [0, 0.1, 0.2, 0.3, 0.4], [0, 0.9, 0.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(valid_horizon(err, 0.5), [3, 4, 1])
+
+
+def test_angle_error_wraps():
+    pred = np.array([[np.pi - 0.01, 0.0, 0, 0]])
+    true = np.array([[-np.pi + 0.01, 0.3, 0, 0]])
+    assert angle_error(pred, true)[0] == pytest.approx(0.3)
+
+
+def test_horizon_metrics_known_answers():
+    true = np.zeros((3, 11, 4))
+    pred = true.copy()
+    pred[:, :, 0] = np.linspace(0, 1.0, 11)  # th1 error grows by 0.1 a step: passes 0.5 at step 6
+    pred[0, :, 0] += 2 * np.pi  # a full turn is no error
+    m = horizon_metrics(pred, true, 0.5, [1, 10])
+    assert m["valid_horizon"] == 6 and m["angle_err_1"] == pytest.approx(0.1) and m["angle_err_10"] == pytest.approx(1.0)
+    assert m["state_rmse_1"] == pytest.approx(0.1 / 2)
+    pred[1, 3, 2] = np.nan
+    with pytest.raises(FloatingPointError):
+        horizon_metrics(pred, true, 0.5, [1])
+
+
+def test_windows_and_perturbed_truth():
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, 3, size=30)
+    states = np.concatenate([np.zeros((1, 4)), np.cumsum(rng.normal(size=(30, 4)), 0)])
+    es = windows_of("w", [(states, actions)], 10, (0, 5, 25))
+    assert es.states.shape == (2, 11, 4) and np.array_equal(es.states[1], states[5:16])
+    acts = rng.integers(0, 3, size=(4, 20))
+    ref = perturbed_truth(EvalSet("t", np.zeros((4, 21, 4)), acts), 1e-6, seed=0)
+    assert ref.shape == (4, 21, 4) and 0 < np.abs(ref[:, 0]).max() < 1e-5
+    np.testing.assert_allclose(ref[:, 1], acrobot.step(ref[:, 0], acts[:, 0]), atol=1e-12)
+
+
+def test_costs_at_known_states():
+    upright = torch.tensor([[[np.pi, 0.0, 0.0, 0.0]]], dtype=torch.float64)
+    hanging = torch.zeros(1, 1, 4, dtype=torch.float64)
+    assert float(height_gap(upright)) == pytest.approx(0.0) and float(height_gap(hanging)) == pytest.approx(1.0)
+    assert float(energy_gap(upright)) == pytest.approx(0.0) and float(energy_gap(hanging)) == pytest.approx(1.0)
+    two = torch.cat([hanging, hanging], 1)  # two steps hanging still
+    assert float(make_cost("hybrid")(two)) == pytest.approx(2 * (1 + 1 + 1))
+    assert float(make_cost("height")(two)) == pytest.approx(2.0)
+    assert float(make_cost("report")(two)) == pytest.approx(2 * 9.0)  # (tip - 1)^2 with the tip at -2
+    reached = torch.cat([upright, hanging], 1)  # above the line at once: absorbing, nothing more to pay
+    assert float(make_cost("hybrid")(reached)) == 0.0 and float(make_cost("time")(reached)) == 0.0
