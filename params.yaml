@@ -66,7 +66,7 @@ horizon:
   report_steps: [1, 10, 25, 50, 100]
 
 mpc:
-  controllers: [oracle, gru, mlp, node, random]
+  controllers: [oracle, gru, mlp, node, oracle_report, random]   # oracle_report: true dynamics, the report's planner
   episodes: 20
   seed: 1000                 # episode i resets Acrobot-v1 with seed + i
   max_steps: 500             # Acrobot-v1's own limit

@@ -24,6 +24,7 @@ def test_cem_finds_a_known_sequence():
     assert (res.probs.argmax(1) == target).all()
     rs = RandomShooting(200, 8).optimize(objective, probs, torch.Generator().manual_seed(0))
     assert rs.best_cost > 0  # 3^10 sequences: blind sampling does not find it
+    assert RandomShooting(1, 1).optimize(objective, probs, torch.Generator(), candidates=target[None]).best_cost == 0
 
 
 def test_categorical_sampling_follows_the_probabilities():
@@ -92,8 +93,8 @@ def test_oracle_swings_up_on_gymnasium():
 
 
 def test_report_planner_fails_with_true_dynamics():
-    report = {"method": "random_shooting", "horizon": 50, "samples": 4, "iterations": 5, "warm_start": False, "keep_best": False}
-    ctrl = make_controller("oracle", PlannerParams(**report, stale_best=True), CostParams(kind="report"), seed=0)
+    ctrl = make_controller("oracle_report", PlannerParams(), CostParams(), seed=0)
+    assert isinstance(ctrl.optimizer, RandomShooting) and ctrl.horizon == 50 and ctrl.stale_best
     eps = [run_episode(ctrl, seed=1000 + s, max_steps=100) for s in range(3)]
     assert not any(e.terminated for e in eps)  # as in the report: no swing-up within 100 steps
 

@@ -158,7 +158,9 @@ class CostParams(_Strict):
 
 
 class MPCParams(_Strict):
-    controllers: list[Literal["oracle", "random", "gru", "mlp", "node"]] = ["oracle", "gru", "mlp", "node", "random"]
+    controllers: list[Literal["oracle", "oracle_report", "random", "gru", "mlp", "node"]] = [
+        "oracle", "gru", "mlp", "node", "oracle_report", "random"
+    ]
     episodes: PosInt = 20
     seed: int = 1000
     max_steps: Annotated[int, Field(gt=0, le=500)] = 500  # Acrobot-v1's own limit
@@ -196,7 +198,7 @@ class Params(_Strict):
             raise ValueError("models: must name at least one model")
         if len(set(self.models)) != len(self.models):
             raise ValueError("models: names must be unique")
-        missing = [c for c in self.mpc.controllers if c not in ("oracle", "random") and c not in self.models]
+        missing = [c for c in self.mpc.controllers if c not in ("oracle", "oracle_report", "random") and c not in self.models]
         if missing:
             raise ValueError(f"mpc.controllers: {missing} are not trained; add them to models {list(self.models)}")
         return self

@@ -14,7 +14,8 @@ import numpy as np  # noqa: E402
 from nodempc import acrobot  # noqa: E402
 from nodempc.io import atomic_path  # noqa: E402
 
-COLORS = {"true": "black", "oracle": "black", "gru": "tab:orange", "mlp": "tab:blue", "node": "tab:green", "random": "tab:gray"}
+COLORS = {"true": "black", "oracle": "black", "gru": "tab:orange", "mlp": "tab:blue", "node": "tab:green", "random": "tab:gray",
+          "oracle_report": "tab:brown", "exact_0.01": "tab:purple", "exact_0.0001": "tab:pink"}
 STATE_LABELS = (r"$\theta_1$ [rad]", r"$\theta_2$ [rad]", r"$\dot\theta_1$ [rad/s]", r"$\dot\theta_2$ [rad/s]")
 plt.rcParams.update({"figure.dpi": 100, "savefig.dpi": 100, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9})
 
@@ -101,10 +102,10 @@ def mpc_summary(summary: Mapping[str, Mapping[str, object]], path: str | Path) -
     x = np.arange(len(names))
     sr = np.array([summary[n]["success_rate"] for n in names], dtype=float)
     sr_ci = np.array([summary[n]["success_rate_ci95"] for n in names], dtype=float)
-    ax1.bar(x, sr, color=[_color(n) for n in names], yerr=[sr - sr_ci[:, 0], sr_ci[:, 1] - sr], capsize=3)
-    ax1.set(xticks=x, xticklabels=names, ylabel="success rate", ylim=(0, 1.05), title="Reached the line")
+    ax1.bar(x, sr, color=[_color(n) for n in names], yerr=[sr - sr_ci[:, 0], sr_ci[:, 1] - sr], capsize=3, ecolor="tab:red")
+    ax1.set(xticks=x, xticklabels=names, ylabel="success rate", ylim=(0, 1.05), title="Reached the line (95% Wilson interval)")
     steps = np.array([summary[n]["mean_steps"] for n in names], dtype=float)
     st_ci = np.array([summary[n]["mean_steps_ci95"] for n in names], dtype=float)
-    ax2.bar(x, steps, color=[_color(n) for n in names], yerr=[steps - st_ci[:, 0], st_ci[:, 1] - steps], capsize=3)
-    ax2.set(xticks=x, xticklabels=names, ylabel="steps per episode", title="Steps (500 = never reached)")
+    ax2.bar(x, steps, color=[_color(n) for n in names], yerr=[steps - st_ci[:, 0], st_ci[:, 1] - steps], capsize=3, ecolor="tab:red")
+    ax2.set(xticks=x, xticklabels=names, ylabel="steps per episode", title="Steps to the line (cap = never reached)")
     _save(fig, path)

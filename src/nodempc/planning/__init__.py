@@ -10,6 +10,13 @@ from nodempc.planning.costs import COSTS, make_cost
 from nodempc.planning.mpc import ModelDynamics, MPCController, RandomController, TrueDynamics
 from nodempc.planning.optimizers import CEM, RandomShooting
 
+# The report's MPC (its Algorithm 1 as its code ran it): random shooting, 4 candidates x 5 iterations over
+# 50 steps, L2 of (tip height - 1), no warm start, and a best cost never reset between steps.
+REPORT_PLANNER = PlannerParams(
+    method="random_shooting", horizon=50, samples=4, iterations=5, warm_start=False, keep_best=False, stale_best=True
+)
+REPORT_COST = CostParams(kind="report")
+
 
 def make_controller(
     kind: str,
@@ -19,9 +26,12 @@ def make_controller(
     seed: int = 0,
     device: torch.device | str = "cpu",
 ) -> MPCController | RandomController:
-    """Build a controller: ``random``, ``oracle`` (true dynamics) or a learned ``model``'s MPC."""
+    """Build a controller: ``random``, ``oracle`` (true dynamics), ``oracle_report`` (true dynamics under the
+    report's planner and cost, whatever ``planner`` and ``cost`` say) or a learned ``model``'s MPC."""
     if kind == "random":
         return RandomController(seed)
+    if kind == "oracle_report":
+        planner, cost, kind = REPORT_PLANNER, REPORT_COST, "oracle"
     if kind == "oracle":
         dynamics = TrueDynamics(device)
     elif model is not None:
@@ -39,4 +49,7 @@ def make_controller(
     )
 
 
-__all__ = ["CEM", "COSTS", "MPCController", "ModelDynamics", "RandomController", "RandomShooting", "TrueDynamics", "make_controller", "make_cost"]
+__all__ = [
+    "CEM", "COSTS", "REPORT_COST", "REPORT_PLANNER", "MPCController", "ModelDynamics", "RandomController", "RandomShooting",
+    "TrueDynamics", "make_controller", "make_cost",
+]

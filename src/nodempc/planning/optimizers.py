@@ -66,7 +66,11 @@ class CEM:
 
 
 class RandomShooting:
-    """Uniform random sequences, keep the best over all iterations (the report's planner)."""
+    """Uniform random sequences, keep the best over all iterations (the report's planner).
+
+    The iterations are independent draws from one fixed distribution, so all ``samples x iterations``
+    sequences are evaluated in one batch: the same search, without the per-iteration overhead.
+    """
 
     def __init__(self, samples: int, iterations: int) -> None:
         self.samples, self.iterations = samples, iterations
@@ -75,14 +79,9 @@ class RandomShooting:
         self, objective: Objective, probs: torch.Tensor, generator: torch.Generator, candidates: torch.Tensor | None = None
     ) -> OptimResult:
         uniform = torch.full_like(probs, 1.0 / probs.shape[1])
-        best, best_cost = None, float("inf")
-        for i in range(self.iterations):
-            seqs = sample_categorical(uniform, self.samples, generator)
-            if i == 0 and candidates is not None:
-                seqs = torch.cat([candidates.to(seqs), seqs[candidates.shape[0] :]], 0)
-            costs = objective(seqs)
-            j = int(torch.argmin(costs))
-            if float(costs[j]) < best_cost:
-                best, best_cost = seqs[j].clone(), float(costs[j])
-        assert best is not None
-        return OptimResult(best, best_cost, uniform)
+        seqs = sample_categorical(uniform, self.samples * self.iterations, generator)  # (M * iterations, H)
+        if candidates is not None:
+            seqs = torch.cat([candidates.to(seqs), seqs[candidates.shape[0] :]], 0)
+        costs = objective(seqs)
+        j = int(torch.argmin(costs))
+        return OptimResult(seqs[j].clone(), float(costs[j]), uniform)
