@@ -64,7 +64,9 @@ def rollout_flops(model: TransitionModel, m: int, h: int) -> float:
 
 
 def _fmt(x: float | None, spec: str) -> str:
-    return "-" if x is None else format(x, spec)
+    if x is None:
+        return "-"
+    return format(x, spec.removesuffix("%")) + ("%" if spec.endswith("%") else "")
 
 
 def main() -> None:
@@ -117,7 +119,7 @@ def main() -> None:
         "",
         "| model | one M x H rollout [ms], 1 thread | GFLOP/s in its layers | share of the 1-thread peak |",
         "|---|---|---|---|",
-        *[f"| {n} | {ms:.1f} | {_fmt(g, '.1f')} | {_fmt(None if g is None else 100 * g / peaks[1], '.0f')}% |" for n, ms, g in roll_rows],
+        *[f"| {n} | {ms:.1f} | {_fmt(g, '.1f')} | {_fmt(None if g is None else 100 * g / peaks[1], '.0f%')} |" for n, ms, g in roll_rows],
         "",
     ]
     Path(args.out).write_text("\n".join(lines))

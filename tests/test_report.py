@@ -30,6 +30,9 @@ def test_findings_compare_with_the_oracle():
     lines = "\n".join(findings(train, horizon, mpc))
     assert "+10.0% vs the oracle's 68.0" in lines  # node: 74.8 steps against 68.0
     assert "training 1.03x the MLP's time, planning 1.00x" in lines
+    assert "longest: gru, mlp, node" in lines  # ties are named, not broken
+    mpc["oracle_report"] = dict(mpc["random"], success_rate=0.4, median_steps=500.0)
+    assert "reaches the line in 40% of 20 episodes within 500 median steps" in "\n".join(findings(train, horizon, mpc))
 
 
 def test_presets_section_table_and_figures():
@@ -38,5 +41,5 @@ def test_presets_section_table_and_figures():
     runs = {"as-reported": {"params": params, "horizon": horizon, "mpc": {"oracle": mpc["oracle"]}},
             "default (this run)": {"params": params, "horizon": horizon, "mpc": mpc}}
     text = "\n".join(presets_section(runs, {"as-reported": "the report's code"}, "../presets/results"))
-    assert "| `as-reported` | 100% / 68.0 | - | - | - | - |" in text
+    assert "| `as-reported` | 100% / 68.0 | - | - | - | - | - |" in text
     assert "../presets/results/as-reported/metrics/figures/horizon/traj_reset.png" in text

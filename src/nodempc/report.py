@@ -45,7 +45,7 @@ def findings(
         vh = {m: horizon[m][set_name]["valid_horizon"] for m in models if set_name in horizon[m]}
         if not vh:
             continue
-        best = max(vh, key=vh.get)
+        best = ", ".join(m for m in vh if vh[m] == max(vh.values()))
         parts = ", ".join(f"{m} {vh[m]:.3g} ± {horizon[m][set_name].get('valid_horizon_std', 0):.2g}" for m in models)
         floor = {e: horizon[e][set_name]["valid_horizon"] for e in horizon if e.startswith("exact_") and set_name in horizon[e]}
         floor_s = "; exact dynamics from perturbed starts: " + ", ".join(f"{e.removeprefix('exact_')} -> {v:.3g}" for e, v in floor.items())
@@ -60,6 +60,15 @@ def findings(
                     f"({100 * (d['mean_steps'] - ref) / ref:+.1f}% vs the oracle's {ref:.1f}), mean return {d['mean_return']:.1f} "
                     f"(QR-DQN {RL_ZOO['QR-DQN'][0]}), {d['ms_per_action']:.1f} ms per action."
                 )
+    if "oracle_report" in mpc and "oracle" in mpc:
+        r, o = mpc["oracle_report"], mpc["oracle"]
+        out.append(
+            f"- **Why the report's MPC failed**: with the true dynamics, the report's planner (random shooting, 4 x 5 "
+            f"sequences of 50 steps, L2 tip-height cost, stale best cost) reaches the line in {r['success_rate']:.0%} of "
+            f"{r['episodes']} episodes within {r['median_steps'] if r['success_rate'] < 0.5 else r['mean_steps']:.0f} "
+            f"{'median' if r['success_rate'] < 0.5 else 'mean'} steps, against {o['success_rate']:.0%} in {o['mean_steps']:.1f} "
+            "mean steps for this CEM planner with the same dynamics: the planner failed, whatever the models."
+        )
     if "node" in train and "mlp" in train:
         cost = f"- **Cost of the NODE**: training {train['node']['train_seconds'] / train['mlp']['train_seconds']:.2f}x the MLP's time"
         if "node" in mpc and "mlp" in mpc:
@@ -87,7 +96,7 @@ def presets_section(runs: Mapping[str, Mapping[str, Any]], docs: Mapping[str, st
         root: path of presets/results relative to the report.
     """
     models = ["gru", "mlp", "node"]
-    controllers = ["oracle", *models, "random"]
+    controllers = ["oracle", *models, "oracle_report", "random"]
     rows_h, rows_c = [], []
     for name, r in runs.items():
         rows_h.append([f"`{name}`", *[_cell_vh(r["horizon"], m, s) for s in ("reset", "energy_bounded") for m in models]])
@@ -204,7 +213,7 @@ def render(
         "",
         _table(
             ["controller", "success", "mean steps", "median steps", "mean return [95% CI]", "ms/action (median, p95)"],
-            [[n, f"{_f(d['success_rate'])} [{_f(d['success_rate_ci95'][0], 2)}, {_f(d['success_rate_ci95'][1], 2)}]",
+            [[n, f"{d['success_rate']:.0%} [{d['success_rate_ci95'][0]:.0%}, {d['success_rate_ci95'][1]:.0%}]",
               _f(d["mean_steps"]), _f(d["median_steps"]),
               f"{_f(d['mean_return'])} [{_f(d['mean_return_ci95'][0])}, {_f(d['mean_return_ci95'][1])}]",
               f"{_f(d['ms_per_action'])}, {_f(d['ms_per_action_p95'])}"] for n, d in mpc.items()],

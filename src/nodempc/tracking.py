@@ -94,9 +94,15 @@ def git_commit(cwd: Path | None = None) -> str:
         return "unknown"
 
 
+# The pipeline's own git-tracked outputs: rewriting them is what a run does, not a code change.
+_OUTPUTS = (":!dvc.lock", ":!metrics", ":!report", ":!presets/results")
+
+
 def git_dirty(cwd: Path | None = None) -> bool:
+    """Whether tracked files other than the pipeline's outputs differ from the commit."""
     try:
-        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd, capture_output=True, text=True, timeout=10)
+        cmd = ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *_OUTPUTS]
+        out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=10)
         return bool(out.stdout.strip())
     except (OSError, subprocess.SubprocessError):
         return False
