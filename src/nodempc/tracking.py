@@ -122,6 +122,28 @@ def artifact_root(uri: str) -> str | None:
     return None
 
 
+@contextlib.contextmanager
+def _store_lock(uri: str) -> Iterator[None]:
+    """Hold an exclusive lock beside a sqlite store while it may be created or migrated.
+
+    Two processes opening a new store at once both run MLflow's schema migrations and one fails
+    (alembic: "expected to match one row"); queued DVC experiments start exactly like that.
+    """
+    if not uri.startswith("sqlite:///"):
+        yield
+        return
+    import fcntl
+
+    lock = Path(uri.removeprefix("sqlite:///")).with_suffix(".lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    with lock.open("w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def _experiment_id(client: MlflowClient) -> str:
     exp = client.get_experiment_by_name(EXPERIMENT)
     if exp is not None:
@@ -181,8 +203,10 @@ def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, t
     The run ends FINISHED on success, KILLED on KeyboardInterrupt/SystemExit from a signal, and
     FAILED on any other exception (which is re-raised).
     """
-    client = MlflowClient(tracking_uri())
-    experiment_id = _experiment_id(client)
+    uri = tracking_uri()
+    with _store_lock(uri):
+        client = MlflowClient(uri)
+        experiment_id = _experiment_id(client)  # the first query creates and migrates a new store
     key = pipeline_key(params)
     common = {PIPELINE_TAG: key, "nodempc.git_commit": git_commit(), "nodempc.git_dirty": str(git_dirty())}
     if os.environ.get("DVC_EXP_NAME"):

@@ -1,0 +1,54 @@
+"""MLflow tracking: concurrent writers to one sqlite store, pipeline grouping, failed runs."""
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from nodempc import tracking
+
+WRITER = textwrap.dedent(
+    """
+    import sys
+    from nodempc import tracking
+    worker = sys.argv[1]
+    for i in range(4):
+        with tracking.stage_run("bench", {"worker": worker}, run_name=f"{worker}-{i}") as run:
+            run.log_params({"i": i})
+            for step in range(300):
+                run.log_metrics({"loss": 1.0 / (step + 1)}, step=step)
+    """
+)
+
+
+def test_two_concurrent_writers_lose_no_run(tmp_path, mlflow_store):
+    script = tmp_path / "writer.py"
+    script.write_text(WRITER)
+    procs = [subprocess.Popen([sys.executable, str(script), w], stderr=subprocess.PIPE, text=True) for w in ("a", "b")]
+    errors = [p.communicate(timeout=240)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], errors
+    client = MlflowClient(mlflow_store)
+    exp = client.get_experiment_by_name(tracking.EXPERIMENT)
+    runs = client.search_runs([exp.experiment_id], "tags.`nodempc.stage` = 'bench'", max_results=100)
+    assert sorted(r.info.run_name for r in runs) == sorted(f"{w}-{i}" for w in "ab" for i in range(4))
+    for r in runs:
+        assert r.info.status == "FINISHED" and len(client.get_metric_history(r.info.run_id, "loss")) == 300
+    parents = client.search_runs([exp.experiment_id], "tags.`nodempc.role` = 'pipeline'")
+    assert len({r.data.tags["nodempc.pipeline"] for r in runs}) == 2 and len(parents) == 2  # one group per params
+
+
+def test_failed_stage_run_ends_failed_and_experiments_group_apart(mlflow_store, monkeypatch):
+    with pytest.raises(ValueError, match="boom"), tracking.stage_run("x", {"a": 1}):
+        raise ValueError("boom")
+    monkeypatch.setenv("DVC_EXP_NAME", "my-exp")
+    with tracking.stage_run("x", {"a": 1}) as run:
+        run_id = run.run_id
+    client = MlflowClient(mlflow_store)
+    exp = client.get_experiment_by_name(tracking.EXPERIMENT)
+    statuses = {r.info.run_id: r.info.status for r in client.search_runs([exp.experiment_id], "tags.`nodempc.stage` = 'x'")}
+    assert sorted(statuses.values()) == ["FAILED", "FINISHED"]
+    tags = client.get_run(run_id).data.tags
+    assert tags["nodempc.pipeline"].startswith("my-exp-") and tags["nodempc.dvc_experiment"] == "my-exp"
+    assert tracking.artifact_root("sqlite:////tmp/x/mlflow.db") == "file:///tmp/x/mlartifacts"
