@@ -28,6 +28,7 @@ def test_horizon_metrics_known_answers():
     m = horizon_metrics(pred, true, 0.5, [1, 10])
     assert m["valid_horizon"] == 6 and m["angle_err_1"] == pytest.approx(0.1) and m["angle_err_10"] == pytest.approx(1.0)
     assert m["state_rmse_1"] == pytest.approx(0.1 / 2)
+    assert m["left_box"] == pytest.approx(1 / 3)  # the start carried a full turn: outside [-pi, pi]
     pred[1, 3, 2] = np.nan
     with pytest.raises(FloatingPointError):
         horizon_metrics(pred, true, 0.5, [1])

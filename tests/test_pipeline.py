@@ -1,5 +1,6 @@
 """The real DVC pipeline on tiny params, in a temporary copy of the repo, with a real MLflow store."""
 
+import hashlib
 import json
 import os
 import shutil
@@ -134,3 +135,17 @@ def test_bad_params_stop_a_stage_and_keep_outputs(repo):
     errors = [line for line in out.stderr.splitlines() if "ERROR" in line]
     assert len(errors) == 1 and "collect.samples: Input should be greater than 0" in errors[0]
     assert (root / "metrics/collect.json").read_bytes() == before
+
+
+@pytest.mark.slow
+def test_stages_run_twice_give_identical_files(repo, tmp_path):
+    root, env, _ = repo
+    digests = []
+    for i in range(2):
+        out = tmp_path / str(i)
+        _run([sys.executable, "stages/collect.py", "--out", str(out / "t.parquet"), "--metrics", str(out / "c.json")], root, env)
+        _run([sys.executable, "stages/split.py", "--input", str(out / "t.parquet"), "--train", str(out / "train.parquet"),
+              "--test", str(out / "test.parquet"), "--metrics", str(out / "s.json")], root, env)
+        digests.append([hashlib.sha256((out / f).read_bytes()).hexdigest() for f in ("t.parquet", "train.parquet", "test.parquet")])
+    assert digests[0] == digests[1]
+    assert digests[0][0] == hashlib.sha256((root / "data/raw/transitions.parquet").read_bytes()).hexdigest()

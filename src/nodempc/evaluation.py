@@ -75,6 +75,8 @@ def horizon_metrics(pred: np.ndarray, true: np.ndarray, threshold: float, report
     err = angle_error(pred, true)  # (N, T + 1)
     out = {f"angle_err_{k}": float(np.median(err[:, k])) for k in report_steps}
     out["valid_horizon"] = float(np.median(valid_horizon(err, threshold)))
+    # Wrapped and clipped models never leave the state box; unwrapped ones (the report's) may.
+    out["left_box"] = float(np.mean(np.any(np.abs(pred) > acrobot.STATE_HIGH + 1e-6, axis=(1, 2))))
     diff = pred[:, 1] - true[:, 1]
     diff[:, :2] = acrobot.wrap_angle(diff[:, :2])
     out["state_rmse_1"] = float(np.sqrt(np.mean(diff**2)))
