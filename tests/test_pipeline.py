@@ -63,7 +63,7 @@ def test_pipeline_outputs_are_sane(repo):
         for metrics in horizon[m].values():
             assert 1 <= metrics["valid_horizon"] <= 20 and metrics["angle_err_1"] >= 0
     mpc = json.loads((root / "metrics/mpc.json").read_text())
-    assert set(mpc) == {"oracle", "gru", "mlp", "node", "random"}
+    assert set(mpc) == {"oracle", "gru", "mlp", "node", "oracle_report", "random"}
     assert mpc["oracle"]["ms_per_action"] > 10 * mpc["random"]["ms_per_action"]  # planning takes time; random does not
     for s in mpc.values():
         assert s["episodes"] == 2 and 0 <= s["success_rate"] <= 1 and 1 <= s["mean_steps"] <= 30 and s["ms_per_action"] >= 0
