@@ -6,13 +6,11 @@ import shutil
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
-
 from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, ParamsError, flatten
 from nodempc.data import read_table
-from nodempc.fit import CodecConfig, fit_seeds
+from nodempc.fit import CodecConfig, curve_table, fit_seeds, summarize
 from nodempc.io import write_csv, write_json
 from nodempc.seeding import resolve_device
 from nodempc.training import TrainConfig
@@ -54,22 +52,11 @@ def main(params: Params, args: argparse.Namespace) -> None:
                 run.log_metrics({f"seed{k}/train/loss": loss}, step=it)
             for it, loss in r.result.val_curve:
                 run.log_metrics({f"seed{k}/train/val_loss": loss}, step=it)
-        test = np.array([r.test_mse["all"] for r in results])
-        metrics = {
-            "test_mse": float(test.mean()), "test_mse_std": float(test.std(ddof=1)) if len(test) > 1 else 0.0,
-            "test_mse_per_seed": test.tolist(),
-            **{f"test_mse_{kind}": float(np.mean([r.test_mse[kind] for r in results])) for kind in results[0].test_mse if kind != "all"},
-            "train_seconds": sum(r.result.seconds for r in results),
-            "train_seconds_per_seed": [r.result.seconds for r in results], "iterations": cfg.iterations,
-            "parameters": results[0].parameters, "seeds": seeds, "best_iteration": [r.result.best_iteration for r in results],
-            "best_val_loss": [r.result.best_val_loss for r in results], "device": str(device),
-        }
+        metrics = summarize(results, cfg, device)
         write_json(args.metrics, metrics)
         val_path = Path(args.curve).with_name(f"{name}_val.csv")
-        for path, curves, column in ((args.curve, [r.result.curve for r in results], "loss"),
-                                     (val_path, [r.result.val_curve for r in results], "val_loss")):
-            rows = [[row[0][0], np.mean([v for _, v in row]), *[v for _, v in row]] for row in zip(*curves, strict=True)]
-            write_csv(path, ["iteration", column, *[f"{column}_seed{k}" for k in range(len(results))]], rows)
+        write_csv(args.curve, *curve_table([r.result.curve for r in results], "loss"))
+        write_csv(val_path, *curve_table([r.result.val_curve for r in results], "val_loss"))
         run.log_metrics({f"train/{k}": v for k, v in metrics.items() if isinstance(v, int | float)})
         for path in (args.metrics, args.curve, val_path):
             run.log_artifact(path)

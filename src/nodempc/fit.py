@@ -150,3 +150,30 @@ def fit_seeds(
         pool.close()
         pool.join()
     return results
+
+
+def summarize(results: list[SeedResult], cfg: TrainConfig, device: torch.device) -> dict[str, Any]:
+    """metrics/train/<model>.json: test MSE over seeds (overall and per start distribution), time, size."""
+    test = np.array([r.test_mse["all"] for r in results])
+    kinds = [k for k in results[0].test_mse if k != "all"]
+    return {
+        "test_mse": float(test.mean()),
+        "test_mse_std": float(test.std(ddof=1)) if len(test) > 1 else 0.0,
+        "test_mse_per_seed": test.tolist(),
+        **{f"test_mse_{kind}": float(np.mean([r.test_mse[kind] for r in results])) for kind in kinds},
+        "train_seconds": sum(r.result.seconds for r in results),
+        "train_seconds_per_seed": [r.result.seconds for r in results],
+        "iterations": cfg.iterations,
+        "parameters": results[0].parameters,
+        "seeds": [r.seed for r in results],
+        "best_iteration": [r.result.best_iteration for r in results],
+        "best_val_loss": [r.result.best_val_loss for r in results],
+        "device": str(device),
+    }
+
+
+def curve_table(curves: list[list[tuple[int, float]]], column: str) -> tuple[list[str], list[list[Any]]]:
+    """Per-seed curves [(iteration, value)] -> CSV header and rows: iteration, mean over seeds, each seed."""
+    header = ["iteration", column, *[f"{column}_seed{k}" for k in range(len(curves))]]
+    rows = [[row[0][0], float(np.mean([v for _, v in row])), *[v for _, v in row]] for row in zip(*curves, strict=True)]
+    return header, rows
