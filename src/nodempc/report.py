@@ -178,7 +178,9 @@ def render(
         "",
         f"Same data and step budget for every model: {t['iterations']} iterations, batch {t['batch_size']}, "
         f"{t['optimizer']} lr {t['lr']} ({t['lr_schedule']}), {t['seeds']} seed(s). Test MSE is the standardised "
-        "one-step error on held-out episodes (teacher-forced over its training window for the GRU).",
+        "one-step error on held-out episodes (teacher-forced over its training window for the GRU). The variants",
+        "that chose these defaults are compared in [`benchmarks/tuning.md`](../benchmarks/tuning.md) "
+        "(`python benchmarks/tune.py`).",
         "",
         _table(
             ["model", "parameters", "test MSE (mean ± sd over seeds)", "reset starts", "energy-bounded starts", "train time [s]", "best iteration"],
