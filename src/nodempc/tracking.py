@@ -115,11 +115,15 @@ def pipeline_key(params: dict[str, Any]) -> str:
     return f"{exp}-{digest}" if exp else f"{git_commit()[:8]}-{digest}"
 
 
+def _sqlite_path(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URI, None for other stores."""
+    return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
+
+
 def artifact_root(uri: str) -> str | None:
     """Artifacts live beside a sqlite store (``<db folder>/mlartifacts``); other stores keep their default."""
-    if uri.startswith("sqlite:///"):
-        return (Path(uri.removeprefix("sqlite:///")).parent / "mlartifacts").resolve().as_uri()
-    return None
+    db = _sqlite_path(uri)
+    return None if db is None else (db.parent / "mlartifacts").resolve().as_uri()
 
 
 @contextlib.contextmanager
@@ -129,12 +133,13 @@ def _store_lock(uri: str) -> Iterator[None]:
     Two processes opening a new store at once both run MLflow's schema migrations and one fails
     (alembic: "expected to match one row"); queued DVC experiments start exactly like that.
     """
-    if not uri.startswith("sqlite:///"):
+    db = _sqlite_path(uri)
+    if db is None:
         yield
         return
     import fcntl
 
-    lock = Path(uri.removeprefix("sqlite:///")).with_suffix(".lock")
+    lock = db.with_suffix(".lock")
     lock.parent.mkdir(parents=True, exist_ok=True)
     with lock.open("w") as f:
         fcntl.flock(f, fcntl.LOCK_EX)

@@ -20,6 +20,13 @@ def sample_categorical(probs: torch.Tensor, n: int, generator: torch.Generator) 
     return (u > cdf).sum(-1).clamp_max(probs.shape[1] - 1)
 
 
+def with_candidates(seqs: torch.Tensor, candidates: torch.Tensor | None) -> torch.Tensor:
+    """Replace the first rows of sampled sequences (M, H) by given candidates (k, H), if any."""
+    if candidates is None:
+        return seqs
+    return torch.cat([candidates.to(seqs), seqs[candidates.shape[0] :]], 0)
+
+
 @dataclass
 class OptimResult:
     best: torch.Tensor  # (H,) best action sequence found
@@ -54,8 +61,8 @@ class CEM:
         best, best_cost = None, float("inf")
         for i in range(self.iterations):
             seqs = sample_categorical(probs, self.samples, generator)  # (M, H)
-            if i == 0 and candidates is not None:
-                seqs = torch.cat([candidates.to(seqs), seqs[candidates.shape[0] :]], 0)
+            if i == 0:
+                seqs = with_candidates(seqs, candidates)
             costs = objective(seqs)  # (M,)
             order = torch.argsort(costs, stable=True)
             if float(costs[order[0]]) < best_cost:
@@ -79,9 +86,7 @@ class RandomShooting:
         self, objective: Objective, probs: torch.Tensor, generator: torch.Generator, candidates: torch.Tensor | None = None
     ) -> OptimResult:
         uniform = torch.full_like(probs, 1.0 / probs.shape[1])
-        seqs = sample_categorical(uniform, self.samples * self.iterations, generator)  # (M * iterations, H)
-        if candidates is not None:
-            seqs = torch.cat([candidates.to(seqs), seqs[candidates.shape[0] :]], 0)
+        seqs = with_candidates(sample_categorical(uniform, self.samples * self.iterations, generator), candidates)  # (M x it, H)
         costs = objective(seqs)
         j = int(torch.argmin(costs))
         return OptimResult(seqs[j].clone(), float(costs[j]), uniform)
