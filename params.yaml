@@ -64,6 +64,7 @@ horizon:
   sets: [reset, energy_bounded, swing_up]
   swing_up_episodes: 8       # true-dynamics MPC swing-ups from reset; starts at steps 0, 5, 10, 15 of each
   report_steps: [1, 10, 25, 50, 100]
+  left_box: error            # a rollout leaving the state box stops the stage (error) or is only measured (report)
 
 mpc:
   controllers: [oracle, gru, mlp, node, oracle_report, random]   # oracle_report: true dynamics, the report's planner

@@ -1,6 +1,8 @@
 # The report's own setup and the steps from it to the default params.yaml, one change at a time.
 # Each step's overrides add to those of the steps before it; the last step equals the defaults.
 # Run: `make as-reported` (step 0 only) or `make ablation` (every step, as queued DVC experiments).
+# The cost comes before the planner fixes: under the report's cost episodes rarely end, and CEM over
+# 50 steps for 500 steps x 20 episodes x 5 controllers would take about an hour on 2 cores.
 as-reported:
   doc: "The report's code: uniform full-box one-step samples, raw inputs and targets, tiny nets, the report's planner"
   set:
@@ -30,6 +32,7 @@ as-reported:
     train.gru.head: []
     train.gru.window: 1
     train.gru.optimizer: sgd
+    horizon.left_box: report     # the report's unwrapped models leave the state box: measure it, do not stop
     mpc.episodes: 3              # NODE-dopri5 plans at ~2 s per action: 3 x 100 steps take ~10 min
     mpc.start: box
     mpc.max_steps: 100
@@ -54,6 +57,7 @@ features-targets:
     train.common.target: delta
     train.common.action_input: onehot
     train.common.wrap_outputs: true
+    horizon.left_box: error
 zero-order-hold:
   doc: "NODE holds the action constant over the step (rk4), with the mechanical prior"
   set:
@@ -83,6 +87,10 @@ evaluation-protocol:
     mpc.episodes: 20
     mpc.start: reset
     mpc.max_steps: 500
+cost:
+  doc: "Hybrid swing-up cost (time to the line plus height and energy gaps, absorbing at the line), with the report's planner"
+  set:
+    mpc.cost.kind: hybrid
 planner-fixes:
   doc: "CEM (200 x 3) with warm start, the previous best kept, the best cost reset each step"
   set:
@@ -92,10 +100,6 @@ planner-fixes:
     mpc.planner.warm_start: true
     mpc.planner.keep_best: true
     mpc.planner.stale_best: false
-cost:
-  doc: "Hybrid swing-up cost: time to the line plus height and energy gaps, absorbing at the line"
-  set:
-    mpc.cost.kind: hybrid
 horizon:
   doc: "Planning horizon 15 steps (the default)"
   set:

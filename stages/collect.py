@@ -5,7 +5,7 @@ import logging
 import time
 from collections import Counter
 
-from nodempc import tracking
+from nodempc import timings, tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
 from nodempc.data import collect, write_table
@@ -23,10 +23,11 @@ def main(params: Params, args: argparse.Namespace) -> None:
         seconds = time.perf_counter() - tic
         write_table(table, args.out)
         starts = Counter(table["start"].to_pylist())
-        metrics = {"rows": table.num_rows, "episodes": len(set(table["episode"].to_pylist())), "seconds": seconds}
+        metrics = {"rows": table.num_rows, "episodes": len(set(table["episode"].to_pylist()))}
         metrics.update({f"rows_{k}": v for k, v in sorted(starts.items())})
         write_json(args.metrics, metrics)
-        run.log_metrics({f"collect/{k}": v for k, v in metrics.items()})
+        timings.record("collect", {"seconds": seconds})
+        run.log_metrics({f"collect/{k}": v for k, v in {**metrics, "seconds": seconds}.items()})
         run.log_artifact(args.metrics)
         log.info("wrote %d transitions (%s) to %s in %.2f s", table.num_rows, dict(starts), args.out, seconds)
 

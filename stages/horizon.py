@@ -58,6 +58,8 @@ def main(params: Params, args: argparse.Namespace) -> None:
                 per_seed, per_curve = [], []
                 for k, model in enumerate(seeds):
                     pred = evaluation.predict(model, es)
+                    if h.left_box == "error":
+                        evaluation.check_in_box(pred, f"model {m} seed {k} on set {es.name}")
                     try:
                         per_seed.append(evaluation.horizon_metrics(pred, es.states, h.threshold, h.report_steps))
                     except FloatingPointError as err:

@@ -38,7 +38,6 @@ def main(params: Params, args: argparse.Namespace) -> None:
     vals = {m: _curve(metrics / "train" / f"{m}_val.csv", "val_loss") for m in params.models}
     with tracking.stage_run("report", params.model_dump()) as run:
         plotting.loss_curves(curves, vals, out.parent / "figures" / "learning_curves.png")
-        revision = tracking.git_commit()[:12] + (" (with uncommitted changes)" if tracking.git_dirty() else "")
         horizon, mpc = _json(metrics / "horizon.json"), _json(metrics / "mpc.json")
         steps = yaml.safe_load(Path(args.presets_spec).read_text())
         runs = {}
@@ -51,7 +50,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
         if runs:
             runs["default (this run)"] = {"params": params.model_dump(), "horizon": horizon, "mpc": mpc}
             section = presets_section(runs, {n: s["doc"] for n, s in steps.items()}, os.path.relpath(args.presets, out.parent))
-        text = render(params.model_dump(), train, horizon, mpc, revision, figures=os.path.relpath(metrics / "figures", out.parent),
+        text = render(params.model_dump(), train, horizon, mpc, figures=os.path.relpath(metrics / "figures", out.parent),
                       presets=section)
         write_text(out, text)
         run.log_artifact(out)

@@ -6,11 +6,11 @@ import shutil
 from dataclasses import asdict
 from pathlib import Path
 
-from nodempc import tracking
+from nodempc import timings, tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, ParamsError, flatten
 from nodempc.data import read_table
-from nodempc.fit import CodecConfig, curve_table, fit_seeds, summarize
+from nodempc.fit import CodecConfig, curve_table, fit_seeds, summarize, timing
 from nodempc.io import write_csv, write_json
 from nodempc.seeding import resolve_device
 from nodempc.training import TrainConfig
@@ -57,7 +57,9 @@ def main(params: Params, args: argparse.Namespace) -> None:
         val_path = Path(args.curve).with_name(f"{name}_val.csv")
         write_csv(args.curve, *curve_table([r.result.curve for r in results], "loss"))
         write_csv(val_path, *curve_table([r.result.val_curve for r in results], "val_loss"))
-        run.log_metrics({f"train/{k}": v for k, v in metrics.items() if isinstance(v, int | float)})
+        seconds = timing(results)
+        timings.record(f"train@{name}", seconds)
+        run.log_metrics({f"train/{k}": v for k, v in {**metrics, **seconds}.items() if isinstance(v, int | float)})
         for path in (args.metrics, args.curve, val_path):
             run.log_artifact(path)
         for r in results:

@@ -72,6 +72,7 @@ BAD = [
     (_set("train.common.device", "tpu"), "train.common.device"),
     (_set("train.common.wrap_outputs", "yes"), "train.common.wrap_outputs: Input should be a valid boolean"),
     (_set("horizon.report_steps", [1, 200]), "horizon.report_steps: must be <= horizon.steps"),
+    (_set("horizon.left_box", "ignore"), "horizon.left_box: Input should be 'error' or 'report'"),
 ]
 
 

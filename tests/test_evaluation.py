@@ -5,8 +5,9 @@ import pytest
 import torch
 
 from nodempc import acrobot
-from nodempc.evaluation import EvalSet, angle_error, horizon_metrics, perturbed_truth, valid_horizon, windows_of
+from nodempc.evaluation import EvalSet, angle_error, check_in_box, first_exit, horizon_metrics, perturbed_truth, valid_horizon, windows_of
 from nodempc.planning.costs import energy_gap, height_gap, make_cost
+from nodempc.training import DivergenceError
 
 
 def test_valid_horizon_known_answers():
@@ -29,6 +30,13 @@ def test_horizon_metrics_known_answers():
     assert m["valid_horizon"] == 6 and m["angle_err_1"] == pytest.approx(0.1) and m["angle_err_10"] == pytest.approx(1.0)
     assert m["state_rmse_1"] == pytest.approx(0.1 / 2)
     assert m["left_box"] == pytest.approx(1 / 3)  # the start carried a full turn: outside [-pi, pi]
+    assert first_exit(pred) == (0, 0) and first_exit(true) is None
+    pred[0] = 0.0
+    pred[2, 7:, 3] = 30.0  # |dtheta2| > 9 pi from step 7 on
+    assert first_exit(pred) == (2, 7)
+    with pytest.raises(DivergenceError, match="model mlp seed 1 on set reset: the rollout from start 2 left the valid state box at step 7"):
+        check_in_box(pred, "model mlp seed 1 on set reset")
+    check_in_box(true, "fine")
     pred[1, 3, 2] = np.nan
     with pytest.raises(FloatingPointError):
         horizon_metrics(pred, true, 0.5, [1])

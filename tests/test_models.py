@@ -8,7 +8,7 @@ from torch import nn
 from nodempc import acrobot
 from nodempc.data import collect, to_windows
 from nodempc.features import Codec
-from nodempc.models import MODELS, build_model
+from nodempc.models import MODELS, build_model, macs_per_step
 from nodempc.models.node import NODEModel
 from nodempc.training import (
     CheckpointError,
@@ -175,3 +175,16 @@ def test_seeds_in_worker_processes_match_serial_training(data, tmp_path):
         a, b = load_checkpoint(serial.path)[0], load_checkpoint(parallel.path)[0]
         assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True))
     assert runs[1][0].test_mse != runs[1][1].test_mse  # the two seeds differ
+
+
+def test_macs_per_step_count_every_layer_and_solver_stage(data):
+    _, one = data
+    codec = _codec(one)  # trig features: 6 inputs + 3 one-hot actions
+    s, a = torch.zeros(5, 4), torch.zeros(5, dtype=torch.long)
+    mlp = build_model("mlp", codec, hidden=[32, 32])
+    assert macs_per_step(mlp, s, a) == 9 * 32 + 32 * 32 + 32 * 4
+    gru = build_model("gru", codec, hidden_size=16, head=[16], window=4)
+    assert macs_per_step(gru, s, a) == 3 * 16 * (9 + 16) + (16 + 9) * 16 + 16 * 4
+    node = build_model("node", codec, hidden=[32, 32], method="rk4")
+    one_eval = macs_per_step(node, s, a) / 4  # rk4: four evaluations of the vector field per step
+    assert one_eval > 32 * 32 and macs_per_step(node, s, a) == 4 * one_eval

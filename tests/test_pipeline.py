@@ -1,11 +1,12 @@
 """The real DVC pipeline on tiny params, in a temporary copy of the repo, with a real MLflow store."""
 
-import hashlib
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -54,7 +55,8 @@ def test_pipeline_outputs_are_sane(repo):
     root, _, _ = repo
     for m in ("gru", "mlp", "node"):
         train = json.loads((root / "metrics/train" / f"{m}.json").read_text())
-        assert 0 < train["test_mse"] < 10 and train["iterations"] == 60 and train["parameters"] > 0 and train["train_seconds"] > 0
+        assert 0 < train["test_mse"] < 10 and train["iterations"] == 60 and train["parameters"] > 0 and train["macs_per_step"] > 0
+        assert json.loads((root / "metrics/timings" / f"train_{m}.json").read_text())["train_seconds"] > 0
         assert (root / "data/models" / m / "seed0.pt").is_file()
         assert (root / "metrics/train" / f"{m}_loss.csv").read_text().startswith("iteration,loss")
     horizon = json.loads((root / "metrics/horizon.json").read_text())
@@ -64,9 +66,10 @@ def test_pipeline_outputs_are_sane(repo):
             assert 1 <= metrics["valid_horizon"] <= 20 and metrics["angle_err_1"] >= 0
     mpc = json.loads((root / "metrics/mpc.json").read_text())
     assert set(mpc) == {"oracle", "gru", "mlp", "node", "oracle_report", "random"}
-    assert mpc["oracle"]["ms_per_action"] > 10 * mpc["random"]["ms_per_action"]  # planning takes time; random does not
+    ms = json.loads((root / "metrics/timings/mpc.json").read_text())
+    assert ms["oracle/ms_per_action"] > 10 * ms["random/ms_per_action"]  # planning takes time; random does not
     for s in mpc.values():
-        assert s["episodes"] == 2 and 0 <= s["success_rate"] <= 1 and 1 <= s["mean_steps"] <= 30 and s["ms_per_action"] >= 0
+        assert s["episodes"] == 2 and 0 <= s["success_rate"] <= 1 and 1 <= s["mean_steps"] <= 30
     report = (root / "report/README.md").read_text()
     for fig in ["horizon/error.png", "horizon/traj_reset.png", "mpc/tip_height.png", "mpc/summary.png", "mpc/oracle.gif"]:
         assert f"../metrics/figures/{fig}" in report and (root / "metrics/figures" / fig).stat().st_size > 1000
@@ -100,6 +103,57 @@ def test_mlflow_store_holds_the_runs(repo):
     assert by_name["mpc"].data.metrics["mpc/oracle/episodes"] == 2
 
 
+def _partial_files(root: Path) -> list[Path]:
+    """Temporary files or folders of an unfinished write (io.atomic_path, the train stage's model folder)."""
+    return [p for d in ("data", "metrics", "report") for p in (root / d).rglob(".*") if ".tmp" in p.name]
+
+
+@pytest.mark.slow
+def test_force_rerun_reproduces_every_output(repo):
+    root, env, _ = repo
+    lock = (root / "dvc.lock").read_bytes()
+    timings = (root / "metrics/timings/train_mlp.json").read_bytes()
+    out = _run(["dvc", "repro", "--force"], root, env)
+    assert out.stdout.count("Running stage") == 8  # every stage ran again ...
+    assert (root / "metrics/timings/train_mlp.json").read_bytes() != timings  # ... and was timed again,
+    assert (root / "dvc.lock").read_bytes() == lock  # yet every output hash is the same
+    assert "up to date" in _run(["dvc", "status"], root, env).stdout
+
+
+@pytest.mark.slow
+def test_interrupted_repro_leaves_no_partial_output_and_recovers(repo, tmp_path):
+    root, env, uri = repo
+    lock = (root / "dvc.lock").read_bytes()
+    params_path = root / "params.yaml"
+    good = params_path.read_text()
+    params = yaml.safe_load(good)
+    params["train"]["common"]["iterations"] = 200_000  # long enough to be interrupted midway
+    params_path.write_text(yaml.safe_dump(params, sort_keys=False))
+    log = tmp_path / "repro.log"
+    try:
+        with log.open("w") as f:  # Ctrl-C in a terminal: SIGINT to dvc, the stage and its worker processes
+            proc = subprocess.Popen(["dvc", "repro", "-s", "train@mlp"], cwd=root, env=env, stdout=f, stderr=subprocess.STDOUT,
+                                    start_new_session=True)
+            deadline = time.monotonic() + 120
+            while "training mlp seed" not in log.read_text() and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.2)
+            time.sleep(2.0)
+            os.killpg(proc.pid, signal.SIGINT)
+            rc = proc.wait(timeout=120)
+    finally:
+        params_path.write_text(good)
+    assert rc != 0, log.read_text()[-2000:]
+    assert "interrupted; earlier outputs are left as they were" in log.read_text()
+    assert _partial_files(root) == []
+    runs = MlflowClient(uri).search_runs([MlflowClient(uri).get_experiment_by_name("nodempc").experiment_id],
+                                         "attributes.run_name = 'train@mlp'", order_by=["attributes.start_time DESC"], max_results=1)
+    assert runs[0].info.status == "KILLED"
+    # DVC removed the stage's outputs before running it; the next repro puts back the same ones.
+    _run(["dvc", "repro"], root, env)
+    assert (root / "dvc.lock").read_bytes() == lock
+    assert "up to date" in _run(["dvc", "status"], root, env).stdout
+
+
 @pytest.mark.slow
 def test_nothing_to_do_then_only_mpc_and_report_rerun(repo):
     root, env, _ = repo
@@ -112,10 +166,6 @@ def test_nothing_to_do_then_only_mpc_and_report_rerun(repo):
     status = _run(["dvc", "status", "--json"], root, env)
     assert set(json.loads(status.stdout)) == {"mpc", "report"}
     (root / "params.yaml").write_text(good)
-    exp = _run(["dvc", "exp", "run", "-S", "mpc.episodes=3"], root, env)
-    ran = [line.split("'")[1] for line in exp.stdout.splitlines() if line.startswith("Running stage")]
-    assert ran == ["mpc", "report"]
-    assert json.loads((root / "metrics/mpc.json").read_text())["oracle"]["episodes"] == 3
 
 
 @pytest.mark.slow
@@ -138,14 +188,30 @@ def test_bad_params_stop_a_stage_and_keep_outputs(repo):
 
 
 @pytest.mark.slow
-def test_stages_run_twice_give_identical_files(repo, tmp_path):
-    root, env, _ = repo
-    digests = []
-    for i in range(2):
-        out = tmp_path / str(i)
-        _run([sys.executable, "stages/collect.py", "--out", str(out / "t.parquet"), "--metrics", str(out / "c.json")], root, env)
-        _run([sys.executable, "stages/split.py", "--input", str(out / "t.parquet"), "--train", str(out / "train.parquet"),
-              "--test", str(out / "test.parquet"), "--metrics", str(out / "s.json")], root, env)
-        digests.append([hashlib.sha256((out / f).read_bytes()).hexdigest() for f in ("t.parquet", "train.parquet", "test.parquet")])
-    assert digests[0] == digests[1]
-    assert digests[0][0] == hashlib.sha256((root / "data/raw/transitions.parquet").read_bytes()).hexdigest()
+def test_two_queue_workers_share_one_store(repo):
+    """Two `dvc exp run --queue` experiments run by two workers at once: every run lands, none fails on a lock."""
+    root, env, uri = repo
+    names = ["q-one", "q-two"]
+    for name, episodes in zip(names, (1, 3), strict=True):
+        _run(["dvc", "exp", "run", "--queue", "-n", name, "-S", f"mpc.episodes={episodes}", "-S", "mpc.seed=7"], root, env)
+    _run(["dvc", "queue", "start", "-j", "2"], root, env)
+    deadline = time.monotonic() + 400
+    while time.monotonic() < deadline:
+        status = _run(["dvc", "queue", "status"], root, env).stdout
+        if not any(word in status for word in ("Queued", "Running")):
+            break
+        time.sleep(2)
+    _run(["dvc", "queue", "stop", "--kill"], root, env, check=False)
+    assert status.count("Success") == 2, status
+    logs = "".join(_run(["dvc", "queue", "logs", n], root, env).stdout for n in names)
+    assert "locked" not in logs.lower() and "Running stage 'mpc'" in logs
+    assert "Running stage 'train" not in logs and "Running stage 'collect'" not in logs  # an mpc param reruns no training
+    client = MlflowClient(uri)
+    runs = client.search_runs([client.get_experiment_by_name("nodempc").experiment_id], max_results=500)
+    for name in names:
+        mine = [r for r in runs if r.data.tags.get("nodempc.pipeline", "").startswith(f"{name}-")]
+        kinds = {"pipeline" if r.data.tags.get("nodempc.role") == "pipeline" else r.info.run_name: r.info.status for r in mine}
+        assert {"pipeline", "mpc", "report"} <= set(kinds) and set(kinds.values()) == {"FINISHED"}, (name, kinds)
+    episodes = {r.data.tags["nodempc.pipeline"].split("-")[1]: r.data.metrics["mpc/oracle/episodes"] for r in runs
+                if r.info.run_name == "mpc" and r.data.tags.get("nodempc.pipeline", "").startswith("q-")}
+    assert episodes == {"one": 1, "two": 3}

@@ -6,7 +6,7 @@ import torch
 
 from nodempc import acrobot
 from nodempc.config import CostParams, PlannerParams
-from nodempc.control import run_episode, summarize, wilson_interval
+from nodempc.control import latency, run_episode, summarize, wilson_interval
 from nodempc.planning import CEM, MPCController, RandomShooting, TrueDynamics, make_controller, make_cost
 from nodempc.planning.costs import alive_mask
 from nodempc.planning.optimizers import sample_categorical
@@ -104,5 +104,8 @@ def test_summary_statistics():
     eps = [run_episode(rnd, seed=s, max_steps=40) for s in range(3)]
     s = summarize(eps)
     assert s["episodes"] == 3 and s["success_rate"] == 0.0 and s["mean_steps"] == 40 and s["mean_return"] == -40
+    assert not any("ms" in k for k in s)  # machine-dependent timings stay out of the DVC metrics
+    t = latency(eps)
+    assert 0 <= t["ms_per_action"] <= t["ms_per_action_p95"]
     lo, hi = wilson_interval(10, 10)
     assert 0.69 < lo < 0.73 and hi == 1.0

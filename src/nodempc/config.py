@@ -128,6 +128,10 @@ class HorizonParams(_Strict):
     sets: list[EvalSet] = ["reset", "energy_bounded", "swing_up"]
     swing_up_episodes: PosInt = 8  # true-dynamics MPC swing-ups from reset; 4 starts along each form the swing_up set
     report_steps: list[PosInt] = [1, 10, 25, 50, 100]
+    # A rollout that leaves the valid state box has diverged: stop with an error naming the model, seed,
+    # start and step ("error"), or only measure it as the metric left_box ("report": the report's
+    # unwrapped models leave it by design).
+    left_box: Literal["error", "report"] = "error"
 
     @model_validator(mode="after")
     def _steps_cover_report(self) -> HorizonParams:

@@ -90,11 +90,10 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
 
 
 def summarize(episodes: list[Episode]) -> dict[str, float]:
-    """The mpc.json entry of one controller."""
+    """The mpc.json entry of one controller: what the episodes did, a function of the params alone."""
     steps = np.array([e.steps for e in episodes])
     success = np.array([e.terminated for e in episodes])
     returns = np.array([e.ret for e in episodes])
-    ms = 1000 * np.concatenate([e.seconds_per_action for e in episodes])
     ret_mean, ret_lo, ret_hi = mean_ci95(returns)
     sr_lo, sr_hi = wilson_interval(int(success.sum()), len(episodes))
     return {
@@ -106,9 +105,13 @@ def summarize(episodes: list[Episode]) -> dict[str, float]:
         "mean_steps_ci95": list(mean_ci95(steps)[1:]),
         "mean_return": ret_mean,
         "mean_return_ci95": [ret_lo, ret_hi],
-        "ms_per_action": float(np.median(ms)),
-        "ms_per_action_p95": float(np.percentile(ms, 95)),
     }
+
+
+def latency(episodes: list[Episode]) -> dict[str, float]:
+    """Median and p95 milliseconds per planned action (not a DVC output: see nodempc.timings)."""
+    ms = 1000 * np.concatenate([e.seconds_per_action for e in episodes])
+    return {"ms_per_action": float(np.median(ms)), "ms_per_action_p95": float(np.percentile(ms, 95))}
 
 
 def render_gif(states: np.ndarray, path: str | Path, every: int = 1, size: int = 250, fps: int = 10) -> None:

@@ -11,6 +11,7 @@ import torch
 from nodempc import acrobot
 from nodempc.data import rollout_true, sample_starts
 from nodempc.models import TransitionModel
+from nodempc.training import DivergenceError
 
 
 @dataclass
@@ -68,6 +69,24 @@ def valid_horizon(err: np.ndarray, threshold: float) -> np.ndarray:
     return np.where(over.any(1), over.argmax(1) + 1, horizon)
 
 
+def first_exit(pred: np.ndarray) -> tuple[int, int] | None:
+    """(start index, step) of the first rollout state outside the valid state box, or None: (N, T + 1, 4)."""
+    outside = np.any(np.abs(pred) > acrobot.STATE_HIGH + 1e-6, axis=-1)  # (N, T + 1)
+    if not outside.any():
+        return None
+    steps = np.where(outside.any(1), outside.argmax(1), outside.shape[1])
+    start = int(steps.argmin())
+    return start, int(steps[start])
+
+
+def check_in_box(pred: np.ndarray, label: str) -> None:
+    """Raise DivergenceError naming ``label``, the start and the step if a rollout left the state box."""
+    exit_ = first_exit(pred)
+    if exit_ is not None:
+        raise DivergenceError(f"{label}: the rollout from start {exit_[0]} left the valid state box at step {exit_[1]}; "
+                              "set horizon.left_box: report to measure it instead")
+
+
 def horizon_metrics(pred: np.ndarray, true: np.ndarray, threshold: float, report_steps: Sequence[int]) -> dict[str, float]:
     """Medians over starts of the angle error at ``report_steps``, and the valid horizon."""
     if not np.isfinite(pred).all():
@@ -76,7 +95,7 @@ def horizon_metrics(pred: np.ndarray, true: np.ndarray, threshold: float, report
     out = {f"angle_err_{k}": float(np.median(err[:, k])) for k in report_steps}
     out["valid_horizon"] = float(np.median(valid_horizon(err, threshold)))
     # Wrapped and clipped models never leave the state box; unwrapped ones (the report's) may.
-    out["left_box"] = float(np.mean(np.any(np.abs(pred) > acrobot.STATE_HIGH + 1e-6, axis=(1, 2))))
+    out["left_box"] = float(np.mean(np.any(np.abs(pred) > acrobot.STATE_HIGH + 1e-6, axis=(1, 2))))  # fraction of starts
     diff = pred[:, 1] - true[:, 1]
     diff[:, :2] = acrobot.wrap_angle(diff[:, :2])
     out["state_rmse_1"] = float(np.sqrt(np.mean(diff**2)))

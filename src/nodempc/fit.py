@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from nodempc.data import DataError, split_by_episode, to_windows
 from nodempc.features import Codec
-from nodempc.models import build_model
+from nodempc.models import build_model, macs_per_step
 from nodempc.seeding import seed_everything
 from nodempc.training import TrainConfig, TrainResult, evaluate_loss, save_checkpoint, train_model, window_length
 
@@ -38,6 +38,7 @@ class SeedResult:
     result: TrainResult
     test_mse: dict[str, float]  # "all" and one entry per start distribution in the test split
     parameters: int
+    macs_per_step: float  # multiply-accumulates of one prediction step, per sample
 
 
 def _windows(table: pa.Table, length: int, what: str) -> tuple[np.ndarray, np.ndarray]:
@@ -96,7 +97,9 @@ def _fit_one(job: _Job) -> SeedResult:
     save_checkpoint(path, job.name, res.model, job.arch, meta)
     log.info("%s seed %d: test MSE %.3g (best iteration %d) in %.1f s -> %s",
              job.name, job.seed, test_mse["all"], res.best_iteration, res.seconds, path)
-    return SeedResult(job.seed, path, res, test_mse, n_params)
+    sample = torch.as_tensor(job.one_step[:64, 0], dtype=torch.float32)
+    macs = macs_per_step(res.model, sample, torch.zeros(len(sample), dtype=torch.long))
+    return SeedResult(job.seed, path, res, test_mse, n_params, macs)
 
 
 def _init_worker() -> None:
@@ -153,7 +156,10 @@ def fit_seeds(
 
 
 def summarize(results: list[SeedResult], cfg: TrainConfig, device: torch.device) -> dict[str, Any]:
-    """metrics/train/<model>.json: test MSE over seeds (overall and per start distribution), time, size."""
+    """metrics/train/<model>.json: test MSE over seeds (overall and per start distribution), size and cost.
+
+    Deterministic given the params: the seconds training took are in ``timing`` (metrics/timings/).
+    """
     test = np.array([r.test_mse["all"] for r in results])
     kinds = [k for k in results[0].test_mse if k != "all"]
     return {
@@ -161,15 +167,19 @@ def summarize(results: list[SeedResult], cfg: TrainConfig, device: torch.device)
         "test_mse_std": float(test.std(ddof=1)) if len(test) > 1 else 0.0,
         "test_mse_per_seed": test.tolist(),
         **{f"test_mse_{kind}": float(np.mean([r.test_mse[kind] for r in results])) for kind in kinds},
-        "train_seconds": sum(r.result.seconds for r in results),
-        "train_seconds_per_seed": [r.result.seconds for r in results],
         "iterations": cfg.iterations,
         "parameters": results[0].parameters,
+        "macs_per_step": results[0].macs_per_step,
         "seeds": [r.seed for r in results],
         "best_iteration": [r.result.best_iteration for r in results],
         "best_val_loss": [r.result.best_val_loss for r in results],
         "device": str(device),
     }
+
+
+def timing(results: list[SeedResult]) -> dict[str, Any]:
+    """Wall-clock seconds of each seed's training (not a DVC output: see nodempc.timings)."""
+    return {"train_seconds": sum(r.result.seconds for r in results), "train_seconds_per_seed": [r.result.seconds for r in results]}
 
 
 def curve_table(curves: list[list[tuple[int, float]]], column: str) -> tuple[list[str], list[list[Any]]]:

@@ -25,7 +25,8 @@ CHECKPOINT_VERSION = 1
 
 
 class DivergenceError(RuntimeError):
-    """Training produced a NaN or infinite loss; the message names the model and iteration."""
+    """A model diverged: a NaN or infinite training loss (the message names the model and iteration), or an
+    open-loop rollout that left the valid state box (model, seed, start and step)."""
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from nodempc.features import Codec
-from nodempc.models.base import TransitionModel
+from nodempc.models.base import TransitionModel, macs_per_step
 from nodempc.models.gru import GRUModel
 from nodempc.models.mlp import MLPModel
 from nodempc.models.node import NODEModel
@@ -20,4 +20,4 @@ def build_model(name: str, codec: Codec, **arch: Any) -> TransitionModel:
     return MODELS[name](codec, **arch)
 
 
-__all__ = ["MODELS", "GRUModel", "MLPModel", "NODEModel", "TransitionModel", "build_model"]
+__all__ = ["MODELS", "GRUModel", "MLPModel", "NODEModel", "TransitionModel", "build_model", "macs_per_step"]

@@ -88,3 +88,31 @@ class TransitionModel(nn.Module):
             states, hidden = self.step(states, actions[:, t], hidden)
             preds.append(states)
         return torch.stack(preds, 1)  # (B, H, 4)
+
+
+@torch.inference_mode()
+def macs_per_step(model: TransitionModel, states: torch.Tensor, actions: torch.Tensor) -> float:
+    """Multiply-accumulates per sample of one ``model.step`` (its Linear and GRU layers, every solver stage).
+
+    Counted by forward hooks on a real step from ``states`` (B, 4) under ``actions`` (B,), so an
+    adaptive solver's function evaluations are counted as they happen. A machine-independent cost.
+    """
+    total = 0
+
+    def linear(m: nn.Linear, inputs: tuple[torch.Tensor, ...], _out: torch.Tensor) -> None:
+        nonlocal total
+        total += inputs[0].numel() * m.out_features  # rows x in x out
+
+    def gru(m: nn.GRU, inputs: tuple[torch.Tensor, ...], _out: object) -> None:
+        nonlocal total
+        rows = inputs[0].numel() // m.input_size  # batch x steps
+        total += rows * 3 * m.hidden_size * (m.input_size + m.hidden_size)
+
+    handles = [mod.register_forward_hook(linear) for mod in model.modules() if isinstance(mod, nn.Linear)]
+    handles += [mod.register_forward_hook(gru) for mod in model.modules() if isinstance(mod, nn.GRU)]
+    try:
+        model.step(states, actions, model.initial_hidden(states.shape[0]))
+    finally:
+        for h in handles:
+            h.remove()
+    return total / states.shape[0]
