@@ -24,13 +24,17 @@ repro: venv
 	$(RUN) python -m nodempc.config params.yaml
 	$(RUN) dvc repro
 
-# The report's own setup as a DVC experiment (presets/ablation.yaml, step as-reported).
+# The report's own setup as a DVC experiment (presets/ablation.yaml, step as-reported), exported to
+# presets/results/as-reported; the report then shows its figures beside this run.
 as-reported: venv
 	$(RUN) python -m nodempc.presets run as-reported
+	$(RUN) dvc repro
 
-# Every ablation step from as-reported to the defaults, queued, two at a time; then `dvc exp show`.
+# Every ablation step from as-reported to the defaults, queued, two at a time; each exported to
+# presets/results/, then the report shows them all (about 1.5 hours on 2 cores).
 ablation: venv
 	$(RUN) python -m nodempc.presets ablation 2
+	$(RUN) dvc repro
 
 bench: venv
 	$(RUN) python benchmarks/latency.py

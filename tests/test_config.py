@@ -102,3 +102,16 @@ def test_unreadable_files(tmp_path):
     (tmp_path / "list.yaml").write_text("- 1\n")
     with pytest.raises(ParamsError, match="expected a mapping"):
         load_params(tmp_path / "list.yaml")
+
+
+def test_queue_status_parsing():
+    from nodempc.presets import parse_queue_status
+
+    out = """Task     Name          Created    Status     Message
+4a5b1c2  as-reported   12:01 AM   Running
+9f8e7d6  cost          12:01 AM   Queued
+1a2b3c4  old-thing     Dec 12     Failed
+5d6e7f8  cost          12:03 AM   Success
+
+Worker status: 1 active, 0 idle"""
+    assert parse_queue_status(out, ["as-reported", "cost", "horizon"]) == {"as-reported": "Running", "cost": "Success"}

@@ -27,9 +27,10 @@ def test_render_has_every_section_and_figure():
 
 def test_findings_compare_with_the_oracle():
     train, horizon, mpc = _metrics()
-    lines = "\n".join(findings(train, horizon, mpc))
+    lines = "\n".join(findings(train, horizon, mpc, "rk4"))
     assert "+10.0% vs the oracle's 68.0" in lines  # node: 74.8 steps against 68.0
     assert "3,000 multiply-accumulates per prediction step, 1.5x the MLP's 2,000 and 3.0x the GRU's" in lines
+    assert "rk4 solver evaluates the network 4 times in sequence per step" in lines
     assert "`reset` ties with the best other (gru, +0 steps" in lines
     assert "trails the gru (74.8 vs 68.0 mean steps)" in lines
     assert "longest: gru, mlp, node" in lines  # ties are named, not broken
@@ -44,4 +45,5 @@ def test_presets_section_table_and_figures():
             "default (this run)": {"params": params, "horizon": horizon, "mpc": mpc}}
     text = "\n".join(presets_section(runs, {"as-reported": "the report's code"}, "../presets/results"))
     assert "| `as-reported` | 100% / 68.0 | - | - | - | - | - |" in text
+    assert "- `default (this run)`: gru horizon +0, mlp horizon +0, node horizon +0, oracle success +0" in text
     assert "../presets/results/as-reported/metrics/figures/horizon/traj_reset.png" in text

@@ -3,8 +3,8 @@
     python -m nodempc.presets list
     python -m nodempc.presets args as-reported     # the -S flags of one step (cumulative)
     python -m nodempc.presets check                # every step gives valid params; the last = defaults
-    python -m nodempc.presets run as-reported      # dvc exp run -n as-reported <its -S flags>
-    python -m nodempc.presets ablation [JOBS]      # queue every step as an experiment, run JOBS at once
+    python -m nodempc.presets run as-reported      # dvc exp run --temp -n as-reported <its -S flags>, then export
+    python -m nodempc.presets ablation [JOBS]      # queue every step, run JOBS at once, wait, export each
     python -m nodempc.presets export NAME...       # copy an experiment's metrics/figures to presets/results/NAME
 """
 
@@ -15,6 +15,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -84,6 +85,52 @@ def export(name: str, results: Path = RESULTS) -> Path:
     return out
 
 
+_STATES = ("Queued", "Running", "Success", "Failed")
+
+
+def queue_states(names: list[str]) -> dict[str, str]:
+    """State of each named task in `dvc queue status` (Queued, Running, Success or Failed)."""
+    return parse_queue_status(subprocess.run(["dvc", "queue", "status"], capture_output=True, text=True, check=True).stdout, names)
+
+
+def parse_queue_status(out: str, names: list[str]) -> dict[str, str]:
+    """The state column of each named task in the table `dvc queue status` prints (the last line of a name wins)."""
+    states = {}
+    for line in out.splitlines():
+        cols = line.split()
+        for name in names:
+            if name in cols:
+                states[name] = next((w for w in cols if w in _STATES), "unknown")
+    return states
+
+
+def ablation(steps: dict[str, dict[str, Any]], jobs: int, poll: float = 30.0) -> None:
+    """Queue every step as a DVC experiment, run ``jobs`` at once, wait, then export each one that succeeded.
+
+    Experiments of the same name on this commit are replaced. Afterwards `dvc repro` puts the
+    exported steps into report/README.md.
+    """
+    names = list(steps)
+    subprocess.run(["dvc", "exp", "remove", *names], capture_output=True, check=False)  # earlier runs on this commit
+    subprocess.run(["dvc", "queue", "remove", "--success", "--failed"], capture_output=True, check=False)  # finished tasks
+    for name in names:
+        subprocess.run(["dvc", "exp", "run", "--queue", "-n", name, *set_flags(overrides(steps, name))], check=True)
+    subprocess.run(["dvc", "queue", "start", "-j", str(jobs)], check=True)
+    tic = time.monotonic()
+    while True:
+        states = queue_states(names)
+        if not any(states.get(n) in ("Queued", "Running") for n in names):
+            break
+        print(f"{(time.monotonic() - tic) / 60:5.1f} min: " + ", ".join(f"{n} {states.get(n, '?')}" for n in names), flush=True)
+        time.sleep(poll)
+    failed = [n for n in names if states.get(n) != "Success"]
+    for name in names:
+        if name not in failed:
+            print(f"{name}: exported to {export(name)}")
+    if failed:
+        raise SystemExit(f"ablation steps failed: {failed}; see `dvc queue logs NAME`")
+
+
 def main(argv: list[str]) -> None:
     steps = load()
     if argv[:1] == ["list"]:
@@ -93,12 +140,11 @@ def main(argv: list[str]) -> None:
         print(" ".join(f"'{f}'" for f in set_flags(overrides(steps, argv[1]))))
     elif argv[:1] == ["run"] and len(argv) == 2:
         # --temp: run in a temporary copy, leaving the workspace and its params.yaml as they are.
+        subprocess.run(["dvc", "exp", "remove", argv[1]], capture_output=True, check=False)  # an earlier run on this commit
         subprocess.run(["dvc", "exp", "run", "--temp", "-n", argv[1], *set_flags(overrides(steps, argv[1]))], check=True)
+        print(f"{argv[1]}: exported to {export(argv[1])}")
     elif argv[:1] == ["ablation"]:
-        for i, name in enumerate(steps):
-            subprocess.run(["dvc", "exp", "run", "--queue", "-n", f"ablation-{i}-{name}", *set_flags(overrides(steps, name))], check=True)
-        subprocess.run(["dvc", "queue", "start", "-j", argv[1] if len(argv) > 1 else "2"], check=True)
-        print("queued; follow with `dvc queue status`, compare with `dvc exp show`")
+        ablation(steps, int(argv[1]) if len(argv) > 1 else 2)
     elif argv[:1] == ["export"] and len(argv) >= 2:
         for name in argv[1:]:
             print(f"{name}: exported to {export(name)}")

@@ -36,9 +36,12 @@ def _img(rel: str, alt: str) -> str:
 
 
 def findings(
-    train: Mapping[str, Mapping[str, Any]], horizon: Mapping[str, Mapping[str, Mapping[str, Any]]], mpc: Mapping[str, Mapping[str, Any]]
+    train: Mapping[str, Mapping[str, Any]],
+    horizon: Mapping[str, Mapping[str, Mapping[str, Any]]],
+    mpc: Mapping[str, Mapping[str, Any]],
+    node_method: str | None = None,
 ) -> list[str]:
-    """Plain statements computed from the metrics (no number here is typed by hand)."""
+    """Plain statements computed from the metrics (no number here is typed by hand); ``node_method``: its ODE solver."""
     out = []
     models = [m for m in train if m in horizon]
     for set_name in next(iter(horizon.values())):
@@ -49,7 +52,9 @@ def findings(
         parts = ", ".join(f"{m} {vh[m]:.3g} ± {horizon[m][set_name].get('valid_horizon_std', 0):.2g}" for m in models)
         floor = {e: horizon[e][set_name]["valid_horizon"] for e in horizon if e.startswith("exact_") and set_name in horizon[e]}
         floor_s = "; exact dynamics from perturbed starts: " + ", ".join(f"{e.removeprefix('exact_')} -> {v:.3g}" for e, v in floor.items())
-        out.append(f"- **Prediction, `{set_name}`**: valid horizon (steps) {parts}; longest: {best}{floor_s if floor else ''}.")
+        seeds = horizon[models[0]][set_name].get("seeds", 1)
+        out.append(f"- **Prediction, `{set_name}`**: valid horizon (steps, mean ± sd over {seeds} seeds) {parts}; longest: {best}"
+                   f"{floor_s if floor else ''}.")
     if "oracle" in mpc:
         ref = mpc["oracle"]["mean_steps"]
         for m in models:
@@ -76,9 +81,19 @@ def findings(
                 f"{n['macs_per_step'] / m['macs_per_step']:.1f}x the MLP's {m['macs_per_step']:,.0f}")
         if "gru" in train and "macs_per_step" in train["gru"]:
             cost += f" and {n['macs_per_step'] / train['gru']['macs_per_step']:.1f}x the GRU's"
-        out.append(cost + f"; {n['parameters']} parameters against {m['parameters']}. Measured seconds of training and "
-                   "milliseconds per planned action are in `metrics/timings/` and `benchmarks/results.md`.")
+        cost += f"; {n['parameters']} parameters against {m['parameters']}."
+        if node_method in _SOLVER_STAGES:
+            cost += (f" Its {node_method} solver evaluates the network {_SOLVER_STAGES[node_method]} times in sequence per step, the"
+                     " MLP once: on a CPU, where matmuls this small are bound by latency, the sequential evaluations count more than"
+                     " the multiply-accumulates.")
+        elif node_method:
+            cost += f" Its adaptive {node_method} solver evaluates the network as often as its tolerances demand."
+        out.append(cost + " Measured seconds of training and milliseconds per planned action: `metrics/timings/` (this run) and"
+                   " `benchmarks/results.md` (the controlled benchmark).")
     return out
+
+
+_SOLVER_STAGES = {"euler": 1, "midpoint": 2, "rk4": 4}  # network evaluations per fixed step
 
 
 def _node_verdict(models: Sequence[str], horizon: Mapping[str, Any], mpc: Mapping[str, Any]) -> list[str]:
@@ -120,6 +135,23 @@ def _cell_mpc(mpc: Mapping[str, Any], name: str) -> str:
     return "-" if d is None else f"{d['success_rate']:.0%} / {d['mean_steps']:.1f}"
 
 
+def _step_effects(runs: Mapping[str, Mapping[str, Any]], models: Sequence[str]) -> list[str]:
+    """One line per ablation step: its change of each model's energy-bounded valid horizon and MPC success."""
+    out, names = [], list(runs)
+    for prev, cur in zip(names[:-1], names[1:], strict=True):
+        a, b = runs[prev], runs[cur]
+        parts = []
+        for m in models:
+            ha, hb = a["horizon"].get(m, {}).get("energy_bounded"), b["horizon"].get(m, {}).get("energy_bounded")
+            if ha and hb:
+                parts.append(f"{m} horizon {hb['valid_horizon'] - ha['valid_horizon']:+.3g}")
+        for c in ("oracle", *models):
+            if c in a["mpc"] and c in b["mpc"]:
+                parts.append(f"{c} success {100 * (b['mpc'][c]['success_rate'] - a['mpc'][c]['success_rate']):+.0f}")
+        out.append(f"- `{cur}`: " + (", ".join(parts) if parts else "no common metric"))
+    return out
+
+
 def presets_section(runs: Mapping[str, Mapping[str, Any]], docs: Mapping[str, str], root: str) -> list[str]:
     """The ablation table (one row per exported preset, then this run) and the as-reported figures.
 
@@ -148,6 +180,11 @@ def presets_section(runs: Mapping[str, Mapping[str, Any]], docs: Mapping[str, st
         "MPC success rate / mean steps per episode:",
         "",
         _table(["step", *controllers, "episodes"], rows_c),
+        "",
+        "What each step changed, against the row above it (valid horizon from energy-bounded starts [steps];",
+        "MPC success [percentage points]):",
+        "",
+        *_step_effects(runs, models),
         "",
     ]
     if "as-reported" in runs:
@@ -239,10 +276,11 @@ def render(
         out += [f"### Set `{set_name}`", "", _table(["model", "valid horizon [steps]", *[f"error @{k}" for k in steps]], rows), "",
                 _img(fig(f"horizon/traj_{set_name}.png"), f"trajectories {set_name}"), ""]
     out += [_img(fig("horizon/error.png"), "error against step"), "", "## Swing-up MPC", ""]
-    pl, co = params["mpc"]["planner"], params["mpc"]["cost"]
+    m, pl, co = params["mpc"], params["mpc"]["planner"], params["mpc"]["cost"]
     out += [
-        f"Plant: Gymnasium's Acrobot-v1 (500-step limit), {params['mpc']['episodes']} seeded episodes per controller "
-        f"from `{params['mpc']['start']}` starts. Planner `{pl['method']}`: horizon {pl['horizon']}, {pl['samples']} samples x "
+        f"Plant: Gymnasium's Acrobot-v1 (500-step limit), {m['episodes']} episodes per controller from `{m['start']}` starts "
+        f"(episode seeds {m['seed']} to {m['seed'] + m['episodes'] - 1}, the same for every controller; each learned controller "
+        f"plans with its seed-0 model). Planner `{pl['method']}`: horizon {pl['horizon']}, {pl['samples']} samples x "
         f"{pl['iterations']} iterations, cost `{co['kind']}`. Intervals are 95% (Wilson for success, normal for means).",
         "",
         _table(
@@ -269,7 +307,7 @@ def render(
         *(presets or []),
         "## Findings",
         "",
-        *findings(train, horizon, mpc),
+        *findings(train, horizon, mpc, params["train"]["node"]["method"]),
         "",
         "## Params",
         "",
