@@ -115,3 +115,12 @@ def test_queue_status_parsing():
 
 Worker status: 1 active, 0 idle"""
     assert parse_queue_status(out, ["as-reported", "cost", "horizon"]) == {"as-reported": "Running", "cost": "Success"}
+
+
+def test_preset_variant_command():
+    from nodempc import presets
+
+    steps = presets.load(ROOT / "presets/ablation.yaml")
+    name, cmd = presets.run_command(steps, "as-reported", ["--name", "as-reported-80-20", "split.test_fraction=0.2"])
+    assert name == "as-reported-80-20" and cmd[:6] == ["dvc", "exp", "run", "--temp", "-n", "as-reported-80-20"]
+    assert "split.test_fraction=0.2" in cmd and "split.test_fraction=0.5" not in cmd and "train.node.method=\"dopri5\"" in cmd

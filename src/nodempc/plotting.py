@@ -76,7 +76,7 @@ def error_vs_step(curves: Mapping[str, Mapping[str, np.ndarray]], threshold: flo
             if per_seed.shape[0] > 1:
                 ax.fill_between(steps[1:], per_seed.min(0)[1:], per_seed.max(0)[1:], color=style["color"], alpha=0.2)
         ax.axhline(threshold, color="red", lw=0.8, ls="--", label=f"{threshold} rad")
-        ax.set(yscale="log", xlabel="prediction step", title=set_name)
+        ax.set(yscale="log", xlabel=f"prediction step (dt = {acrobot.DT} s)", title=set_name)
     axes[0, 0].set_ylabel("median larger angle error [rad]")
     axes[0, -1].legend(fontsize=7)
     _save(fig, path)
@@ -107,5 +107,9 @@ def mpc_summary(summary: Mapping[str, Mapping[str, object]], path: str | Path) -
     steps = np.array([summary[n]["mean_steps"] for n in names], dtype=float)
     st_ci = np.array([summary[n]["mean_steps_ci95"] for n in names], dtype=float)
     ax2.bar(x, steps, color=[_color(n) for n in names], yerr=[steps - st_ci[:, 0], st_ci[:, 1] - steps], capsize=3, ecolor="tab:red")
-    ax2.set(xticks=x, xticklabels=names, ylabel="steps per episode", title="Steps to the line (cap = never reached)")
+    ax2.set(xticks=x, xticklabels=names, ylabel=f"steps per episode (dt = {acrobot.DT} s)", title="Steps to the line (cap = never reached)")
+    for ax in (ax1, ax2):
+        ax.tick_params(axis="x", labelrotation=30)
+        for label in ax.get_xticklabels():
+            label.set_horizontalalignment("right")
     _save(fig, path)

@@ -4,6 +4,7 @@
     python -m nodempc.presets args as-reported     # the -S flags of one step (cumulative)
     python -m nodempc.presets check                # every step gives valid params; the last = defaults
     python -m nodempc.presets run as-reported      # dvc exp run --temp -n as-reported <its -S flags>, then export
+    python -m nodempc.presets run as-reported --name as-reported-80-20 split.test_fraction=0.2   # a variant
     python -m nodempc.presets ablation [JOBS]      # queue every step, run JOBS at once, wait, export each
     python -m nodempc.presets export NAME...       # copy an experiment's metrics/figures to presets/results/NAME
 """
@@ -85,6 +86,13 @@ def export(name: str, results: Path = RESULTS) -> Path:
     return out
 
 
+def run_command(steps: dict[str, dict[str, Any]], step: str, rest: list[str]) -> tuple[str, list[str]]:
+    """The experiment name and `dvc exp run --temp` command of ``step``; ``rest``: [--name EXP] [key=value ...]."""
+    name = rest[rest.index("--name") + 1] if "--name" in rest else step
+    extra = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in rest if "=" in kv)}
+    return name, ["dvc", "exp", "run", "--temp", "-n", name, *set_flags({**overrides(steps, step), **extra})]
+
+
 _STATES = ("Queued", "Running", "Success", "Failed")
 
 
@@ -138,11 +146,13 @@ def main(argv: list[str]) -> None:
             print(f"{name}: {spec['doc']}")
     elif argv[:1] == ["args"] and len(argv) == 2:
         print(" ".join(f"'{f}'" for f in set_flags(overrides(steps, argv[1]))))
-    elif argv[:1] == ["run"] and len(argv) == 2:
+    elif argv[:1] == ["run"] and len(argv) >= 2:
+        # run STEP [--name EXP] [key=value ...]: a step, optionally with extra overrides as a variant of it.
         # --temp: run in a temporary copy, leaving the workspace and its params.yaml as they are.
-        subprocess.run(["dvc", "exp", "remove", argv[1]], capture_output=True, check=False)  # an earlier run on this commit
-        subprocess.run(["dvc", "exp", "run", "--temp", "-n", argv[1], *set_flags(overrides(steps, argv[1]))], check=True)
-        print(f"{argv[1]}: exported to {export(argv[1])}")
+        name, cmd = run_command(steps, argv[1], argv[2:])
+        subprocess.run(["dvc", "exp", "remove", name], capture_output=True, check=False)  # an earlier run on this commit
+        subprocess.run(cmd, check=True)
+        print(f"{name}: exported to {export(name)}")
     elif argv[:1] == ["ablation"]:
         ablation(steps, int(argv[1]) if len(argv) > 1 else 2)
     elif argv[:1] == ["export"] and len(argv) >= 2:
