@@ -1,6 +1,9 @@
 # The report's own setup and the steps from it to the default params.yaml, one change at a time.
 # Each step's overrides add to those of the steps before it; the last step equals the defaults.
 # Run: `make as-reported` (step 0 only) or `make ablation` (every step, as queued DVC experiments).
+# The NODE's solver changes (zero-order-hold, rk4) before the features and targets do: with the trig
+# inputs and the delta target, the report's action-as-state NODE under dopri5 at its default tolerances
+# took 20-28 s per training iteration (about 60 hours for 10k; measured, then stopped).
 # The cost comes before the planner fixes: under the report's cost episodes rarely end, and CEM over
 # 50 steps for 500 steps x 20 episodes x 5 controllers would take about an hour on 2 cores.
 as-reported:
@@ -50,6 +53,12 @@ data-coverage:
     collect.episode_length: 100
     collect.start: mixture
     split.test_fraction: 0.2
+zero-order-hold:
+  doc: "NODE holds the action constant over the step (rk4), with the mechanical prior"
+  set:
+    train.node.action: zoh
+    train.node.method: rk4
+    train.node.mechanical_prior: true
 features-targets:
   doc: "cos/sin and velocity inputs, one-hot action, standardised wrapped-delta target, wrap and clip"
   set:
@@ -58,12 +67,6 @@ features-targets:
     train.common.action_input: onehot
     train.common.wrap_outputs: true
     horizon.left_box: error
-zero-order-hold:
-  doc: "NODE holds the action constant over the step (rk4), with the mechanical prior"
-  set:
-    train.node.action: zoh
-    train.node.method: rk4
-    train.node.mechanical_prior: true
 model-training:
   doc: "Default widths, Adam 3e-3 cosine, batch 256, gradient clipping, 3 seeds, GRU on 8-step windows"
   set:
