@@ -68,3 +68,11 @@ def test_wrap_and_clip_keep_states_valid():
     np.testing.assert_allclose(np.cos(y[0, :2]), np.cos(x[0, :2]))
     yt = acrobot.wrap_and_clip(torch.tensor(x))
     np.testing.assert_allclose(yt.numpy(), y, atol=1e-12)
+
+
+def test_wrap_angle_of_a_diverged_rollout_is_quick_and_valid():
+    x = np.array([1e11, -3e12, 7 * np.pi + 0.1, np.inf, np.nan])
+    w = acrobot.wrap_angle(x)  # the plain +-2 pi loop would take 1e11 rounds (and never end for inf)
+    assert np.all(np.abs(w[:3]) <= np.pi) and np.isnan(w[3:]).all()
+    np.testing.assert_allclose(np.cos(w[:3]), np.cos(x[:3]), atol=1e-4)
+    assert w[2] == pytest.approx(-np.pi + 0.1)

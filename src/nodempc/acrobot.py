@@ -86,12 +86,20 @@ def dsdt(state: Any, torque: Any) -> Any:
     return xp.stack([dth1, dth2, ddth1, ddth2], -1)
 
 
+_FAR = 16 * np.pi  # [rad] beyond this, wrap with one remainder
+
+
 def wrap_angle(x: Any) -> Any:
     """Wrap angles into [-pi, pi] exactly as Gymnasium's ``wrap`` does (repeated +-2 pi)."""
     if isinstance(x, torch.Tensor):
         # One remainder is exact enough for models; rollouts never need the loop.
         return torch.remainder(x + np.pi, _TWO_PI) - np.pi
     x = np.array(x, dtype=np.float64, copy=True)
+    # Far outside (a diverged rollout reaches 1e11 rad; inf never ends the loop): one remainder first,
+    # or the loop below would take |x| / 2 pi rounds. States of the plant never get here.
+    far = ~(np.abs(x) <= _FAR)
+    with np.errstate(invalid="ignore"):  # inf -> nan
+        x[far] = np.remainder(x[far] + np.pi, _TWO_PI) - np.pi
     while True:
         high, low = x > np.pi, x < -np.pi
         if not (high.any() or low.any()):
