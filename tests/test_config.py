@@ -112,9 +112,11 @@ def test_queue_status_parsing():
 9f8e7d6  cost          12:01 AM   Queued
 1a2b3c4  old-thing     Dec 12     Failed
 5d6e7f8  cost          12:03 AM   Success
+7a7a7a7  as-reported   Dec 12     Failed
 
 Worker status: 1 active, 0 idle"""
-    assert parse_queue_status(out, ["as-reported", "cost", "horizon"]) == {"as-reported": "Running", "cost": "Success"}
+    states = parse_queue_status(out, ["as-reported", "cost", "old-thing", "horizon"])
+    assert states == {"as-reported": "Running", "cost": "Queued", "old-thing": "Failed"}  # an active task beats an older one
 
 
 def test_preset_variant_command():

@@ -102,12 +102,16 @@ def queue_states(names: list[str]) -> dict[str, str]:
 
 
 def parse_queue_status(out: str, names: list[str]) -> dict[str, str]:
-    """The state column of each named task in the table `dvc queue status` prints (the last line of a name wins)."""
-    states = {}
+    """The state column of each named task in the table `dvc queue status` prints.
+
+    A name listed twice (an earlier task of the same name) counts as Running or Queued if either is,
+    else as its last line.
+    """
+    states: dict[str, str] = {}
     for line in out.splitlines():
         cols = line.split()
         for name in names:
-            if name in cols:
+            if name in cols and states.get(name) not in ("Queued", "Running"):
                 states[name] = next((w for w in cols if w in _STATES), "unknown")
     return states
 

@@ -79,13 +79,15 @@ horizon:
   - 25
   - 50
   - 100
+  left_box: report           # a rollout leaving the state box stops the stage (error) or is only measured (report)
 
 mpc:
-  controllers:
+  controllers:                                                   # oracle_report: true dynamics, the report's planner
   - oracle
   - gru
   - mlp
   - node
+  - oracle_report
   - random
   episodes: 3
   seed: 1000                 # episode i resets Acrobot-v1 with seed + i

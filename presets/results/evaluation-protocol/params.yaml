@@ -81,6 +81,7 @@ horizon:
   - 25
   - 50
   - 100
+  left_box: error            # a rollout leaving the state box stops the stage (error) or is only measured (report)
 
 mpc:
   controllers:                                                   # oracle_report: true dynamics, the report's planner
