@@ -45,5 +45,5 @@ def test_presets_section_table_and_figures():
             "default (this run)": {"params": params, "horizon": horizon, "mpc": mpc}}
     text = "\n".join(presets_section(runs, {"as-reported": "the report's code"}, "../presets/results"))
     assert "| `as-reported` | 100% / 68.0 | - | - | - | - | - |" in text
-    assert "- `default (this run)`: gru horizon +0, mlp horizon +0, node horizon +0, oracle success +0" in text
+    assert "| `default (this run)` | +0 / +0 / +0 | +0 / +0 / +0 | +0 / - / - / - | +0 / - / - / - |" in text
     assert "../presets/results/as-reported/metrics/figures/horizon/traj_reset.png" in text

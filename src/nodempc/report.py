@@ -136,20 +136,24 @@ def _cell_mpc(mpc: Mapping[str, Any], name: str) -> str:
 
 
 def _step_effects(runs: Mapping[str, Mapping[str, Any]], models: Sequence[str]) -> list[str]:
-    """One line per ablation step: its change of each model's energy-bounded valid horizon and MPC success."""
-    out, names = [], list(runs)
+    """A table row per ablation step: its change of each valid horizon, MPC success and mean steps."""
+
+    def delta(a: Any, b: Any, scale: float, fmt: str) -> str:
+        return "-" if a is None or b is None else format(scale * (b - a), fmt)
+
+    names, rows = list(runs), []
     for prev, cur in zip(names[:-1], names[1:], strict=True):
         a, b = runs[prev], runs[cur]
-        parts = []
-        for m in models:
-            ha, hb = a["horizon"].get(m, {}).get("energy_bounded"), b["horizon"].get(m, {}).get("energy_bounded")
-            if ha and hb:
-                parts.append(f"{m} horizon {hb['valid_horizon'] - ha['valid_horizon']:+.3g}")
-        for c in ("oracle", *models):
-            if c in a["mpc"] and c in b["mpc"]:
-                parts.append(f"{c} success {100 * (b['mpc'][c]['success_rate'] - a['mpc'][c]['success_rate']):+.0f}")
-        out.append(f"- `{cur}`: " + (", ".join(parts) if parts else "no common metric"))
-    return out
+        row = [f"`{cur}`"]
+        for set_name in ("reset", "energy_bounded"):
+            row.append(" / ".join(delta(a["horizon"].get(m, {}).get(set_name, {}).get("valid_horizon"),
+                                        b["horizon"].get(m, {}).get(set_name, {}).get("valid_horizon"), 1, "+.3g") for m in models))
+        for key, scale, fmt in (("success_rate", 100, "+.0f"), ("mean_steps", 1, "+.3g")):
+            row.append(" / ".join(delta(a["mpc"].get(c, {}).get(key), b["mpc"].get(c, {}).get(key), scale, fmt) for c in ("oracle", *models)))
+        rows.append(row)
+    who = " / ".join(models)
+    return [_table(["step", f"valid horizon, reset ({who})", f"valid horizon, energy-bounded ({who})",
+                    f"MPC success [pp] (oracle / {who})", f"MPC mean steps (oracle / {who})"], rows)]
 
 
 def presets_section(runs: Mapping[str, Mapping[str, Any]], docs: Mapping[str, str], root: str) -> list[str]:
@@ -181,8 +185,7 @@ def presets_section(runs: Mapping[str, Mapping[str, Any]], docs: Mapping[str, st
         "",
         _table(["step", *controllers, "episodes"], rows_c),
         "",
-        "What each step changed, against the row above it (valid horizon from energy-bounded starts [steps];",
-        "MPC success [percentage points]):",
+        "What each step changed, against the row above it:",
         "",
         *_step_effects(runs, models),
         "",
