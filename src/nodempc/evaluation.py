@@ -69,9 +69,14 @@ def valid_horizon(err: np.ndarray, threshold: float) -> np.ndarray:
     return np.where(over.any(1), over.argmax(1) + 1, horizon)
 
 
+def _outside(pred: np.ndarray) -> np.ndarray:
+    """Which (N, T + 1, 4) rollout states lie outside the valid state box: (N, T + 1)."""
+    return np.any(np.abs(pred) > acrobot.STATE_HIGH + 1e-6, axis=-1)
+
+
 def first_exit(pred: np.ndarray) -> tuple[int, int] | None:
     """(start index, step) of the first rollout state outside the valid state box, or None: (N, T + 1, 4)."""
-    outside = np.any(np.abs(pred) > acrobot.STATE_HIGH + 1e-6, axis=-1)  # (N, T + 1)
+    outside = _outside(pred)
     if not outside.any():
         return None
     steps = np.where(outside.any(1), outside.argmax(1), outside.shape[1])
@@ -95,7 +100,7 @@ def horizon_metrics(pred: np.ndarray, true: np.ndarray, threshold: float, report
     out = {f"angle_err_{k}": float(np.median(err[:, k])) for k in report_steps}
     out["valid_horizon"] = float(np.median(valid_horizon(err, threshold)))
     # Wrapped and clipped models never leave the state box; unwrapped ones (the report's) may.
-    out["left_box"] = float(np.mean(np.any(np.abs(pred) > acrobot.STATE_HIGH + 1e-6, axis=(1, 2))))  # fraction of starts
+    out["left_box"] = float(np.mean(_outside(pred).any(1)))  # fraction of starts
     diff = pred[:, 1] - true[:, 1]
     diff[:, :2] = acrobot.wrap_angle(diff[:, :2])
     out["state_rmse_1"] = float(np.sqrt(np.mean(diff**2)))
