@@ -93,7 +93,8 @@ def run_command(steps: dict[str, dict[str, Any]], step: str, rest: list[str]) ->
     return name, ["dvc", "exp", "run", "--temp", "-n", name, *set_flags({**overrides(steps, step), **extra})]
 
 
-_STATES = ("Queued", "Running", "Success", "Failed")
+_ACTIVE = ("Queued", "Running")
+_STATES = (*_ACTIVE, "Success", "Failed")
 
 
 def queue_states(names: list[str]) -> dict[str, str]:
@@ -111,7 +112,7 @@ def parse_queue_status(out: str, names: list[str]) -> dict[str, str]:
     for line in out.splitlines():
         cols = line.split()
         for name in names:
-            if name in cols and states.get(name) not in ("Queued", "Running"):
+            if name in cols and states.get(name) not in _ACTIVE:
                 states[name] = next((w for w in cols if w in _STATES), "unknown")
     return states
 
@@ -131,7 +132,7 @@ def ablation(steps: dict[str, dict[str, Any]], jobs: int, poll: float = 30.0) ->
     tic = time.monotonic()
     while True:
         states = queue_states(names)
-        if not any(states.get(n) in ("Queued", "Running") for n in names):
+        if not any(states.get(n) in _ACTIVE for n in names):
             break
         print(f"{(time.monotonic() - tic) / 60:5.1f} min: " + ", ".join(f"{n} {states.get(n, '?')}" for n in names), flush=True)
         time.sleep(poll)
