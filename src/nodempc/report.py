@@ -125,6 +125,11 @@ def _node_verdict(models: Sequence[str], horizon: Mapping[str, Any], mpc: Mappin
     return out
 
 
+def _vh(horizon: Mapping[str, Any], model: str, set_name: str) -> float | None:
+    """A model's mean valid horizon on a set, None where the run has none."""
+    return horizon.get(model, {}).get(set_name, {}).get("valid_horizon")
+
+
 def _cell_vh(horizon: Mapping[str, Any], model: str, set_name: str) -> str:
     d = horizon.get(model, {}).get(set_name)
     return "-" if d is None else _pm(d, "valid_horizon")
@@ -146,8 +151,7 @@ def _step_effects(runs: Mapping[str, Mapping[str, Any]], models: Sequence[str]) 
         a, b = runs[prev], runs[cur]
         row = [f"`{cur}`"]
         for set_name in ("reset", "energy_bounded"):
-            row.append(" / ".join(delta(a["horizon"].get(m, {}).get(set_name, {}).get("valid_horizon"),
-                                        b["horizon"].get(m, {}).get(set_name, {}).get("valid_horizon"), 1, "+.3g") for m in models))
+            row.append(" / ".join(delta(_vh(a["horizon"], m, set_name), _vh(b["horizon"], m, set_name), 1, "+.3g") for m in models))
         for key, scale, fmt in (("success_rate", 100, "+.0f"), ("mean_steps", 1, "+.3g")):
             row.append(" / ".join(delta(a["mpc"].get(c, {}).get(key), b["mpc"].get(c, {}).get(key), scale, fmt) for c in ("oracle", *models)))
         rows.append(row)
