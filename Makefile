@@ -7,7 +7,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := 1
 
-.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench
+.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme
 
 venv: $(STAMP)
 
@@ -38,6 +38,11 @@ ablation: venv
 
 bench: venv
 	$(RUN) python benchmarks/latency.py
+
+# The README's results block, from metrics/, metrics/timings/, benchmarks/results.json and presets/results/
+# (run after `make repro`, `make bench` or `make ablation`; tests/test_readme.py fails while it is stale).
+readme: venv
+	$(RUN) python -m nodempc.readme
 
 test: venv
 	$(RUN) python -m pytest -q

@@ -1,72 +1,86 @@
-"""Planning latency of every controller, and how much of the machine's matmul peak each model reaches.
+"""Planning speed of every controller, alone and batched, its share of the matmul peak, and success vs planning compute.
 
 Run after `make repro` (it loads data/models/<model>/seed0.pt):
 
-    .venv/bin/python benchmarks/latency.py [--params params.yaml] [--out benchmarks/results.md]
+    .venv/bin/python benchmarks/latency.py [--params params.yaml] [--out benchmarks/results.md] [--quick]
 
-For each controller at the planner settings of params.yaml it times one planning call (ms per action)
-from states along a true-dynamics swing-up, with 1 and 2 torch threads; it times one batched rollout of
-M sequences x H steps per model; and it measures the machine's float32 matmul peak in the same run, so
-that the share of peak each rollout reaches is a ratio of two numbers taken together.
+In one run, on the tuning episode seeds (``mpc.tuning_seed`` ..., never the evaluation's ``mpc.seed`` ...):
+
+* **single episode** (the real-time figure): median milliseconds per planned action of one episode
+  planned alone, for each controller at the planner settings of params.yaml, on 1 and 2 torch threads;
+* **batched**: ``mpc.tuning_episodes`` episodes planned together, as the mpc stage does: episodes per
+  minute, and the share of the machine's float32 matmul peak that the rollouts' layers reach
+  (peak measured in the same run, so that the share is a ratio of two numbers taken together);
+* **success vs compute** for the NODE: success rate and mean steps over the tuning episodes for a
+  grid of samples x iterations, so that the default is the cheapest setting that keeps the success.
+
+Writes ``--out`` (Markdown) and the same numbers as JSON beside it (``results.json``), which the
+README's generated block reads.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
-from nodempc.config import load_params
-from nodempc.control import closed_loop_true
+from nodempc.config import PlannerParams, load_params
+from nodempc.control import run_episode, run_episodes
 from nodempc.models import TransitionModel
-from nodempc.models.node import NODEModel
-from nodempc.planning import TrueDynamics, make_controller
+from nodempc.planning import make_controller
 from nodempc.training import load_checkpoint
 
-REPEATS = 15
+SINGLE_STEPS = 40  # [steps] of each single-episode timing run (the swing-up's first half)
+BATCH_STEPS = 60  # [steps] cap of the batched timing run
+COMPUTE_GRID = [(50, 2), (100, 2), (100, 3), (200, 2), (200, 3), (400, 3)]  # (samples, iterations) for the NODE
 
 
-def median_ms(fn, repeats: int = REPEATS) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        tic = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - tic)
-    return 1000 * statistics.median(times)
-
-
-def matmul_peak_gflops(threads: int, n: int = 1024) -> float:
+def matmul_peak_gflops(threads: int, n: int = 1024, repeats: int = 10) -> float:
     """Best-case float32 GEMM throughput [GFLOP/s] of this machine at ``threads``."""
     torch.set_num_threads(threads)
     a, b = torch.randn(n, n), torch.randn(n, n)
-    ms = median_ms(lambda: a @ b, repeats=10)
-    return 2 * n**3 / (ms / 1000) / 1e9
+    a @ b
+    times = []
+    for _ in range(repeats):
+        tic = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - tic)
+    return 2 * n**3 / statistics.median(times) / 1e9
 
 
-def rollout_flops(model: TransitionModel, m: int, h: int) -> float:
-    """Multiply-adds x 2 of the linear and recurrent layers in one M x H rollout."""
-    macs = 0
-    for mod in model.modules():
-        if isinstance(mod, nn.Linear):
-            macs += mod.in_features * mod.out_features
-        elif isinstance(mod, nn.GRU):
-            macs += 3 * mod.hidden_size * (mod.input_size + mod.hidden_size)
-    evals = 4 if isinstance(model, NODEModel) and model.method == "rk4" else 1
-    return 2.0 * macs * evals * m * h
+def model_flops_per_step(model: TransitionModel) -> float:
+    """FLOPs (2 x multiply-accumulates) of one prediction step per sample, counted by the model's own hooks."""
+    from nodempc.models import macs_per_step
+
+    states = torch.zeros(8, 4)
+    return 2.0 * macs_per_step(model, states, torch.zeros(8, dtype=torch.long))
 
 
-def _fmt(x: float | None, spec: str) -> str:
-    if x is None:
-        return "-"
-    return format(x, spec.removesuffix("%")) + ("%" if spec.endswith("%") else "")
+def single_episode_ms(name: str, pl: PlannerParams, cost: Any, model: TransitionModel | None, seed: int) -> float:
+    """Median ms per planned action of one episode planned alone, over its first SINGLE_STEPS steps."""
+    ctrl = make_controller(name, pl, cost, model, seed=seed)
+    run_episode(ctrl, seed, max_steps=3)  # warm-up
+    return 1000 * statistics.median(run_episode(ctrl, seed, max_steps=SINGLE_STEPS).seconds_per_action)
+
+
+def batched(name: str, pl: PlannerParams, cost: Any, model: TransitionModel | None, seeds: list[int], max_steps: int) -> dict[str, float]:
+    """Episodes planned together: wall time, planned actions, success and steps."""
+    ctrl = make_controller(name, pl, cost, model, seed=seeds[0])
+    tic = time.perf_counter()
+    eps = run_episodes(ctrl, seeds, max_steps=max_steps)
+    seconds = time.perf_counter() - tic
+    actions = sum(e.steps for e in eps)
+    rows = [len([e for e in eps if e.steps > t]) for t in range(max(e.steps for e in eps))]  # episodes planned at step t
+    return {"seconds": seconds, "actions": actions, "row_steps": float(sum(rows)), "success_rate": float(np.mean([e.terminated for e in eps])),
+            "mean_steps": float(np.mean([e.steps for e in eps]))}
 
 
 def main() -> None:
@@ -74,56 +88,74 @@ def main() -> None:
     parser.add_argument("--params", default="params.yaml")
     parser.add_argument("--models", default="data/models")
     parser.add_argument("--out", default="benchmarks/results.md")
+    parser.add_argument("--quick", action="store_true", help="fewer episodes and grid points (a smoke run)")
     args = parser.parse_args()
     params = load_params(args.params)
-    pl = params.mpc.planner
+    mp, pl, cost = params.mpc, params.mpc.planner, params.mpc.cost
+    n_tune = 4 if args.quick else mp.tuning_episodes
+    seeds = list(range(mp.tuning_seed, mp.tuning_seed + n_tune))
     models = {m: load_checkpoint(Path(args.models) / m / "seed0.pt")[0] for m in params.models}
-    torch.set_num_threads(1)
-    # States a swing-up visits: the planner is timed where it works in the episode, not only at rest.
-    states, _ = closed_loop_true(make_controller("oracle", pl, params.mpc.cost, seed=0), np.zeros(4), 60)
-    probe = states[::6]
-    rows, roll_rows = [], []
+    names = ["oracle", *params.models]
     peaks = {t: matmul_peak_gflops(t) for t in (1, 2)}
+    single, batch, compute = [], [], []
     for threads in (1, 2):
         torch.set_num_threads(threads)
-        for name in ["oracle", *params.models]:
-            ctrl = make_controller(name, pl, params.mpc.cost, models.get(name), seed=0)
-            per_state = []
-            for s in probe:
-                ctrl.reset()
-                per_state.append(median_ms(lambda s=s, ctrl=ctrl: ctrl.act(s), repeats=5))
-            rows.append((name, threads, statistics.median(per_state), max(per_state)))
-    torch.set_num_threads(1)
-    x0 = torch.as_tensor(probe[3], dtype=torch.float32).expand(pl.samples, -1)
-    seqs = torch.randint(0, 3, (pl.samples, pl.horizon))
-    with torch.inference_mode():
-        oracle = TrueDynamics()
-        roll_rows.append(("oracle", median_ms(lambda: oracle.rollout(x0.double(), seqs)), None))
-        for name, model in models.items():
-            ms = median_ms(lambda model=model: model.rollout(x0, seqs))
-            gflops = rollout_flops(model, pl.samples, pl.horizon) / (ms / 1000) / 1e9
-            roll_rows.append((name, ms, gflops))
+        for name in names:
+            ms = single_episode_ms(name, pl, cost, models.get(name), seeds[0])
+            single.append({"controller": name, "threads": threads, "ms_per_action": ms})
+            b = batched(name, pl, cost, models.get(name), seeds, BATCH_STEPS)
+            row = {"controller": name, "threads": threads, "episodes": n_tune, "ms_per_action": 1000 * b["seconds"] / b["actions"],
+                   "episodes_per_minute_at_66_steps": 60 * b["actions"] / b["seconds"] / 66.0}
+            if name in models:  # rollouts: row_steps x samples x iterations x horizon model steps in the plan calls
+                flops = model_flops_per_step(models[name]) * b["row_steps"] * pl.samples * pl.iterations * pl.horizon
+                row["share_of_peak"] = flops / b["seconds"] / 1e9 / peaks[threads]
+            batch.append(row)
+            print(single[-1], batch[-1], flush=True)
+    torch.set_num_threads(mp.threads)
+    grid = COMPUTE_GRID[:2] if args.quick else COMPUTE_GRID
+    for samples, iterations in grid:
+        g = pl.model_copy(update={"samples": samples, "iterations": iterations})
+        b = batched("node", g, cost, models.get("node"), seeds, mp.max_steps)
+        compute.append({"samples": samples, "iterations": iterations, "episodes": n_tune, "success_rate": b["success_rate"],
+                        "mean_steps": b["mean_steps"], "ms_per_action_batched": 1000 * b["seconds"] / b["actions"],
+                        "default": samples == pl.samples and iterations == pl.iterations})
+        print(compute[-1], flush=True)
+    result = {"command": " ".join([Path(sys.executable).name, *sys.argv]), "machine": platform.processor() or platform.machine(),
+              "torch": torch.__version__, "planner": pl.model_dump(), "tuning_seed": mp.tuning_seed, "tuning_episodes": n_tune,
+              "matmul_peak_gflops": {str(t): v for t, v in peaks.items()}, "single_episode": single, "batched": batch,
+              "success_vs_compute": compute}
+    out = Path(args.out)
+    out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    out.write_text(render(result))
+    print(render(result))
+
+
+def render(r: dict[str, Any]) -> str:
+    """Markdown of one benchmark run."""
+    pl = r["planner"]
     lines = [
-        "# Planning latency",
-        "",
-        f"Command: `{' '.join([Path(sys.executable).name, *sys.argv])}`  ",
-        f"Machine: {platform.processor() or platform.machine()}, torch {torch.__version__}.  ",
-        f"Planner: {pl.method}, horizon {pl.horizon}, {pl.samples} samples x {pl.iterations} iterations (M x H = {pl.samples} x {pl.horizon}).",
-        "Medians over repeated planning calls from 10 states along a swing-up; the control period is 200 ms.",
-        "",
-        "| controller | threads | ms per action (median) | ms per action (worst state) |",
-        "|---|---|---|---|",
-        *[f"| {n} | {t} | {ms:.1f} | {worst:.1f} |" for n, t, ms, worst in rows],
-        "",
-        f"Matmul peak measured in this run (float32 1024x1024 GEMM): {peaks[1]:.1f} GFLOP/s on 1 thread, {peaks[2]:.1f} on 2.",
-        "",
-        "| model | one M x H rollout [ms], 1 thread | GFLOP/s in its layers | share of the 1-thread peak |",
-        "|---|---|---|---|",
-        *[f"| {n} | {ms:.1f} | {_fmt(g, '.1f')} | {_fmt(None if g is None else 100 * g / peaks[1], '.0f%')} |" for n, ms, g in roll_rows],
-        "",
+        "# Planning speed", "",
+        f"Command: `{r['command']}`  ",
+        f"Machine: {r['machine']}, torch {r['torch']}. Planner: {pl['method']}, horizon {pl['horizon']}, "
+        f"{pl['samples']} samples x {pl['iterations']} iterations. Episode seeds {r['tuning_seed']} to "
+        f"{r['tuning_seed'] + r['tuning_episodes'] - 1} (tuning seeds; the evaluation never uses them). The control period is 200 ms.",
+        f"Matmul peak measured in this run (float32 1024 x 1024 GEMM): {r['matmul_peak_gflops']['1']:.0f} GFLOP/s on 1 thread, "
+        f"{r['matmul_peak_gflops']['2']:.0f} on 2.", "",
+        "## One episode alone (the real-time figure) and episodes planned together", "",
+        "| controller | threads | ms per action, alone (median) | ms per action, batched | episodes per minute, batched (66-step episodes) | share of the matmul peak, batched |",
+        "|---|---|---|---|---|---|",
     ]
-    Path(args.out).write_text("\n".join(lines))
-    print("\n".join(lines))
+    for s, b in zip(r["single_episode"], r["batched"], strict=True):
+        share = f"{100 * b['share_of_peak']:.0f}%" if "share_of_peak" in b else "-"
+        lines.append(f"| {s['controller']} | {s['threads']} | {s['ms_per_action']:.1f} | {b['ms_per_action']:.2f} | "
+                     f"{b['episodes_per_minute_at_66_steps']:.0f} | {share} |")
+    lines += ["", f"## NODE: success vs planning compute ({r['tuning_episodes']} tuning episodes, batched)", "",
+              "| samples | iterations | samples x iterations | success | mean steps | ms per action, batched |", "|---|---|---|---|---|---|"]
+    for c in r["success_vs_compute"]:
+        mark = " (default)" if c["default"] else ""
+        lines.append(f"| {c['samples']}{mark} | {c['iterations']} | {c['samples'] * c['iterations']} | {100 * c['success_rate']:.0f}% | "
+                     f"{c['mean_steps']:.1f} | {c['ms_per_action_batched']:.2f} |")
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ as-reported:
     train.node.method: dopri5
     train.node.action: state
     train.node.mechanical_prior: false
+    train.node.wrap_end: false   # the report's code compared the ODE's unwrapped end state with a wrapped next state
     train.gru.hidden_size: 30
     train.gru.head: []
     train.gru.window: 1
@@ -47,6 +48,11 @@ as-reported:
     mpc.planner.keep_best: false
     mpc.planner.stale_best: true
     mpc.cost.kind: report
+    mpc.extra_costs: []
+wrap-aware:
+  doc: "The NODE's end state wrapped before it is compared with the wrapped next state (9-48% of targets were 2 pi off)"
+  set:
+    train.node.wrap_end: true
 data-coverage:
   doc: "Random-action trajectories from a reset / energy-bounded mixture, split 80/20 by episode"
   set:
@@ -54,7 +60,7 @@ data-coverage:
     collect.start: mixture
     split.test_fraction: 0.2
 zero-order-hold:
-  doc: "NODE holds the action constant over the step (rk4), with the mechanical prior"
+  doc: "NODE holds the action constant over the step (torchdiffeq's rk4, the 3/8 rule), with the mechanical prior"
   set:
     train.node.action: zoh
     train.node.method: rk4
@@ -84,6 +90,10 @@ model-training:
     train.gru.head: [128]
     train.gru.window: 8
     train.gru.optimizer: null
+plant-scheme:
+  doc: "The NODE integrates with classic RK4, the plant's own scheme, instead of torchdiffeq's 3/8 rule"
+  set:
+    train.node.method: rk4_classic
 evaluation-protocol:
   doc: "Gymnasium's reset starts and its 500-step limit, 20 episodes"
   set:
@@ -104,6 +114,7 @@ planner-fixes:
     mpc.planner.keep_best: true
     mpc.planner.stale_best: false
 horizon:
-  doc: "Planning horizon 15 steps (the default)"
+  doc: "Planning horizon 15 steps (the default); the controllers also plan with the mass-free tip-energy cost"
   set:
     mpc.planner.horizon: 15
+    mpc.extra_costs: [tip_energy]

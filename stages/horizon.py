@@ -17,23 +17,21 @@ from nodempc.training import CheckpointError, load_checkpoint
 
 log = logging.getLogger("nodempc.horizon")
 PERTURBATIONS = (1e-2, 1e-4)  # [rad, rad/s] start errors of the exact-dynamics reference rows
-SWING_UP_OFFSETS = (0, 5, 10, 15)  # [steps] starts along each swing-up; it reaches the line after ~65
+SWING_UP_OFFSETS = (0, 5, 10, 15)  # [steps] starts along each swing-up after the history; it reaches the line after ~65
 
 
-def eval_sets(params: Params) -> list[evaluation.EvalSet]:
-    """The held-out sets, seeded apart from the training data (seed + 1_000_003 ...)."""
+def eval_sets(params: Params, history: int) -> list[evaluation.EvalSet]:
+    """The held-out sets, seeded apart from the training data (seed + 1_000_003 ...), each start after ``history`` true steps."""
     h, seed = params.horizon, params.seed + 1_000_003
     sets = []
     for i, name in enumerate(h.sets):
         if name in ("reset", "energy_bounded"):
-            sets.append(evaluation.random_action_set(name, name, h.starts, h.steps, seed + i, params.collect.max_energy))
+            sets.append(evaluation.random_action_set(name, name, h.starts, h.steps, seed + i, params.collect.max_energy, history))
             continue
-        rng = np.random.default_rng(seed + i)
-        trajs = []
-        for k, start in enumerate(sample_starts("reset", h.swing_up_episodes, rng)):
-            ctrl = make_controller("oracle", params.mpc.planner, params.mpc.cost, seed=seed + i + k)
-            trajs.append(closed_loop_true(ctrl, start, h.steps + SWING_UP_OFFSETS[-1], seed=seed + i + k))
-        sets.append(evaluation.windows_of(name, trajs, h.steps, SWING_UP_OFFSETS))
+        starts = sample_starts("reset", h.swing_up_episodes, np.random.default_rng(seed + i))
+        ctrl = make_controller("oracle", params.mpc.planner, params.mpc.cost)
+        states, actions = closed_loop_true(ctrl, starts, history + h.steps + SWING_UP_OFFSETS[-1], [seed + i + k for k in range(len(starts))])
+        sets.append(evaluation.windows_of(name, list(zip(states, actions, strict=True)), h.steps, SWING_UP_OFFSETS, history))
     return sets
 
 
@@ -48,7 +46,8 @@ def main(params: Params, args: argparse.Namespace) -> None:
         run.log_params(flatten({"seed": params.seed, "models": params.models, "horizon": h.model_dump(),
                                 "collect": {"max_energy": params.collect.max_energy},
                                 "mpc": {"planner": params.mpc.planner.model_dump(), "cost": params.mpc.cost.model_dump()}}))
-        sets = eval_sets(params)
+        # Every model sees the same starts; a recurrent one reads its context from the true history first.
+        sets = eval_sets(params, max(model.context for seeds in models.values() for model in seeds))
         results: dict[str, dict[str, dict]] = {m: {} for m in [*models, *[f"exact_{e:g}" for e in PERTURBATIONS]]}
         curves: dict[str, dict[str, np.ndarray]] = {}
         for es in sets:

@@ -1,7 +1,8 @@
-"""Stage mpc: closed-loop swing-up on Gymnasium's Acrobot-v1 with every controller."""
+"""Stage mpc: closed-loop swing-up on Gymnasium's Acrobot-v1 with every controller, every model seed, paired episodes."""
 
 import argparse
 import logging
+import time
 from pathlib import Path
 
 import torch
@@ -10,11 +11,11 @@ from tqdm import tqdm
 from nodempc import acrobot, plotting, timings, tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
-from nodempc.control import latency, render_gif, run_episode, summarize
+from nodempc.control import latency, render_gif, run_episodes, summarize, summarize_seeds
 from nodempc.io import write_json
-from nodempc.planning import make_controller
+from nodempc.planning import controller_variants, make_controller
 from nodempc.seeding import resolve_device
-from nodempc.training import load_checkpoint
+from nodempc.training import CheckpointError, load_checkpoint
 
 log = logging.getLogger("nodempc.mpc")
 GIF_MAX_FRAMES = 150
@@ -24,28 +25,37 @@ def main(params: Params, args: argparse.Namespace) -> None:
     p = params.mpc
     device = resolve_device(p.device)
     torch.set_num_threads(p.threads)
-    models = {c: load_checkpoint(Path(args.models) / c / "seed0.pt", device)[0] for c in p.controllers if c in params.models}
-    summary, tips, times = {}, {}, {}
+    learned = [c for c in p.controllers if c in params.models]
+    paths = {c: sorted((Path(args.models) / c).glob("seed*.pt")) for c in learned}
+    if missing := [c for c, found in paths.items() if not found]:
+        raise CheckpointError(f"{Path(args.models) / missing[0]}: no model files (run: dvc repro train@{missing[0]})")
+    models = {c: [load_checkpoint(path, device)[0] for path in found] for c, found in paths.items()}
+    seeds = list(range(p.seed, p.seed + p.episodes))  # the same episode seeds for every controller: paired
+    summary, tips, times, runs = {}, {}, {}, {}
     with tracking.stage_run("mpc", params.model_dump()) as run:
         run.log_params(flatten({"models": params.models, "mpc": p.model_dump()}))
-        for name in p.controllers:
-            ctrl = make_controller(name, p.planner, p.cost, models.get(name), seed=p.seed, device=device)
-            episodes = []
-            for i in tqdm(range(p.episodes), desc=f"mpc {name}", unit="episode"):
-                episodes.append(run_episode(ctrl, p.seed + i, p.max_steps, p.start))
-            summary[name] = summarize(episodes)
-            tips[name] = [acrobot.tip_height(e.states) for e in episodes]
-            s, times[name] = summary[name], latency(episodes)
-            log.info("%s: success %.0f%%, mean steps %.1f, mean return %.1f, %.1f ms/action",
-                     name, 100 * s["success_rate"], s["mean_steps"], s["mean_return"], times[name]["ms_per_action"])
-            run.log_metrics({f"mpc/{name}/{k}": v for k, v in {**s, **times[name]}.items() if isinstance(v, int | float)})
+        for key, name, cost in tqdm(controller_variants(p.controllers, params.models, p.cost, p.extra_costs), desc="mpc", unit="controller"):
+            tic = time.perf_counter()
+            by_seed = [run_episodes(make_controller(name, p.planner, cost, m, seed=p.seed, device=device), seeds, p.max_steps, p.start)
+                       for m in models.get(name, [None])]
+            seconds = time.perf_counter() - tic
+            runs[key] = by_seed
+            oracle = runs.get("oracle" + key.removeprefix(name), [None])[0]  # the same cost's oracle, paired
+            s = summarize_seeds(by_seed, [params.seed + k for k in range(len(by_seed))], oracle) if name in models else summarize(by_seed[0])
+            summary[key] = s
+            episodes = [e for eps in by_seed for e in eps]
+            tips[key] = [acrobot.tip_height(e.states) for e in episodes]
+            times[key] = {**latency(episodes), "seconds": seconds, "episodes_per_minute": 60 * len(episodes) / seconds}
+            mkey = key.replace("@", ":")  # MLflow metric names allow no "@"
+            log.info("%s: success %.0f%% of %d, mean steps %.1f, mean return %.1f, %.0f episodes/min", key, 100 * s["success_rate"],
+                     s["episodes"], s["mean_steps"], s["mean_return"], times[key]["episodes_per_minute"])
+            run.log_metrics({f"mpc/{mkey}/{k}": v for k, v in {**s, **times[key]}.items() if isinstance(v, int | float)})
             for i, e in enumerate(episodes):
-                run.log_metrics({f"mpc/{name}/episode_steps": e.steps, f"mpc/{name}/episode_return": e.ret}, step=i)
-            if p.gif:
-                best = next((e for e in episodes if e.terminated), episodes[0])
-                every = max(1, -(-len(best.states) // GIF_MAX_FRAMES))
-                gif = Path(args.figures) / f"{name}.gif"
-                render_gif(best.states, gif, every=every)
+                run.log_metrics({f"mpc/{mkey}/episode_steps": e.steps, f"mpc/{mkey}/episode_return": e.ret}, step=i)
+            if p.gif and key == name:
+                best = next((e for e in by_seed[0] if e.terminated), by_seed[0][0])
+                gif = Path(args.figures) / f"{key}.gif"
+                render_gif(best.states, gif, every=max(1, -(-len(best.states) // GIF_MAX_FRAMES)))
                 run.log_artifact(gif, "figures")
         write_json(args.metrics, summary)
         timings.record("mpc", {f"{n}/{k}": v for n, t in times.items() for k, v in t.items()})

@@ -2,7 +2,6 @@
 
 import argparse
 import csv
-import json
 import logging
 import os
 from pathlib import Path
@@ -12,18 +11,11 @@ import yaml
 from nodempc import plotting, tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params
-from nodempc.data import DataError
 from nodempc.io import write_text
 from nodempc.report import presets_section, render
+from nodempc.results import read_metrics, read_presets
 
 log = logging.getLogger("nodempc.report")
-
-
-def _json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise DataError(f"{path}: cannot read metrics ({err}); run dvc repro") from None
 
 
 def _curve(path: Path, column: str) -> list[tuple[int, float]]:
@@ -33,19 +25,14 @@ def _curve(path: Path, column: str) -> list[tuple[int, float]]:
 
 def main(params: Params, args: argparse.Namespace) -> None:
     metrics, out = Path(args.metrics), Path(args.out)
-    train = {m: _json(metrics / "train" / f"{m}.json") for m in params.models}
+    train = {m: read_metrics(metrics / "train" / f"{m}.json") for m in params.models}
     curves = {m: _curve(metrics / "train" / f"{m}_loss.csv", "loss") for m in params.models}
     vals = {m: _curve(metrics / "train" / f"{m}_val.csv", "val_loss") for m in params.models}
     with tracking.stage_run("report", params.model_dump()) as run:
         plotting.loss_curves(curves, vals, out.parent / "figures" / "learning_curves.png")
-        horizon, mpc = _json(metrics / "horizon.json"), _json(metrics / "mpc.json")
+        horizon, mpc = read_metrics(metrics / "horizon.json"), read_metrics(metrics / "mpc.json")
         steps = yaml.safe_load(Path(args.presets_spec).read_text())
-        runs = {}
-        for name in steps:  # exported preset experiments, in ablation order
-            d = Path(args.presets) / name
-            if (d / "metrics").is_dir():
-                runs[name] = {"params": yaml.safe_load((d / "params.yaml").read_text()), "horizon": _json(d / "metrics/horizon.json"),
-                              "mpc": _json(d / "metrics/mpc.json")}
+        runs = read_presets(args.presets, steps)  # exported preset experiments, in ablation order
         section = []
         if runs:
             runs["default (this run)"] = {"params": params.model_dump(), "horizon": horizon, "mpc": mpc}

@@ -65,3 +65,38 @@ def test_costs_at_known_states():
     assert float(make_cost("report")(two)) == pytest.approx(2 * 9.0)  # (tip - 1)^2 with the tip at -2
     reached = torch.cat([upright, hanging], 1)  # above the line at once: absorbing, nothing more to pay
     assert float(make_cost("hybrid")(reached)) == 0.0 and float(make_cost("time")(reached)) == 0.0
+
+
+def test_random_sets_start_after_a_true_history():
+    from nodempc.evaluation import random_action_set
+
+    es = random_action_set("reset", "reset", 5, 10, seed=3, max_energy=20.0, history=4)
+    assert es.states.shape == (5, 11, 4) and es.history_states.shape == (5, 4, 4) and es.history_actions.shape == (5, 4)
+    # The history leads into the start: one true step from the last history state under its action.
+    np.testing.assert_allclose(acrobot.step(es.history_states[:, -1], es.history_actions[:, -1]), es.states[:, 0], atol=1e-12)
+    assert random_action_set("reset", "reset", 5, 10, seed=3, max_energy=20.0).history_states.shape == (5, 0, 4)
+
+
+def test_gru_is_evaluated_as_it_plans_warmed_on_its_context():
+    """The horizon stage predicts with the GRU as the MPC does: read the last window - 1 true steps, then roll out."""
+    from nodempc.evaluation import predict, random_action_set
+    from nodempc.features import Codec
+    from nodempc.models import build_model
+
+    torch.manual_seed(0)
+    gru = build_model("gru", Codec(), hidden_size=8, head=[8], window=4).eval()
+    with torch.no_grad():
+        for p in gru.parameters():
+            p.add_(0.5 * torch.randn_like(p))
+    es = random_action_set("energy_bounded", "energy_bounded", 6, 5, seed=1, max_energy=20.0, history=5)
+    pred = predict(gru, es)
+    hs = torch.tensor(es.history_states[:, -3:], dtype=torch.float32)
+    hidden = gru.filter(hs, torch.tensor(es.history_actions[:, -3:]))  # context = window - 1 = 3 steps
+    with torch.inference_mode():
+        expected = gru.rollout(torch.tensor(es.states[:, 0], dtype=torch.float32), torch.tensor(es.actions), hidden).double().numpy()
+        cold = gru.rollout(torch.tensor(es.states[:, 0], dtype=torch.float32), torch.tensor(es.actions)).double().numpy()
+    np.testing.assert_allclose(pred[:, 1:], expected, atol=1e-6)
+    assert np.abs(pred[:, 1:] - cold).max() > 1e-4  # a zero hidden state predicts otherwise
+    short = random_action_set("reset", "reset", 2, 5, seed=1, max_energy=20.0, history=2)
+    with pytest.raises(ValueError, match="history steps"):
+        predict(gru, short)

@@ -2,29 +2,49 @@
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch
 
 from nodempc import acrobot
 from nodempc.config import CostParams, PlannerParams
-from nodempc.control import latency, run_episode, summarize, wilson_interval
-from nodempc.planning import CEM, MPCController, RandomShooting, TrueDynamics, make_controller, make_cost
-from nodempc.planning.costs import alive_mask
-from nodempc.planning.optimizers import sample_categorical
+from nodempc.control import latency, run_episode, run_episodes, summarize, summarize_seeds
+from nodempc.features import Codec
+from nodempc.models import build_model
+from nodempc.planning import CEM, MPCController, RandomShooting, TrueDynamics, controller_variants, make_controller, make_cost
+from nodempc.planning.costs import alive_mask, energy_gap, tip_energy_gap
+from nodempc.planning.optimizers import OptimResult, sample_categorical
+from nodempc.stats import mean_ci95, paired_difference, wilson_interval
+
+GENS = [torch.Generator().manual_seed(0)]
 
 
 def test_cem_finds_a_known_sequence():
     target = torch.tensor([0, 2, 1, 1, 0, 2, 2, 0, 1, 2])
 
-    def objective(seqs):  # cost = number of steps that differ from the target
-        return (seqs != target).sum(1).to(torch.float64)
+    def objective(seqs):  # (E, M, H): cost = number of steps that differ from the target
+        return (seqs != target).sum(-1).to(torch.float64)
 
-    probs = torch.full((10, 3), 1 / 3, dtype=torch.float64)
-    res = CEM(200, 8, 0.1, 0.7, 0.01).optimize(objective, probs, torch.Generator().manual_seed(0))
-    assert torch.equal(res.best, target) and res.best_cost == 0
-    assert (res.probs.argmax(1) == target).all()
-    rs = RandomShooting(200, 8).optimize(objective, probs, torch.Generator().manual_seed(0))
-    assert rs.best_cost > 0  # 3^10 sequences: blind sampling does not find it
-    assert RandomShooting(1, 1).optimize(objective, probs, torch.Generator(), candidates=target[None]).best_cost == 0
+    probs = torch.full((1, 10, 3), 1 / 3, dtype=torch.float64)
+    res = CEM(200, 8, 0.1, 0.7, 0.01).optimize(objective, probs, [torch.Generator().manual_seed(0)])
+    assert torch.equal(res.best[0], target) and res.best_cost[0] == 0
+    assert (res.probs[0].argmax(1) == target).all()
+    rs = RandomShooting(200, 8).optimize(objective, probs, [torch.Generator().manual_seed(0)])
+    assert rs.best_cost[0] > 0  # 3^10 sequences: blind sampling does not find it
+    assert RandomShooting(1, 1).optimize(objective, probs, GENS, candidates=target[None, None]).best_cost[0] == 0
+
+
+def test_batched_problems_do_not_depend_on_each_other():
+    """Each problem of a batch draws from its own generator: alone or beside others, the same result."""
+    targets = torch.tensor([[0, 2, 1, 1, 0, 2], [2, 2, 2, 0, 0, 1], [1, 0, 1, 0, 1, 0]])
+
+    def objective(seqs):  # row e of the batch scores against target e
+        return (seqs != targets[: seqs.shape[0], None]).sum(-1).to(torch.float64)
+
+    probs = torch.full((3, 6, 3), 1 / 3, dtype=torch.float64)
+    together = CEM(30, 2, 0.1, 0.5, 0.02).optimize(objective, probs, [torch.Generator().manual_seed(s) for s in (5, 6, 7)])
+    alone = CEM(30, 2, 0.1, 0.5, 0.02).optimize(objective, probs[:1], [torch.Generator().manual_seed(5)])
+    assert torch.equal(together.best[:1], alone.best) and torch.equal(together.probs[:1], alone.probs)
+    assert not torch.equal(together.best[0], together.best[1])
 
 
 def test_categorical_sampling_follows_the_probabilities():
@@ -34,21 +54,124 @@ def test_categorical_sampling_follows_the_probabilities():
     assert torch.allclose(freq, probs[0], atol=0.02) and (draws[:, 1] == 2).all()
 
 
-class _PreferAction:
-    """A tiny stand-in dynamics: each action moves th1 by a fixed amount, so the best plan is known."""
+TARGET = np.array([2, 0, 0, 1, 2, 1, 0, 2, 2, 1, 0, 1, 2, 0, 1, 1, 2, 0, 2, 1, 0, 0, 1, 2])
 
-    dtype = torch.float32
 
-    def rollout(self, states, actions):
-        moves = torch.tensor([-0.1, 0.0, 0.1])[actions]  # (M, H)
+class _FollowTheClock:
+    """A stand-in dynamics whose best action changes with time: th1 counts the steps whose action matches
+    TARGET at the absolute time carried in dth2, so the best plan from time t is TARGET[t:]. It records
+    the context it is given (a stand-in recurrent model: its "hidden state" is the context's last action)."""
+
+    dtype = torch.float64
+    recurrent = True
+
+    def __init__(self):
+        self.contexts = []
+
+    def context(self, states, actions):
+        self.contexts.append((states.clone(), actions.clone()))
+        return torch.zeros(states.shape[0], 1, dtype=self.dtype)
+
+    def rollout(self, states, actions, hidden=None):
+        t = states[:, 3:4].long() + torch.arange(actions.shape[1])  # (N, H) absolute times
+        match = (actions == torch.as_tensor(TARGET)[t % len(TARGET)]).to(self.dtype)
         out = states[:, None, :].repeat(1, actions.shape[1], 1)
-        out[..., 0] = states[:, None, 0] + moves.cumsum(1)
+        out[..., 0] = states[:, None, 0] + match.cumsum(1)
+        out[..., 3] = states[:, None, 3] + 1 + torch.arange(actions.shape[1])
         return out
 
 
-def test_mpc_with_stand_in_model_prefers_the_right_action():
-    ctrl = MPCController(_PreferAction(), lambda s: -s[..., 0].sum(1), CEM(100, 3, 0.1, 0.5, 0.02), horizon=8)
-    assert [ctrl.act(np.zeros(4)) for _ in range(5)] == [2] * 5
+def _clock_episode(ctrl, steps):
+    """Run ctrl against the stand-in plant (time in dth2); returns the executed actions."""
+    ctrl.reset([0])
+    state, done = np.zeros((1, 4)), []
+    for t in range(steps):
+        a = ctrl.act(state)
+        ctrl.observe(state, a)
+        done.append(int(a[0]))
+        state = np.array([[0.0, 0.0, 0.0, t + 1.0]])
+    return done
+
+
+def test_mpc_follows_a_plan_whose_best_action_changes_every_step():
+    ctrl = MPCController(_FollowTheClock(), lambda s: -s[:, -1, 0], CEM(200, 4, 0.1, 0.5, 0.02), horizon=6)
+    assert _clock_episode(ctrl, 12) == TARGET[:12].tolist()
+
+
+class _Recorder:
+    """An optimiser that records what it is given and returns a known plan."""
+
+    def __init__(self):
+        self.calls = []
+
+    def optimize(self, objective, probs, generators, candidates=None):
+        self.calls.append((probs.clone(), None if candidates is None else candidates.clone()))
+        h = probs.shape[1]
+        best = (torch.arange(h) + len(self.calls)) % 3  # a different plan every call
+        out = torch.softmax(torch.arange(h * 3, dtype=probs.dtype).reshape(1, h, 3) * len(self.calls), -1)
+        return OptimResult(best[None], torch.tensor([float(len(self.calls))], dtype=torch.float64), out)
+
+
+def test_warm_start_shifts_the_distribution_and_keep_best_the_previous_plan():
+    rec = _Recorder()
+    ctrl = MPCController(_FollowTheClock(), lambda s: -s[:, -1, 0], rec, horizon=5, warm_start=True, keep_best=True)
+    actions = _clock_episode(ctrl, 3)
+    (p0, c0), (p1, c1), (p2, c2) = rec.calls
+    assert c0 is None and torch.allclose(p0, torch.full_like(p0, 1 / 3))  # a fresh episode: uniform, no candidate
+    for k, (p, c) in enumerate([(p1, c1), (p2, c2)], start=1):
+        prev_probs = torch.softmax(torch.arange(15, dtype=torch.float64).reshape(1, 5, 3) * k, -1)
+        prev_best = (torch.arange(5) + k) % 3
+        assert torch.equal(p[:, :-1], prev_probs[:, 1:]) and torch.allclose(p[:, -1], torch.full((1, 3), 1 / 3, dtype=torch.float64))
+        assert torch.equal(c[0, 0], torch.cat([prev_best[1:], prev_best[-1:]]))  # shifted, last action repeated
+    assert actions == [int((torch.arange(5)[0] + k) % 3) for k in (1, 2, 3)]  # the first action of each best plan
+    cold = MPCController(_FollowTheClock(), lambda s: -s[:, -1, 0], rec := _Recorder(), horizon=5, warm_start=False, keep_best=False)
+    _clock_episode(cold, 2)
+    assert rec.calls[1][1] is None and torch.allclose(rec.calls[1][0], torch.full((1, 5, 3), 1 / 3, dtype=torch.float64))
+
+
+def test_stale_best_keeps_a_cheaper_old_plan():
+    """The recorder's k-th plan starts with action k % 3 and costs k: a stale best never lets a later plan in."""
+    for stale, expected in ((True, [1, 1, 1]), (False, [1, 2, 0])):
+        ctrl = MPCController(_FollowTheClock(), lambda s: -s[:, -1, 0], _Recorder(), horizon=4, keep_best=False, stale_best=stale)
+        assert _clock_episode(ctrl, 3) == expected
+        assert ctrl.best_cost[0] == (1.0 if stale else 3.0)
+
+
+def test_recurrent_context_is_the_last_steps_in_order():
+    dyn = _FollowTheClock()
+    ctrl = MPCController(dyn, lambda s: -s[:, -1, 0], CEM(20, 1, 0.1, 0.5, 0.02), horizon=3, context=2)
+    actions = _clock_episode(ctrl, 4)
+    states, acts = dyn.contexts[-1]  # read before the 4th plan: steps 1 and 2, oldest first
+    assert states.shape == (1, 2, 4) and states[0, :, 3].tolist() == [1.0, 2.0]
+    assert acts[0].tolist() == actions[1:3]
+    assert [c[1].shape[1] for c in dyn.contexts] == [0, 1, 2, 2]  # the history grows to the context length
+
+
+def _tiny(name):
+    torch.manual_seed(0)
+    model = build_model(name, Codec(), **({"hidden_size": 8, "head": [8], "window": 3} if name == "gru" else {"hidden": [16]}))
+    with torch.no_grad():  # a random model that still prefers some actions: break the near-zero last layer's symmetry
+        for p in model.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    return model.eval()
+
+
+@pytest.mark.parametrize("name", ["oracle", "gru", "node"])
+def test_an_episode_alone_and_in_a_batch_takes_the_same_actions(name):
+    planner = PlannerParams(horizon=6, samples=40, iterations=2)
+    ctrl = make_controller(name, planner, CostParams(), None if name == "oracle" else _tiny(name), seed=0)
+    batch = run_episodes(ctrl, [1000, 1001, 1002], max_steps=25)
+    alone = run_episode(ctrl, 1001, max_steps=25)
+    np.testing.assert_array_equal(alone.actions, batch[1].actions)
+    np.testing.assert_array_equal(alone.states, batch[1].states)
+    assert not np.array_equal(batch[0].actions, batch[1].actions)
+
+
+def test_finished_episodes_drop_out_of_the_batch():
+    ctrl = make_controller("oracle", PlannerParams(horizon=15, samples=100, iterations=2), CostParams(), seed=0)
+    short, long_ = run_episodes(ctrl, [1000, 1001], max_steps=500)[0], run_episode(ctrl, 1001, max_steps=40)
+    assert short.terminated and len(short.states) == short.steps + 1 and short.steps < 500
+    assert long_.steps == 40 and not long_.terminated
 
 
 def test_oracle_rollout_matches_gymnasium():
@@ -80,8 +203,18 @@ def test_costs_agree_with_gymnasium_termination():
             assert alive[i, t] == (not done)
     time_cost = make_cost("time")(torch.tensor(states)).numpy()
     assert np.all(np.floor(time_cost) == alive.sum(1))  # the tie-break stays below one step
-    for kind in ("height", "energy", "hybrid", "report"):
+    for kind in ("height", "energy", "hybrid", "tip_energy", "report"):
         assert make_cost(kind)(torch.tensor(states)).shape == (50,)
+
+
+def test_tip_energy_gap_needs_no_masses_and_knows_its_ends():
+    upright, hanging = torch.tensor([[np.pi, 0.0, 0.0, 0.0]]), torch.zeros(1, 4)
+    assert tip_energy_gap(upright).item() == pytest.approx(0.0, abs=1e-12) and tip_energy_gap(hanging).item() == pytest.approx(1.0)
+    assert energy_gap(upright).item() == pytest.approx(0.0, abs=1e-12)
+    # The tip's speed from the joint velocities: link 1 still, link 2 spinning at w -> |v| = l2 w.
+    spin = torch.tensor([[0.0, 0.0, 0.0, 3.0]])
+    g = acrobot.GRAVITY
+    assert tip_energy_gap(spin).item() == pytest.approx(abs(g * -2 + 0.5 * 9.0 - 2 * g) / (4 * g))
 
 
 def test_oracle_swings_up_on_gymnasium():
@@ -92,11 +225,16 @@ def test_oracle_swings_up_on_gymnasium():
     assert acrobot.is_terminal(ep.states[-1])
 
 
-def test_report_planner_fails_with_true_dynamics():
+def test_report_planner_fails_where_cem_with_the_same_dynamics_succeeds():
     ctrl = make_controller("oracle_report", PlannerParams(), CostParams(), seed=0)
     assert isinstance(ctrl.optimizer, RandomShooting) and ctrl.horizon == 50 and ctrl.stale_best
-    eps = [run_episode(ctrl, seed=1000 + s, max_steps=100) for s in range(3)]
+    assert isinstance(ctrl.dynamics, TrueDynamics)
+    seeds = [1000, 1001, 1002]
+    eps = run_episodes(ctrl, seeds, max_steps=100)
     assert not any(e.terminated for e in eps)  # as in the report: no swing-up within 100 steps
+    # The same true dynamics under CEM swing up on these seeds: the planner failed, not the dynamics.
+    cem = make_controller("oracle", PlannerParams(horizon=15, samples=200, iterations=3), CostParams(), seed=0)
+    assert all(e.terminated for e in run_episodes(cem, seeds, max_steps=100))
 
 
 def test_summary_statistics():
@@ -109,3 +247,25 @@ def test_summary_statistics():
     assert 0 <= t["ms_per_action"] <= t["ms_per_action_p95"]
     lo, hi = wilson_interval(10, 10)
     assert 0.69 < lo < 0.73 and hi == 1.0
+    m, lo, hi = mean_ci95([1.0, 2.0, 3.0])  # t interval: 2 +- 4.303 * 1 / sqrt(3)
+    assert m == 2.0 and hi - m == pytest.approx(4.3027 / np.sqrt(3), rel=1e-4)
+
+
+def test_paired_statistics_over_model_seeds():
+    rnd = make_controller("random", PlannerParams(), CostParams(), seed=0)
+    ref = run_episodes(rnd, [0, 1, 2], max_steps=30)
+    by_seed = [run_episodes(rnd, [0, 1, 2], max_steps=m) for m in (20, 24)]
+    s = summarize_seeds(by_seed, [0, 1], ref)
+    assert s["episodes"] == 6 and s["mean_steps"] == 22 and [d["mean_steps"] for d in s["per_seed"]] == [20, 24]
+    assert s["paired_vs_oracle"]["mean_diff_steps"] == -8 and s["paired_vs_oracle"]["ci95"] == [-8, -8]
+    assert not s["paired_vs_oracle"]["tie"]
+    d = paired_difference(np.array([[10.0, 12.0, 14.0]]), np.array([11.0, 11.0, 13.0]))
+    assert d["mean_diff_steps"] == pytest.approx(1 / 3) and d["tie"] and d["ci95"][0] < 0 < d["ci95"][1]
+    with pytest.raises(ValueError, match="other episode seeds"):
+        summarize_seeds(by_seed, [0, 1], run_episodes(rnd, [5, 6, 7], max_steps=5))
+
+
+def test_every_learned_controller_and_the_oracle_also_plan_with_the_extra_costs():
+    runs = controller_variants(["random", "mlp", "oracle"], ["mlp"], CostParams(), ["tip_energy"])
+    assert [k for k, _, _ in runs] == ["oracle", "random", "mlp", "oracle@tip_energy", "mlp@tip_energy"]
+    assert runs[-1][1] == "mlp" and runs[-1][2].kind == "tip_energy" and runs[0][2].kind == "hybrid"

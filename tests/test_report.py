@@ -1,7 +1,13 @@
 """The report renders every table and figure from metrics dicts, with or without preset experiments."""
 
-from nodempc.config import Params
+import copy
+
+import pytest
+
+from nodempc import report
+from nodempc.config import Params, PlannerParams
 from nodempc.report import findings, presets_section, render
+from nodempc.results import paired_verdict
 
 
 def _metrics():
@@ -28,7 +34,7 @@ def test_render_has_every_section_and_figure():
 def test_findings_compare_with_the_oracle():
     train, horizon, mpc = _metrics()
     lines = "\n".join(findings(train, horizon, mpc, "rk4"))
-    assert "+10.0% vs the oracle's 68.0" in lines  # node: 74.8 steps against 68.0
+    assert "+10.0% mean steps vs the oracle's 68.0" in lines  # node: 74.8 steps against 68.0 (no paired entry)
     assert "3,000 multiply-accumulates per prediction step, 1.5x the MLP's 2,000 and 3.0x the GRU's" in lines
     assert "rk4 solver evaluates the network 4 times in sequence per step" in lines
     assert "`reset` ties with the best other (gru, +0 steps" in lines
@@ -47,3 +53,70 @@ def test_presets_section_table_and_figures():
     assert "| `as-reported` | 100% / 68.0 | - | - | - | - | - |" in text
     assert "| `default (this run)` | +0 / +0 / +0 | +0 / +0 / +0 | +0 / - / - / - | +0 / - / - / - |" in text
     assert "../presets/results/as-reported/metrics/figures/horizon/traj_reset.png" in text
+
+
+def _new_format(mpc: dict) -> dict:
+    """mpc.json as the mpc stage writes it with several model seeds, paired episodes and an extra cost."""
+    mpc = copy.deepcopy(mpc)
+    for i, m in enumerate(("gru", "mlp", "node")):
+        mpc[m].update(episodes=60, per_seed=[{"seed": k, "success_rate": [1.0, 0.9, 0.8][k], "mean_steps": 66.0 + 2 * k, "episodes": 20}
+                                             for k in range(3)],
+                      paired_vs_oracle={"mean_diff_steps": [0.5, 2.1, -1.5][i], "ci95": [[-0.7, 1.7], [0.4, 3.8], [-2.5, -0.5]][i], "n": 20})
+    for n in ("oracle", "gru", "mlp", "node"):
+        mpc[f"{n}@tip_energy"] = dict(mpc[n], mean_steps=mpc[n]["mean_steps"] + 3.0)
+    return mpc
+
+
+@pytest.mark.parametrize(("ci", "expected"), [
+    ([-0.7, 1.7], "ties with `oracle` (+0.5 steps [-0.7, +1.7])"),
+    ([0.4, 3.8], "slower than `oracle` by 2.1 steps [0.4, 3.8]"),
+    ([-3.8, -0.4], "faster than `oracle` by 2.1 steps [0.4, 3.8]"),
+])
+def test_a_tie_only_when_the_paired_interval_contains_zero(ci, expected):
+    mean = 0.5 if ci[0] < 0 < ci[1] else (2.1 if ci[0] > 0 else -2.1)
+    assert paired_verdict({"mean_diff_steps": mean, "ci95": ci, "n": 20}, "oracle") == expected
+
+
+def test_render_shows_model_seeds_paired_differences_and_costs_side_by_side():
+    train, horizon, mpc = _metrics()
+    params = Params().model_dump()
+    params["mpc"].update(seed=1000, episodes=20, tuning_seed=5000, tuning_episodes=20, extra_costs=["tip_energy"])
+    text = render(params, train, horizon, _new_format(mpc), figures="../metrics/figures")
+    assert "| gru | 60 | 100% [84%, 100%] | 90% ± 10%, 68.0 ± 2 | 68.0 [66.0, 70.0] |" in text  # pooled, then over seeds
+    assert "ties with `oracle` (+0.5 steps [-0.7, +1.7])" in text
+    assert "slower than `oracle` by 2.1 steps [0.4, 3.8]" in text and "faster than `oracle` by 1.5 steps [0.5, 2.5]" in text
+    assert "ties with `oracle@tip_energy` (+0.5 steps" in text  # an @cost controller is paired with the oracle under its cost
+    assert "episode seeds 1000 to 1019" in text and "episode seeds 5000 to 5019, which this evaluation never uses" in text
+    assert "plant's true masses and inertias, for every controller" in text and "only the link lengths, gravity and the velocities" in text
+    assert "| controller | `hybrid` | `hybrid` vs oracle | `tip_energy` | `tip_energy` vs oracle |" in text
+    assert "| mlp | 100% in 68.0 steps | slower than `oracle` by 2.1 steps [0.4, 3.8] | 100% in 71.0 steps |" in text
+    assert "mpc/mlp@tip_energy.gif" not in text  # the stage draws no GIF for a cost variant
+    lines = "\n".join(findings(train, horizon, _new_format(mpc)))
+    assert "(QR-DQN -69.1); on 20 paired episodes: faster than `oracle` by 1.5 steps [0.5, 2.5]." in lines
+    assert "- **Control, node**: success 100% of 60 (3 model seeds; over seeds 90% ± 10%, mean steps 68.0 ± 2)" in lines
+    assert "**Planning with `tip_energy`**" in lines and "which needs no masses or inertias" in lines
+
+
+def test_report_planner_and_random_return_come_from_their_sources(monkeypatch):
+    train, horizon, mpc = _metrics()
+    mpc["oracle_report"] = dict(mpc["random"], success_rate=0.4, median_steps=500.0)
+    mpc["random"].update(mean_return=-321.0)
+    text = render(Params().model_dump(), train, horizon, mpc, figures="f")
+    assert "random shooting, 4 samples x 5 iterations of 50-step sequences, no warm start" in text
+    assert "the random controller here: -321.0" in text and "-499" not in text
+    monkeypatch.setattr(report, "REPORT_PLANNER", PlannerParams(method="random_shooting", horizon=30, samples=8, iterations=2,
+                                                                warm_start=False, keep_best=False, stale_best=True))
+    del mpc["random"]
+    text = render(Params().model_dump(), train, horizon, mpc, figures="f")
+    assert "random shooting, 8 samples x 2 iterations of 30-step sequences" in text and "random controller here" not in text
+
+
+def test_horizon_wording_and_older_params_render():
+    train, horizon, mpc = _metrics()
+    params = Params().model_dump()
+    for key in ("tuning_seed", "tuning_episodes", "extra_costs"):
+        params["mpc"].pop(key, None)  # params of an older run
+    text = render(params, train, horizon, mpc, figures="f")
+    assert "the median over starts of each start's first failing step" in text and "capped at the horizon" in text
+    assert "a reference (the exact dynamics from starts perturbed by N(0, e²)), not a floor" in text
+    assert "which this evaluation never uses" not in text and "each learned controller plans with its seed-0 model" in text

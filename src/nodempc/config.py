@@ -97,12 +97,13 @@ class MLPParams(_ModelParams):
 class NODEParams(_ModelParams):
     hidden: list[PosInt] = [128, 128]
     activation: Activation = "silu"
-    method: OdeMethod = "rk4"
+    method: OdeMethod = "rk4_classic"
     step_size: PosFloat | None = None  # [s] fixed-step solvers; None = one step per control period
     rtol: PosFloat = 1e-7
     atol: PosFloat = 1e-9
     mechanical_prior: bool = True
     action: Literal["zoh", "state"] = "zoh"
+    wrap_end: bool = True  # target next: wrap the ODE's end state before comparing (false: the report's flaw)
 
 
 class GRUParams(_ModelParams):
@@ -155,8 +156,11 @@ class PlannerParams(_Strict):
     stale_best: bool = False  # the report's bug: the best cost is never reset between steps
 
 
+CostKind = Literal["height", "energy", "hybrid", "tip_energy", "time", "report"]
+
+
 class CostParams(_Strict):
-    kind: Literal["height", "energy", "hybrid", "time", "report"] = "hybrid"
+    kind: CostKind = "hybrid"
     height_weight: NonNegFloat = 1.0
     energy_weight: NonNegFloat = 1.0
 
@@ -170,15 +174,26 @@ class MPCParams(_Strict):
     max_steps: Annotated[int, Field(gt=0, le=500)] = 500  # Acrobot-v1's own limit
     start: Literal["reset", "box"] = "reset"
     device: Device = "cpu"
+    tuning_seed: int = 5000  # planner settings are tuned on episodes tuning_seed ... (benchmarks/latency.py)
+    tuning_episodes: PosInt = 20
     threads: PosInt = 1  # torch intra-op threads while planning
     planner: PlannerParams = PlannerParams()
     cost: CostParams = CostParams()
+    # Every learned controller and the oracle also plan with each of these costs (mpc.json keys <name>@<cost>).
+    extra_costs: list[CostKind] = ["tip_energy"]
     gif: bool = True
 
     @model_validator(mode="after")
     def _non_empty(self) -> MPCParams:
         if not self.controllers:
             raise ValueError("mpc.controllers: must name at least one controller")
+        evaluation = range(self.seed, self.seed + self.episodes)
+        tuning = range(self.tuning_seed, self.tuning_seed + self.tuning_episodes)
+        if evaluation.start < tuning.stop and tuning.start < evaluation.stop:
+            raise ValueError(f"mpc.tuning_seed: tuning episodes {tuning.start}..{tuning.stop - 1} overlap the evaluation "
+                             f"episodes {evaluation.start}..{evaluation.stop - 1}")
+        if self.cost.kind in self.extra_costs:
+            raise ValueError(f"mpc.extra_costs: {self.cost.kind!r} is already mpc.cost.kind")
         return self
 
 

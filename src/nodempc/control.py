@@ -4,23 +4,27 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
 
 from nodempc import acrobot
 from nodempc.io import atomic_path
+from nodempc.stats import mean_ci95, paired_difference, wilson_interval
 
 ENV_ID = "Acrobot-v1"
 
 
 class Controller(Protocol):
-    def reset(self, seed: int | None = None) -> None: ...
-    def observe(self, state: np.ndarray, action: int) -> None: ...
-    def act(self, state: np.ndarray) -> int: ...
+    """Acts for a batch of episodes: row k of ``states`` belongs to episode ``idx[k]`` of the last ``reset``."""
+
+    def reset(self, seeds: Sequence[int]) -> None: ...
+    def observe(self, states: np.ndarray, actions: np.ndarray, idx: Sequence[int] | None = None) -> None: ...
+    def act(self, states: np.ndarray, idx: Sequence[int] | None = None) -> np.ndarray: ...
 
 
 @dataclass
@@ -30,66 +34,71 @@ class Episode:
     actions: np.ndarray  # (T,)
     ret: float  # sum of Gymnasium's rewards
     terminated: bool  # reached the line
-    seconds_per_action: list[float] = field(default_factory=list)
+    seconds_per_action: list[float] = field(default_factory=list)  # planning time of each step (shared by the batch)
 
     @property
     def steps(self) -> int:
         return len(self.actions)
 
 
-def run_episode(controller: Controller, seed: int, max_steps: int = acrobot.MAX_EPISODE_STEPS, start: str = "reset") -> Episode:
-    """Run one episode of Acrobot-v1 under ``controller``.
+def _start(env: gym.Env, seed: int, start: str) -> np.ndarray:
+    obs, _ = env.reset(seed=seed)
+    if start == "box":
+        rng = np.random.default_rng(seed)
+        env.unwrapped.state = rng.uniform(-acrobot.STATE_HIGH, acrobot.STATE_HIGH)
+        obs = env.unwrapped._get_ob()
+    return obs
 
-    The plant is Gymnasium's environment itself, with its TimeLimit and termination. The controller
-    sees the state recovered from the observation. ``start="box"`` overwrites the reset state with a
-    uniform draw over the whole state box (the report's MPC experiment), seeded by ``seed``.
+
+def run_episodes(controller: Controller, seeds: Sequence[int], max_steps: int = acrobot.MAX_EPISODE_STEPS, start: str = "reset") -> list[Episode]:
+    """Run one episode of Acrobot-v1 per seed under ``controller``, all planned together.
+
+    Each episode is its own Gymnasium environment (with its TimeLimit and termination), reset with
+    its seed; at each step the controller plans every unfinished episode in one call, and finished
+    ones drop out of the batch. The controller sees the state recovered from the observation.
+    ``start="box"`` overwrites the reset state with a uniform draw over the whole state box (the
+    report's MPC experiment), seeded by the episode's seed.
     """
-    env = gym.make(ENV_ID)
+    envs = [gym.make(ENV_ID) for _ in seeds]
     try:
-        obs, _ = env.reset(seed=seed)
-        if start == "box":
-            rng = np.random.default_rng(seed)
-            env.unwrapped.state = rng.uniform(-acrobot.STATE_HIGH, acrobot.STATE_HIGH)
-            obs = env.unwrapped._get_ob()
-        controller.reset(seed)
-        states, actions, timings, ret, terminated = [env.unwrapped.state.astype(np.float64)], [], [], 0.0, False
+        obs = [_start(env, s, start) for env, s in zip(envs, seeds, strict=True)]
+        controller.reset(list(seeds))
+        states = [[np.asarray(env.unwrapped.state, dtype=np.float64)] for env in envs]
+        actions: list[list[int]] = [[] for _ in seeds]
+        timings: list[list[float]] = [[] for _ in seeds]
+        ret, terminated = [0.0] * len(seeds), [False] * len(seeds)
+        active = list(range(len(seeds)))
         for _ in range(max_steps):
-            state = acrobot.state_from_observation(obs)
+            observed = acrobot.state_from_observation(np.stack([obs[i] for i in active]))  # (n, 4)
             tic = time.perf_counter()
-            action = controller.act(state)
-            timings.append(time.perf_counter() - tic)
-            controller.observe(state, action)
-            obs, reward, terminated, truncated, _ = env.step(action)
-            states.append(np.asarray(env.unwrapped.state, dtype=np.float64))
-            actions.append(action)
-            ret += float(reward)
-            if terminated or truncated:
+            acts = controller.act(observed, active)
+            elapsed = time.perf_counter() - tic
+            controller.observe(observed, acts, active)
+            still = []
+            for i, a in zip(active, acts, strict=True):
+                obs[i], reward, terminated[i], truncated, _ = envs[i].step(int(a))
+                states[i].append(np.asarray(envs[i].unwrapped.state, dtype=np.float64))
+                actions[i].append(int(a))
+                timings[i].append(elapsed)
+                ret[i] += float(reward)
+                if not (terminated[i] or truncated):
+                    still.append(i)
+            active = still
+            if not active:
                 break
-        return Episode(seed, np.array(states), np.array(actions, dtype=np.int64), ret, bool(terminated), timings)
+        return [Episode(s, np.array(states[i]), np.array(actions[i], dtype=np.int64), ret[i], bool(terminated[i]), timings[i])
+                for i, s in enumerate(seeds)]
     finally:
-        env.close()
+        for env in envs:
+            env.close()
 
 
-def mean_ci95(x: np.ndarray) -> tuple[float, float, float]:
-    """Mean and a normal-approximation 95% interval of the mean."""
-    x = np.asarray(x, dtype=np.float64)
-    m = float(x.mean())
-    half = 1.96 * float(x.std(ddof=1)) / np.sqrt(len(x)) if len(x) > 1 else 0.0
-    return m, m - half, m + half
+def run_episode(controller: Controller, seed: int, max_steps: int = acrobot.MAX_EPISODE_STEPS, start: str = "reset") -> Episode:
+    """One episode alone (``run_episodes`` with a batch of one): its timings are the real-time figure."""
+    return run_episodes(controller, [seed], max_steps, start)[0]
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score 95% interval of a success rate."""
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    denom = 1 + z**2 / n
-    centre = (p + z**2 / (2 * n)) / denom
-    half = z * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
-    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
-
-
-def summarize(episodes: list[Episode]) -> dict[str, float]:
+def summarize(episodes: list[Episode]) -> dict[str, Any]:
     """The mpc.json entry of one controller: what the episodes did, a function of the params alone."""
     steps = np.array([e.steps for e in episodes])
     success = np.array([e.terminated for e in episodes])
@@ -108,8 +117,33 @@ def summarize(episodes: list[Episode]) -> dict[str, float]:
     }
 
 
+def summarize_seeds(by_seed: Sequence[list[Episode]], seeds: Sequence[int], reference: list[Episode] | None = None) -> dict[str, Any]:
+    """The mpc.json entry of a learned controller run with several model seeds on the same episode seeds.
+
+    Pooled statistics over every (model seed, episode) pair, ``per_seed`` (success rate, mean steps and
+    episodes of each model seed), their standard deviations over seeds, and, given the ``reference``
+    (the oracle) on the same episode seeds, ``paired_vs_oracle``: see ``stats.paired_difference``.
+    Episodes that never reach the line count the steps they ran (the cap).
+    """
+    out: dict[str, Any] = summarize([e for eps in by_seed for e in eps])
+    per_seed = [{"seed": int(s), **{k: v for k, v in summarize(eps).items() if k in ("success_rate", "mean_steps", "episodes")}}
+                for s, eps in zip(seeds, by_seed, strict=True)]
+    out["per_seed"] = per_seed
+    for key in ("success_rate", "mean_steps"):
+        vals = np.array([d[key] for d in per_seed])
+        out[f"{key}_seed_sd"] = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
+    if reference is not None:
+        if [e.seed for e in reference] != [e.seed for e in by_seed[0]]:
+            raise ValueError("summarize_seeds: the reference ran other episode seeds; a paired comparison needs the same")
+        out["paired_vs_oracle"] = paired_difference(np.array([[e.steps for e in eps] for eps in by_seed]), np.array([e.steps for e in reference]))
+    return out
+
+
 def latency(episodes: list[Episode]) -> dict[str, float]:
-    """Median and p95 milliseconds per planned action (not a DVC output: see nodempc.timings)."""
+    """Median and p95 milliseconds per planning call (not a DVC output: see nodempc.timings).
+
+    For episodes planned together a call plans the whole batch: the real-time figure per action is that
+    of an episode alone (``benchmarks/latency.py``)."""
     ms = 1000 * np.concatenate([e.seconds_per_action for e in episodes])
     return {"ms_per_action": float(np.median(ms)), "ms_per_action_p95": float(np.percentile(ms, 95))}
 
@@ -134,16 +168,17 @@ def render_gif(states: np.ndarray, path: str | Path, every: int = 1, size: int =
         frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps) * every, loop=0)
 
 
-def closed_loop_true(controller: Controller, start: np.ndarray, steps: int, seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Run ``controller`` on the exact batched dynamics for ``steps``, ignoring termination.
+def closed_loop_true(controller: Controller, starts: np.ndarray, steps: int, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Run ``controller`` on the exact batched dynamics for ``steps`` from (E, 4) starts, ignoring termination.
 
-    Returns (states (steps + 1, 4), actions (steps,)): the states a swing-up visits, and beyond.
+    Returns (states (E, steps + 1, 4), actions (E, steps)): the states swing-ups visit, and beyond.
+    Episode k samples with seed ``seeds[k]``, planned together.
     """
-    controller.reset(seed)
-    states, actions = [np.asarray(start, dtype=np.float64)], []
+    controller.reset(list(seeds))
+    states, actions = [np.asarray(starts, dtype=np.float64)], []
     for _ in range(steps):
         a = controller.act(states[-1])
         controller.observe(states[-1], a)
-        states.append(acrobot.step(states[-1][None], np.array([a]))[0])
+        states.append(acrobot.step(states[-1], a))
         actions.append(a)
-    return np.array(states), np.array(actions, dtype=np.int64)
+    return np.stack(states, 1), np.stack(actions, 1).astype(np.int64)

@@ -16,39 +16,69 @@ from nodempc.training import DivergenceError
 
 @dataclass
 class EvalSet:
-    """Held-out true trajectories: states (N, T + 1, 4) under actions (N, T)."""
+    """Held-out true trajectories: states (N, T + 1, 4) under actions (N, T), after a true history.
+
+    ``history_states`` (N, C, 4) and ``history_actions`` (N, C) are the C observed steps before each start,
+    which a recurrent model reads before it predicts, as it does before each plan in control.
+    """
 
     name: str
     states: np.ndarray
     actions: np.ndarray
+    history_states: np.ndarray | None = None  # None: no history
+    history_actions: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.states)
+        if self.history_states is None:
+            self.history_states = np.zeros((n, 0, acrobot.STATE_DIM))
+        if self.history_actions is None:
+            self.history_actions = np.zeros((n, 0), dtype=np.int64)
 
 
-def random_action_set(name: str, kind: str, n: int, steps: int, seed: int, max_energy: float) -> EvalSet:
-    """``n`` fresh random-action trajectories of ``steps`` from the start distribution ``kind``."""
+def _split_history(name: str, states: np.ndarray, actions: np.ndarray, history: int) -> EvalSet:
+    """(N, C + T + 1, 4) states and (N, C + T) actions -> an EvalSet whose starts follow C true steps."""
+    return EvalSet(name, states[:, history:], actions[:, history:], states[:, :history], actions[:, :history])
+
+
+def random_action_set(name: str, kind: str, n: int, steps: int, seed: int, max_energy: float, history: int = 0) -> EvalSet:
+    """``n`` fresh random-action trajectories from the start distribution ``kind``: ``history`` steps, then ``steps``."""
     rng = np.random.default_rng(seed)
     starts = sample_starts(kind, n, rng, max_energy)
-    actions = rng.integers(0, acrobot.N_ACTIONS, size=(n, steps))
-    return EvalSet(name, rollout_true(starts, actions), actions)
+    actions = rng.integers(0, acrobot.N_ACTIONS, size=(n, history + steps))
+    return _split_history(name, rollout_true(starts, actions), actions, history)
 
 
-def windows_of(name: str, trajectories: Sequence[tuple[np.ndarray, np.ndarray]], steps: int, offsets: Sequence[int]) -> EvalSet:
-    """Cut (states (T + 1, 4), actions (T,)) trajectories into windows of ``steps`` starting at ``offsets``."""
+def windows_of(
+    name: str, trajectories: Sequence[tuple[np.ndarray, np.ndarray]], steps: int, offsets: Sequence[int], history: int = 0
+) -> EvalSet:
+    """Windows of ``steps`` of (states (T + 1, 4), actions (T,)) trajectories, starting ``history`` steps after each offset."""
     states, actions = [], []
     for s, a in trajectories:
-        for t0 in (o for o in offsets if o + steps <= len(a)):
-            states.append(s[t0 : t0 + steps + 1])
-            actions.append(a[t0 : t0 + steps])
+        for t0 in (o for o in offsets if o + history + steps <= len(a)):
+            states.append(s[t0 : t0 + history + steps + 1])
+            actions.append(a[t0 : t0 + history + steps])
     if not states:
-        raise ValueError(f"{name}: trajectories shorter than the horizon of {steps} steps")
-    return EvalSet(name, np.stack(states), np.stack(actions))
+        raise ValueError(f"{name}: trajectories shorter than the history and horizon of {history} + {steps} steps")
+    return _split_history(name, np.stack(states), np.stack(actions), history)
 
 
 @torch.inference_mode()
 def predict(model: TransitionModel, eval_set: EvalSet, device: torch.device | str = "cpu") -> np.ndarray:
-    """Roll the model out open loop from each start: -> (N, T + 1, 4) with the true start first."""
+    """Roll the model out open loop from each start, as it predicts in control: -> (N, T + 1, 4), the true start first.
+
+    A recurrent model first reads the last ``model.context`` steps of the true history (as the MPC does
+    before each plan); the set must hold at least that many.
+    """
+    c = model.context
+    if c > eval_set.history_actions.shape[1]:
+        raise ValueError(f"{eval_set.name}: {eval_set.history_actions.shape[1]} history steps, the model reads {c}")
     s0 = torch.as_tensor(eval_set.states[:, 0], dtype=torch.float32, device=device)
     a = torch.as_tensor(eval_set.actions, device=device)
-    preds = model.rollout(s0, a).double().cpu().numpy()
+    hist_s = torch.as_tensor(eval_set.history_states[:, eval_set.history_states.shape[1] - c :], dtype=torch.float32, device=device)
+    hist_a = torch.as_tensor(eval_set.history_actions[:, eval_set.history_actions.shape[1] - c :], device=device)
+    hidden = model.filter(hist_s, hist_a)
+    preds = model.rollout(s0, a, hidden).double().cpu().numpy()
     return np.concatenate([eval_set.states[:, :1], preds], 1)
 
 

@@ -16,12 +16,19 @@ from nodempc.io import atomic_path  # noqa: E402
 
 COLORS = {"true": "black", "oracle": "black", "gru": "tab:orange", "mlp": "tab:blue", "node": "tab:green", "random": "tab:gray",
           "oracle_report": "tab:brown", "exact_0.01": "tab:purple", "exact_0.0001": "tab:pink"}
+GOAL_HEIGHT = 1.0  # [m] Acrobot-v1 ends an episode once the tip is above this line (acrobot.is_terminal)
 STATE_LABELS = (r"$\theta_1$ [rad]", r"$\theta_2$ [rad]", r"$\dot\theta_1$ [rad/s]", r"$\dot\theta_2$ [rad/s]")
 plt.rcParams.update({"figure.dpi": 100, "savefig.dpi": 100, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9})
 
 
 def _color(name: str) -> str:
-    return COLORS.get(name, "tab:purple")
+    """A controller's colour; ``<name>@<cost>`` (the same controller under another cost) shares ``name``'s."""
+    return COLORS.get(name, COLORS.get(name.partition("@")[0], "tab:purple"))
+
+
+def _line_style(name: str) -> dict[str, str]:
+    """Colour and line style: dashed for ``<name>@<cost>`` variants."""
+    return {"color": _color(name), "ls": "--" if "@" in name else "-"}
 
 
 def _save(fig: plt.Figure, path: str | Path) -> None:
@@ -44,14 +51,27 @@ def loss_curves(curves: Mapping[str, Sequence[tuple[int, float]]], val_curves: M
     _save(fig, path)
 
 
+def _break_at_wraps(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T,) samples of a wrapped angle -> the same with NaN inserted between samples more than pi apart."""
+    jumps = np.flatnonzero(np.abs(np.diff(y)) > np.pi) + 1
+    return np.insert(x.astype(float), jumps, np.nan), np.insert(y.astype(float), jumps, np.nan)
+
+
 def trajectories(true: np.ndarray, preds: Mapping[str, np.ndarray], title: str, path: str | Path) -> None:
-    """Predicted against true trajectories of the 4 states over the horizon (the report's Fig. 8)."""
+    """Predicted against true trajectories of the 4 states over the horizon (the report's Fig. 8).
+
+    Args:
+        true: (T + 1, 4) true states from one start.
+        preds: {model: (T + 1, 4) its open-loop prediction}.
+    """
     steps = np.arange(true.shape[0])
     fig, axes = plt.subplots(2, 2, figsize=(9, 5.5), sharex=True)
     for i, ax in enumerate(axes.flat):
-        ax.plot(steps, true[:, i], color="black", lw=2, label="true")
+        # Angles are wrapped to [-pi, pi): the line breaks where a wrap jumps, rather than crossing the panel.
+        draw = (lambda y: _break_at_wraps(steps, y)) if i < 2 else (lambda y: (steps, y))
+        ax.plot(*draw(true[:, i]), color="black", lw=2, label="true")
         for name, pred in preds.items():
-            ax.plot(steps, pred[:, i], color=_color(name), lw=1.2, ls="--", label=name)
+            ax.plot(*draw(pred[:, i]), color=_color(name), lw=1.2, ls="--", label=name)
         ax.set_ylabel(STATE_LABELS[i])
     for ax in axes[1]:
         ax.set_xlabel(f"step (dt = {acrobot.DT} s)")
@@ -82,34 +102,70 @@ def error_vs_step(curves: Mapping[str, Mapping[str, np.ndarray]], threshold: flo
     _save(fig, path)
 
 
+def _reached(tip: np.ndarray) -> bool:
+    """An episode reached the line when its last tip height is above it (Acrobot-v1 ends it there)."""
+    return bool(tip[-1] > GOAL_HEIGHT)
+
+
+def _episode_lines(ax: plt.Axes, name: str, runs: Sequence[np.ndarray]) -> None:
+    """Every episode of a controller as a thin line, fainter the more there are; one legend entry."""
+    alpha = float(np.clip(3.0 / len(runs), 0.12, 0.9))
+    for tip in runs:
+        ax.plot(np.arange(len(tip)) * acrobot.DT, tip, lw=0.6, alpha=alpha, **_line_style(name))
+    ax.plot([], [], lw=1.6, label=f"{name} ({len(runs)})", **_line_style(name))
+
+
 def tip_heights(tips: Mapping[str, Sequence[np.ndarray]], path: str | Path) -> None:
-    """Tip height against time for each controller (thin: every episode; thick: the first)."""
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    """Tip height against time of every episode of every controller.
+
+    Left: all controllers over the whole episode. Right (when any controller reaches the line in most
+    of its episodes): those controllers only, over 1.5 times their longest successful episode, where
+    the swing-ups differ.
+
+    Args:
+        tips: {controller: [(T_i + 1,) tip height of episode i]}; ``<name>@<cost>`` keys are dashed.
+    """
+    good = {n: r for n, r in tips.items() if r and np.mean([_reached(t) for t in r]) >= 0.5}
+    fig, axes = plt.subplots(1, 2 if good else 1, figsize=(12 if good else 7, 3.8), squeeze=False)
+    full = axes[0, 0]
     for name, runs in tips.items():
-        for j, tip in enumerate(runs):
-            t = np.arange(len(tip)) * acrobot.DT
-            ax.plot(t, tip, color=_color(name), lw=1.6 if j == 0 else 0.5, alpha=1.0 if j == 0 else 0.35, label=name if j == 0 else None)
-    ax.axhline(1.0, color="red", ls="--", lw=0.8, label="goal line")
-    ax.set(xlabel="time [s]", ylabel="tip height [m]", title="Swing-up: tip height", ylim=(-2.05, 2.05))
-    ax.legend(fontsize=8, ncol=3)
+        if runs:
+            _episode_lines(full, name, runs)
+    full.set(title="Swing-up: tip height, every episode")
+    if good:
+        zoom = axes[0, 1]
+        for name, runs in good.items():
+            _episode_lines(zoom, name, runs)
+        longest = max(len(t) for runs in good.values() for t in runs if _reached(t)) - 1
+        zoom.set(xlim=(0, 1.5 * longest * acrobot.DT), title="Controllers that reach the line in most episodes")
+    for ax in axes[0]:
+        ax.axhline(GOAL_HEIGHT, color="red", ls="--", lw=0.8, label="goal line")
+        ax.set(xlabel="time [s]", ylabel="tip height [m]", ylim=(-2.05, 2.05))
+        ax.legend(fontsize=7, ncol=2, loc="lower right")
     _save(fig, path)
 
 
 def mpc_summary(summary: Mapping[str, Mapping[str, object]], path: str | Path) -> None:
-    """Success rate and mean steps to the line per controller, with 95% intervals."""
+    """Success rate and mean steps to the line per controller, with 95% intervals (hatched: ``<name>@<cost>``).
+
+    Args:
+        summary: {controller: metrics/mpc.json entry with success_rate, mean_steps and their ``_ci95``}.
+    """
     names = list(summary)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(8, 3.2))
+    fig, axes = plt.subplots(1, 2, figsize=(max(8.0, 0.9 * len(names)), 3.2))
     x = np.arange(len(names))
-    sr = np.array([summary[n]["success_rate"] for n in names], dtype=float)
-    sr_ci = np.array([summary[n]["success_rate_ci95"] for n in names], dtype=float)
-    ax1.bar(x, sr, color=[_color(n) for n in names], yerr=[sr - sr_ci[:, 0], sr_ci[:, 1] - sr], capsize=3, ecolor="tab:red")
-    ax1.set(xticks=x, xticklabels=names, ylabel="success rate", ylim=(0, 1.05), title="Reached the line (95% Wilson interval)")
-    steps = np.array([summary[n]["mean_steps"] for n in names], dtype=float)
-    st_ci = np.array([summary[n]["mean_steps_ci95"] for n in names], dtype=float)
-    ax2.bar(x, steps, color=[_color(n) for n in names], yerr=[steps - st_ci[:, 0], st_ci[:, 1] - steps], capsize=3, ecolor="tab:red")
-    ax2.set(xticks=x, xticklabels=names, ylabel=f"steps per episode (dt = {acrobot.DT} s)", title="Steps to the line (cap = never reached)")
-    for ax in (ax1, ax2):
+    panels = (("success_rate", "success rate", "Reached the line (95% Wilson interval)"),
+              ("mean_steps", f"steps per episode (dt = {acrobot.DT} s)", "Steps to the line (cap = never reached)"))
+    for ax, (key, ylabel, title) in zip(axes, panels, strict=True):
+        value = np.array([summary[n][key] for n in names], dtype=float)
+        ci = np.array([summary[n][f"{key}_ci95"] for n in names], dtype=float)
+        ax.bar(x, value, color=[_color(n) for n in names], yerr=[value - ci[:, 0], ci[:, 1] - value], capsize=3,
+               ecolor="tab:red")
+        for bar, name in zip(ax.patches, names, strict=True):
+            bar.set_hatch("//" if "@" in name else None)
+        ax.set(xticks=x, xticklabels=names, ylabel=ylabel, title=title)
         ax.tick_params(axis="x", labelrotation=30)
         for label in ax.get_xticklabels():
             label.set_horizontalalignment("right")
+    axes[0].set_ylim(0, 1.05)
     _save(fig, path)

@@ -8,9 +8,21 @@ from typing import Any
 
 import yaml
 
+from nodempc.config import PlannerParams
+from nodempc.models.node import ADAPTIVE_METHODS
+from nodempc.planning import REPORT_COST, REPORT_PLANNER
+from nodempc.results import (
+    COST_DOC,
+    PLANT_COSTS,
+    cost_variants,
+    describe_planner,
+    paired_reference,
+    paired_verdict,
+    seed_spread,
+)
+
 # Published Acrobot-v1 mean returns (RL Baselines3 Zoo benchmark), for scale.
 RL_ZOO = {"QR-DQN": (-69.1, 10.0), "PPO": (-73.5, 18.2), "DQN": (-76.6, 11.8), "A2C": (-83.4, None)}
-
 
 def _f(x: Any, digits: int = 3) -> str:
     if x is None:
@@ -50,27 +62,21 @@ def findings(
             continue
         best = ", ".join(m for m in vh if vh[m] == max(vh.values()))
         parts = ", ".join(f"{m} {vh[m]:.3g} ± {horizon[m][set_name].get('valid_horizon_std', 0):.2g}" for m in models)
-        floor = {e: horizon[e][set_name]["valid_horizon"] for e in horizon if e.startswith("exact_") and set_name in horizon[e]}
-        floor_s = "; exact dynamics from perturbed starts: " + ", ".join(f"{e.removeprefix('exact_')} -> {v:.3g}" for e, v in floor.items())
+        ref = {e: horizon[e][set_name]["valid_horizon"] for e in horizon if e.startswith("exact_") and set_name in horizon[e]}
+        ref_s = "; reference, not a floor (exact dynamics from starts perturbed by e): " + ", ".join(
+            f"e = {e.removeprefix('exact_')} -> {v:.3g}" for e, v in ref.items())
         seeds = horizon[models[0]][set_name].get("seeds", 1)
         out.append(f"- **Prediction, `{set_name}`**: valid horizon (steps, mean ± sd over {seeds} seeds) {parts}; longest: {best}"
-                   f"{floor_s if floor else ''}.")
+                   f"{ref_s if ref else ''}.")
     if "oracle" in mpc:
-        ref = mpc["oracle"]["mean_steps"]
-        for m in models:
-            if m in mpc:
-                d = mpc[m]
-                out.append(
-                    f"- **Control, {m}**: success {d['success_rate']:.0%} of {d['episodes']}, mean steps {d['mean_steps']:.1f} "
-                    f"({100 * (d['mean_steps'] - ref) / ref:+.1f}% vs the oracle's {ref:.1f}), mean return {d['mean_return']:.1f} "
-                    f"(QR-DQN {RL_ZOO['QR-DQN'][0]})."
-                )
+        out += [_control_finding(m, mpc) for m in models if m in mpc]
+    out += _cost_findings(mpc)
     out += _node_verdict(models, horizon, mpc)
     if "oracle_report" in mpc and "oracle" in mpc:
         r, o = mpc["oracle_report"], mpc["oracle"]
         out.append(
-            f"- **Why the report's MPC failed**: with the true dynamics, the report's planner (random shooting, 4 x 5 "
-            f"sequences of 50 steps, L2 tip-height cost, stale best cost) reaches the line in {r['success_rate']:.0%} of "
+            f"- **Why the report's MPC failed**: with the true dynamics, the report's planner ({describe_planner(REPORT_PLANNER)}; "
+            f"{COST_DOC[REPORT_COST.kind]}) reaches the line in {r['success_rate']:.0%} of "
             f"{r['episodes']} episodes within {r['median_steps'] if r['success_rate'] < 0.5 else r['mean_steps']:.0f} "
             f"{'median' if r['success_rate'] < 0.5 else 'mean'} steps, against {o['success_rate']:.0%} in {o['mean_steps']:.1f} "
             "mean steps for this CEM planner with the same dynamics: the planner failed, whatever the models."
@@ -86,14 +92,44 @@ def findings(
             cost += (f" Its {node_method} solver evaluates the network {_SOLVER_STAGES[node_method]} times in sequence per step, the"
                      " MLP once: on a CPU, where matmuls this small are bound by latency, the sequential evaluations count more than"
                      " the multiply-accumulates.")
-        elif node_method:
+        elif node_method in ADAPTIVE_METHODS:
             cost += f" Its adaptive {node_method} solver evaluates the network as often as its tolerances demand."
         out.append(cost + " Measured seconds of training and milliseconds per planned action: `metrics/timings/` (this run) and"
                    " `benchmarks/results.md` (the controlled benchmark).")
     return out
 
 
-_SOLVER_STAGES = {"euler": 1, "midpoint": 2, "rk4": 4}  # network evaluations per fixed step
+_SOLVER_STAGES = {"euler": 1, "midpoint": 2, "rk4": 4, "rk4_classic": 4}  # network evaluations per fixed step
+
+
+def _control_finding(m: str, mpc: Mapping[str, Mapping[str, Any]]) -> str:
+    """One controller against the oracle: the paired difference when the file has it, else the relative mean steps."""
+    d, ref = mpc[m], mpc["oracle"]["mean_steps"]
+    sr, steps = seed_spread(d, "success_rate"), seed_spread(d, "mean_steps")
+    pooled = f"success {d['success_rate']:.0%} of {d['episodes']}"
+    if sr and steps:
+        pooled += (f" ({len(d['per_seed'])} model seeds; over seeds {sr[0]:.0%} ± {sr[1]:.0%}, "
+                   f"mean steps {steps[0]:.1f} ± {steps[1]:.2g})")
+    line = (f"- **Control, {m}**: {pooled}, mean steps {d['mean_steps']:.1f}, mean return {d['mean_return']:.1f} "
+            f"(QR-DQN {RL_ZOO['QR-DQN'][0]})")
+    if "paired_vs_oracle" in d:
+        return f"{line}; on {d['paired_vs_oracle']['n']} paired episodes: {paired_verdict(d['paired_vs_oracle'], paired_reference(m))}."
+    return f"{line}; {100 * (d['mean_steps'] - ref) / ref:+.1f}% mean steps vs the oracle's {ref:.1f}."
+
+
+def _success_steps(d: Mapping[str, Any] | None) -> str:
+    return "-" if d is None else f"{d['success_rate']:.0%} in {d['mean_steps']:.1f} steps"
+
+
+def _cost_findings(mpc: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """Each learned controller under each other cost, against itself under the default cost."""
+    bases, costs = cost_variants(mpc)
+    out = []
+    for cost in costs:
+        parts = [f"{c} {_success_steps(mpc.get(f'{c}@{cost}'))} (default cost: {_success_steps(mpc[c])})" for c in bases]
+        needs = "the plant's masses and inertias" if cost in PLANT_COSTS else "no masses or inertias"
+        out.append(f"- **Planning with `{cost}`**, {COST_DOC.get(cost, cost)}, which needs {needs}: " + "; ".join(parts) + ".")
+    return out
 
 
 def _node_verdict(models: Sequence[str], horizon: Mapping[str, Any], mpc: Mapping[str, Any]) -> list[str]:
@@ -215,6 +251,81 @@ def presets_section(runs: Mapping[str, Mapping[str, Any]], docs: Mapping[str, st
     return out
 
 
+def _ci(d: Mapping[str, Any], key: str, fmt: str) -> str:
+    lo, hi = d[f"{key}_ci95"]
+    return f"{d[key]:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]"
+
+
+def _over_seeds(d: Mapping[str, Any]) -> str:
+    sr, steps = seed_spread(d, "success_rate"), seed_spread(d, "mean_steps")
+    return "-" if not (sr and steps) else f"{sr[0]:.0%} ± {sr[1]:.0%}, {steps[0]:.1f} ± {steps[1]:.2g}"
+
+
+def _vs_oracle(name: str, d: Mapping[str, Any]) -> str:
+    return paired_verdict(d["paired_vs_oracle"], paired_reference(name)) if "paired_vs_oracle" in d else "-"
+
+
+def mpc_section(m: Mapping[str, Any], mpc: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """The swing-up section: protocol, one row per controller, the known-reward assumption and the costs side by side.
+
+    Args:
+        m: the ``mpc`` params (``tuning_seed``, ``tuning_episodes`` and ``extra_costs`` are optional).
+        mpc: metrics/mpc.json (``per_seed`` and ``paired_vs_oracle`` entries are optional).
+    """
+    seeds = max((len(d.get("per_seed", [])) for d in mpc.values()), default=0)
+    who = (f"each learned controller runs them with each of its {seeds} model seeds" if seeds else
+           "each learned controller plans with its seed-0 model")
+    tuning = ""
+    if "tuning_seed" in m:
+        last = f" to {m['tuning_seed'] + m['tuning_episodes'] - 1}" if "tuning_episodes" in m else " on"
+        tuning = (f" The planner settings were tuned (`benchmarks/`) on episode seeds {m['tuning_seed']}{last}, which this "
+                  "evaluation never uses.")
+    co = m["cost"]["kind"]
+    out = [
+        "## Swing-up MPC",
+        "",
+        f"Plant: Gymnasium's Acrobot-v1 (500-step limit), {m['episodes']} episodes per controller from `{m['start']}` starts, "
+        f"episode seeds {m['seed']} to {m['seed'] + m['episodes'] - 1}, the same for every controller (paired); {who}. "
+        f"Planner: {describe_planner(PlannerParams(**m['planner']))}; cost `{co}` ({COST_DOC.get(co, co)}).{tuning}",
+        "",
+        "Intervals are 95%: Wilson for success rates, Student t for means. Success and mean steps pool every model seed's"
+        " episodes; *over model seeds* is the mean ± sd of each seed's success rate and mean steps; *vs oracle* is the"
+        " mean over paired episode seeds of (the controller's steps, averaged over its model seeds) - (the oracle's steps,"
+        " under the same cost), with its t interval: a tie only when that interval contains 0.",
+        "",
+        _table(
+            ["controller", "episodes", "success", "over model seeds: success, mean steps", "mean steps", "median steps",
+             "mean return", "vs oracle (paired steps)"],
+            [[n, str(d["episodes"]), _ci(d, "success_rate", ".0%"), _over_seeds(d), _ci(d, "mean_steps", ".1f"),
+              _f(d["median_steps"]), _ci(d, "mean_return", ".1f"), _vs_oracle(n, d)] for n, d in mpc.items()],
+        ),
+        "",
+    ]
+    if co in PLANT_COSTS:
+        out += [f"**A known reward.** The cost `{co}` computes its energy term with the plant's true masses and inertias, for every"
+                " controller, the learned ones included: they learn the dynamics, not the reward, so the swing-up results"
+                " assume the reward is known. `tip_energy` needs only the link lengths, gravity and the velocities (tip height"
+                " plus the tip's speed squared / 2g).", ""]
+    bases, costs = cost_variants(mpc)
+    if bases:
+        out += [f"The same controllers under each cost of `mpc.extra_costs` ({', '.join(f'`{c}`' for c in costs)}), side by side"
+                " (success, mean steps; and against the oracle under the same cost):", "",
+                _table(["controller", *[h for c in (co, *costs) for h in (f"`{c}`", f"`{c}` vs oracle")]],
+                       [[b, *[cell for key in (b, *[f"{b}@{c}" for c in costs])
+                              for cell in (_success_steps(mpc.get(key)), _vs_oracle(key, mpc.get(key, {})))]] for b in bases]),
+                ""]
+    return out + [
+        "Milliseconds per planned action and training seconds depend on the machine, so they are not in this report"
+        " (which `dvc repro --force` must reproduce byte for byte): each stage writes them to"
+        " [`metrics/timings/`](../metrics/timings/README.md); the controlled benchmark is"
+        " [`benchmarks/results.md`](../benchmarks/results.md) (`make bench`).",
+        "",
+        "For scale, published Acrobot-v1 mean returns (RL Baselines3 Zoo): "
+        + ", ".join(f"{k} {v[0]}" + (f" ± {v[1]}" if v[1] else "") for k, v in RL_ZOO.items())
+        + (f"; the random controller here: {mpc['random']['mean_return']:.1f}." if "random" in mpc else "."),
+    ]
+
+
 def render(
     params: Mapping[str, Any],
     train: Mapping[str, Mapping[str, Any]],
@@ -254,9 +365,9 @@ def render(
         "",
         f"Same data and step budget for every model: {t['iterations']} iterations, batch {t['batch_size']}, "
         f"{t['optimizer']} lr {t['lr']} ({t['lr_schedule']}), {t['seeds']} seed(s). Test MSE is the standardised "
-        "one-step error on held-out episodes (teacher-forced over its training window for the GRU). The variants",
-        "that chose these defaults are compared in [`benchmarks/tuning.md`](../benchmarks/tuning.md) "
-        "(`python benchmarks/tune.py`).",
+        "one-step error on held-out episodes (teacher-forced over its training window for the GRU). Training variants,",
+        "ranked on the validation episodes (never on this test split), are compared in",
+        "[`benchmarks/tuning.md`](../benchmarks/tuning.md) (`python benchmarks/tune.py`).",
         "",
         _table(
             ["model", "parameters", "MACs per step", "test MSE (mean ± sd over seeds)", "reset starts", "energy-bounded starts", "best iteration"],
@@ -268,9 +379,11 @@ def render(
         "",
         "## Open-loop prediction",
         "",
-        f"Median over starts of the larger wrapped angle error [rad]; valid horizon = first step where it passes "
-        f"{params['horizon']['threshold']} rad (capped at {params['horizon']['steps']}). Mean ± sd over seeds. "
-        "`exact_<e>` rows run the true dynamics from a start perturbed by N(0, e²): the floor that chaos sets.",
+        f"Error: the median over starts of the larger wrapped angle error [rad] at a step. Valid horizon: the median over "
+        f"starts of each start's first failing step (the first step where its error passes {params['horizon']['threshold']} rad; "
+        f"capped at the horizon, {params['horizon']['steps']}). Mean ± sd over model seeds. The `exact_<e>` rows are a "
+        "reference (the exact dynamics from starts perturbed by N(0, e²)), not a floor: a model that learned the dynamics "
+        "well, from the unperturbed start, can outlast them.",
         "",
     ]
     steps = params["horizon"]["report_steps"]
@@ -282,34 +395,13 @@ def render(
                 rows.append([m, _pm(d, "valid_horizon"), *[_pm(d, f"angle_err_{k}", 2) for k in steps]])
         out += [f"### Set `{set_name}`", "", _table(["model", "valid horizon [steps]", *[f"error @{k}" for k in steps]], rows), "",
                 _img(fig(f"horizon/traj_{set_name}.png"), f"trajectories {set_name}"), ""]
-    out += [_img(fig("horizon/error.png"), "error against step"), "", "## Swing-up MPC", ""]
-    m, pl, co = params["mpc"], params["mpc"]["planner"], params["mpc"]["cost"]
+    out += [_img(fig("horizon/error.png"), "error against step"), "", *mpc_section(params["mpc"], mpc), ""]
     out += [
-        f"Plant: Gymnasium's Acrobot-v1 (500-step limit), {m['episodes']} episodes per controller from `{m['start']}` starts "
-        f"(episode seeds {m['seed']} to {m['seed'] + m['episodes'] - 1}, the same for every controller; each learned controller "
-        f"plans with its seed-0 model). Planner `{pl['method']}`: horizon {pl['horizon']}, {pl['samples']} samples x "
-        f"{pl['iterations']} iterations, cost `{co['kind']}`. Intervals are 95% (Wilson for success, normal for means).",
-        "",
-        _table(
-            ["controller", "success", "mean steps", "median steps", "mean return [95% CI]"],
-            [[n, f"{d['success_rate']:.0%} [{d['success_rate_ci95'][0]:.0%}, {d['success_rate_ci95'][1]:.0%}]",
-              _f(d["mean_steps"]), _f(d["median_steps"]),
-              f"{_f(d['mean_return'])} [{_f(d['mean_return_ci95'][0])}, {_f(d['mean_return_ci95'][1])}]"] for n, d in mpc.items()],
-        ),
-        "",
-        "Milliseconds per planned action and training seconds depend on the machine, so they are not in this report"
-        " (which `dvc repro --force` must reproduce byte for byte): each stage writes them to"
-        " [`metrics/timings/`](../metrics/timings/README.md); the controlled benchmark is"
-        " [`benchmarks/results.md`](../benchmarks/results.md) (`make bench`).",
-        "",
-        "For scale, published Acrobot-v1 mean returns (RL Baselines3 Zoo): "
-        + ", ".join(f"{k} {v[0]}" + (f" ± {v[1]}" if v[1] else "") for k, v in RL_ZOO.items()) + "; a random policy about -499.",
-        "",
         _img(fig("mpc/tip_height.png"), "tip height"),
         "",
         _img(fig("mpc/summary.png"), "MPC summary"),
         "",
-        " ".join(_img(fig(f"mpc/{n}.gif"), f"{n} swing-up") for n in mpc if params["mpc"]["gif"]),
+        " ".join(_img(fig(f"mpc/{n}.gif"), f"{n} swing-up") for n in mpc if params["mpc"]["gif"] and "@" not in n),
         "",
         *(presets or []),
         "## Findings",

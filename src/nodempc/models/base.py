@@ -48,6 +48,11 @@ class TransitionModel(nn.Module):
         super().__init__()
         self.codec = codec
 
+    @property
+    def context(self) -> int:
+        """Observed (state, action) steps read by ``filter`` before a prediction, in control and evaluation alike."""
+        return 0
+
     def initial_hidden(self, batch: int) -> Hidden:
         return None
 

@@ -15,8 +15,9 @@ from nodempc.models.base import Hidden, TransitionModel, mlp
 class GRUModel(TransitionModel):
     """h_t = GRU([features(s_t), a_t], h_{t-1});  out_t = head([h_t, features(s_t), a_t]).
 
-    Trained on trajectory windows from a zero hidden state, and rolled out the same way, feeding its
-    own predictions back as the next input.
+    Trained on trajectory windows from a zero hidden state. Before a prediction (in control and in the
+    horizon evaluation alike) it reads the ``context`` = window - 1 observed steps before the current
+    state, then rolls out feeding its own predictions back as the next input.
 
     Args:
         codec: input/target encoding with its normalisation statistics.
@@ -35,6 +36,11 @@ class GRUModel(TransitionModel):
         self.hidden_size, self.window = hidden_size, window
         self.gru = nn.GRU(codec.input_dim, hidden_size, batch_first=True)
         self.head = mlp(hidden_size + codec.input_dim, head, acrobot.STATE_DIM, activation)
+
+    @property
+    def context(self) -> int:
+        """window - 1: a training window of L steps reads at most L - 1 steps before its last prediction."""
+        return self.window - 1
 
     def initial_hidden(self, batch: int) -> Hidden:
         return torch.zeros(batch, self.hidden_size, device=self.codec.feat_mean.device)

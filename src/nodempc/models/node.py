@@ -2,18 +2,43 @@
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Sequence
 from typing import Literal
 
 import torch
 from torch import nn
 from torchdiffeq import odeint
+from torchdiffeq._impl.rk_common import rk4_step_func
+from torchdiffeq._impl.solvers import FixedGridODESolver
 
 from nodempc import acrobot
 from nodempc.features import Codec
 from nodempc.models.base import Hidden, TransitionModel, mlp
 
-FIXED_STEP_METHODS = ("euler", "midpoint", "rk4", "explicit_adams", "implicit_adams")
+
+class ClassicRK4(FixedGridODESolver):
+    """Classic RK4 (weights 1/6, 2/6, 2/6, 1/6), the scheme of Gymnasium's ``AcrobotEnv.step``.
+
+    torchdiffeq's own ``rk4`` is the 3/8 rule (``rk4_alt_step_func``): with the exact Acrobot field, one
+    3/8 step of 0.2 s is ~2.4e-4 rad off the plant's step, the order of a good model's one-step error,
+    so a field trained through it partly learns the difference of the schemes. ``tests/test_solvers.py``
+    proves this solver with the exact field equals Gymnasium's step to ~1e-12.
+    """
+
+    order = 4
+
+    def _step_func(self, func, t0, dt, t1, y0):  # noqa: ANN001, ANN202 (torchdiffeq's signature)
+        f0 = func(t0, y0)
+        return rk4_step_func(func, t0, dt, t1, y0, f0=f0), f0
+
+
+# Registered beside torchdiffeq's solvers, so odeint(method="rk4_classic") works as for its own.
+# (The package attribute torchdiffeq._impl.odeint is the function; the module holds SOLVERS.)
+importlib.import_module("torchdiffeq._impl.odeint").SOLVERS.setdefault("rk4_classic", ClassicRK4)
+
+FIXED_STEP_METHODS = ("rk4_classic", "euler", "midpoint", "rk4", "explicit_adams", "implicit_adams")
+FUSED_METHODS = ("rk4_classic", "rk4")  # one step per control period has a fused form (``_fused_step``)
 ADAPTIVE_METHODS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun")
 ActionMode = Literal["zoh", "state"]
 
@@ -63,13 +88,17 @@ class NODEModel(TransitionModel):
         codec: input/target encoding with its normalisation statistics.
         hidden: widths of the vector field's hidden layers.
         activation: activation of the vector field.
-        method: a torchdiffeq solver; fixed-step ones take ``step_size`` (default: dt, one step).
+        method: ``rk4_classic`` (the plant's scheme, registered beside torchdiffeq's) or a torchdiffeq solver
+            (its ``rk4`` is the 3/8 rule); fixed-step ones take ``step_size`` (default: dt, one step).
         step_size: step of a fixed-step solver [s].
         rtol, atol: tolerances of an adaptive solver.
         mechanical_prior: d(angle)/dt = velocity exactly; learn only the accelerations.
         action: ``zoh`` holds the action constant over the step (zero-order hold); ``state`` makes it a
             5th ODE state, as the report's code did.
         dt: the control step [s].
+        wrap_end: with ``target: next``, wrap the end state's angles before comparing it with the data's
+            (wrapped) next state. Without it, ~9% of energy-bounded transitions that cross +-pi get targets
+            2 pi off, as in the report's own code (the ``as-reported`` preset keeps that flaw).
     """
 
     def __init__(
@@ -77,18 +106,20 @@ class NODEModel(TransitionModel):
         codec: Codec,
         hidden: Sequence[int] = (128, 128),
         activation: str = "silu",
-        method: str = "rk4",
+        method: str = "rk4_classic",
         step_size: float | None = None,
         rtol: float = 1e-7,
         atol: float = 1e-9,
         mechanical_prior: bool = True,
         action: ActionMode = "zoh",
         dt: float = acrobot.DT,
+        wrap_end: bool = True,
     ) -> None:
         super().__init__(codec)
         if method not in FIXED_STEP_METHODS + ADAPTIVE_METHODS:
             raise ValueError(f"unknown ODE method {method!r}; choose one of {FIXED_STEP_METHODS + ADAPTIVE_METHODS}")
         self.method, self.step_size, self.rtol, self.atol, self.dt, self.action = method, step_size, rtol, atol, dt, action
+        self.wrap_end = wrap_end
         if action == "zoh":
             self.field: nn.Module = VectorField(codec, hidden, activation, mechanical_prior, dt)
         else:
@@ -115,30 +146,39 @@ class NODEModel(TransitionModel):
 
     @property
     def _fusable(self) -> bool:
-        """One rk4 step per control period, outside autograd: the fused step gives the same numbers."""
-        return self.method == "rk4" and self.action == "zoh" and self.step_size in (None, self.dt) and not torch.is_grad_enabled()
+        """One rk4-type step per control period, outside autograd: the fused step gives the same numbers."""
+        return self.method in FUSED_METHODS and self.action == "zoh" and self.step_size in (None, self.dt) and not torch.is_grad_enabled()
 
-    def _fused_rk4(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """torchdiffeq's rk4 step (the 3/8 rule of ``rk4_alt_step_func``) without its per-call bookkeeping.
+    def _fused_step(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """One step of the model's own scheme (classic RK4 or torchdiffeq's 3/8 rule) without odeint's bookkeeping.
 
         Planning calls the model H x iterations times per action; odeint's Python overhead per call
-        was about half of the NODE's planning time. ``tests/test_models.py`` checks it against odeint.
+        was about half of the NODE's planning time. ``tests/test_solvers.py`` checks it against odeint.
         """
         f, dt, t = self.field, self.dt, None
         f.actions = actions
         try:
             k1 = f(t, states)
+            if self.method == "rk4_classic":
+                k2 = f(t, states + (0.5 * dt) * k1)
+                k3 = f(t, states + (0.5 * dt) * k2)
+                k4 = f(t, states + dt * k3)
+                return states + (k1 + 2 * (k2 + k3) + k4) * (dt / 6.0)
             k2 = f(t, states + dt * k1 / 3)
             k3 = f(t, states + dt * (k2 - k1 / 3))
             k4 = f(t, states + dt * (k1 - k2 + k3))
+            return states + (k1 + 3 * (k2 + k3) + k4) * dt * 0.125
         finally:
             f.actions = None
-        return states + (k1 + 3 * (k2 + k3) + k4) * dt * 0.125
 
     def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden) -> tuple[torch.Tensor, Hidden]:
         if self._fusable:
-            end = self._fused_rk4(states, actions)
+            end = self._fused_step(states, actions)
         else:
             times = torch.tensor([0.0, self.dt], dtype=states.dtype, device=states.device)
             end = self.integrate(states, actions, times)[-1]  # (B, 4)
+        if self.wrap_end and self.codec.target == "next":
+            # The data's next state is wrapped; the ODE's end state is not. (With a delta target the
+            # codec already wraps the difference.)
+            end = torch.cat([acrobot.wrap_angle(end[:, :2]), end[:, 2:]], -1)
         return self.codec.target_norm(states, end), None

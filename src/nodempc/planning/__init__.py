@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 
 from nodempc.config import CostParams, PlannerParams
@@ -16,6 +18,22 @@ REPORT_PLANNER = PlannerParams(
     method="random_shooting", horizon=50, samples=4, iterations=5, warm_start=False, keep_best=False, stale_best=True
 )
 REPORT_COST = CostParams(kind="report")
+
+
+def controller_variants(
+    controllers: Sequence[str], models: Sequence[str], cost: CostParams, extra_costs: Sequence[str]
+) -> list[tuple[str, str, CostParams]]:
+    """(key, controller, cost) of every run of the mpc stage, the oracle first in each group.
+
+    Every controller plans with ``cost`` under its own name; every learned one and the oracle also
+    plan with each of ``extra_costs``, under the key ``<controller>@<cost kind>``.
+    """
+    order = sorted(controllers, key=lambda c: c != "oracle")  # the paired reference runs first
+    out = [(c, c, cost) for c in order]
+    for kind in extra_costs:
+        alt = cost.model_copy(update={"kind": kind})
+        out += [(f"{c}@{kind}", c, alt) for c in order if c == "oracle" or c in models]
+    return out
 
 
 def make_controller(
@@ -42,7 +60,7 @@ def make_controller(
         opt = CEM(planner.samples, planner.iterations, planner.elite_fraction, planner.smoothing, planner.prob_floor)
     else:
         opt = RandomShooting(planner.samples, planner.iterations)
-    context = getattr(model, "window", 0) - 1 if model is not None and model.recurrent else 0
+    context = model.context if model is not None else 0
     return MPCController(
         dynamics, make_cost(cost.kind, cost.height_weight, cost.energy_weight), opt, planner.horizon,
         warm_start=planner.warm_start, keep_best=planner.keep_best, context=context, stale_best=planner.stale_best, seed=seed, device=device,
@@ -51,5 +69,5 @@ def make_controller(
 
 __all__ = [
     "CEM", "COSTS", "REPORT_COST", "REPORT_PLANNER", "MPCController", "ModelDynamics", "RandomController", "RandomShooting",
-    "TrueDynamics", "make_controller", "make_cost",
+    "TrueDynamics", "controller_variants", "make_controller", "make_cost",
 ]

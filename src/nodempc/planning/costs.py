@@ -13,7 +13,7 @@ import torch
 from nodempc import acrobot
 
 CostFn = Callable[[torch.Tensor], torch.Tensor]
-COSTS = ("height", "energy", "hybrid", "time", "report")
+COSTS = ("height", "energy", "hybrid", "tip_energy", "time", "report")
 
 
 def alive_mask(states: torch.Tensor) -> torch.Tensor:
@@ -32,12 +32,28 @@ def energy_gap(states: torch.Tensor) -> torch.Tensor:
     return (acrobot.energy(states) - acrobot.UPRIGHT_ENERGY).abs() / (2 * acrobot.UPRIGHT_ENERGY)
 
 
+def tip_energy_gap(states: torch.Tensor) -> torch.Tensor:
+    """|e - e_upright| / (4 g) of the tip's energy per unit mass, e = g h + |v|^2 / 2: 0 upright at rest, 1 hanging still.
+
+    Unlike ``energy_gap`` it needs no masses or inertias: the tip height and velocity follow from the
+    link lengths and the joint velocities alone (a reward a user can write without knowing the plant).
+    """
+    l1, l2, g = acrobot.LINK_LENGTH_1, acrobot.LINK_LENGTH_2, acrobot.GRAVITY
+    dth1, w2 = states[..., 2], states[..., 2] + states[..., 3]  # link 2's absolute angular velocity
+    speed2 = (l1 * dth1) ** 2 + (l2 * w2) ** 2 + 2 * l1 * l2 * dth1 * w2 * torch.cos(states[..., 1])
+    specific = g * acrobot.tip_height(states) + 0.5 * speed2  # [J/kg]
+    return (specific - g * (l1 + l2)).abs() / (2 * g * (l1 + l2))
+
+
 def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0) -> CostFn:
     """Build a cost (M, H, 4) -> (M,).
 
     * ``height``: summed height gap while alive.
     * ``energy``: summed energy gap while alive.
-    * ``hybrid``: one per step alive (time to the line) plus weighted height and energy gaps.
+    * ``hybrid``: one per step alive (time to the line) plus weighted height and energy gaps; the energy
+      term uses the plant's true masses and inertias (a known-reward assumption).
+    * ``tip_energy``: ``hybrid`` with the tip's energy per unit mass in place of the mechanical energy:
+      link lengths and velocities only, no masses or inertias.
     * ``time``: steps alive (time to the line), with the final height gap as a tie-break.
     * ``report``: the report's L2 of (tip height - 1) over the horizon, not absorbing.
     """
@@ -49,6 +65,8 @@ def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0)
         return lambda s: (alive_mask(s) * energy_gap(s)).sum(1)
     if kind == "hybrid":
         return lambda s: (alive_mask(s) * (1.0 + height_weight * height_gap(s) + energy_weight * energy_gap(s))).sum(1)
+    if kind == "tip_energy":
+        return lambda s: (alive_mask(s) * (1.0 + height_weight * height_gap(s) + energy_weight * tip_energy_gap(s))).sum(1)
     if kind == "time":
 
         def time_cost(s: torch.Tensor) -> torch.Tensor:

@@ -1,13 +1,16 @@
-"""Receding-horizon control: dynamics adapters, the planner loop and the controllers.
+"""Receding-horizon control of many episodes at once: dynamics adapters, the planner loop and the controllers.
 
 The optimiser (optimizers.py) sees only an objective over action sequences; this layer owns the
 horizon, the warm start and the receding execution, and turns a dynamics model and a cost into
-that objective.
+that objective. A controller plans E episodes together, one batched rollout of (E x samples)
+sequences per optimiser iteration; each episode keeps its own sampling generator, distribution,
+best plan and history, so what it does never depends on which episodes share its batch.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -15,26 +18,37 @@ import torch
 
 from nodempc import acrobot
 from nodempc.models import TransitionModel
+from nodempc.models.base import Hidden
 from nodempc.planning.costs import CostFn
 from nodempc.planning.optimizers import CEM, RandomShooting
 
 
+MIN_ROWS = 8  # smallest batch for which CPU kernels round each row as they do in any larger batch
+
+
 class Dynamics(Protocol):
-    """Batched open-loop prediction: (M, 4) states and (M, H) actions -> (M, H, 4) states."""
+    """Batched open-loop prediction: (N, 4) states and (N, H) actions -> (N, H, 4) states."""
 
     dtype: torch.dtype
+    recurrent: bool
 
-    def rollout(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor: ...
+    def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden: ...
+    def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor: ...
 
 
 class TrueDynamics:
     """The exact Acrobot-v1 dynamics in torch (the ``oracle``)."""
 
+    recurrent = False
+
     def __init__(self, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float64) -> None:
         self.device, self.dtype = torch.device(device), dtype
         self._torques = torch.tensor(acrobot.TORQUES, dtype=dtype, device=self.device)
 
-    def rollout(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
+        return None
+
+    def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor:
         preds = []
         for t in range(actions.shape[1]):
             states = acrobot.wrap_and_clip(acrobot.rk4_step(states, self._torques[actions[:, t]]))
@@ -43,37 +57,48 @@ class TrueDynamics:
 
 
 class ModelDynamics:
-    """A learned transition model; a recurrent one starts from the hidden state set by ``set_context``."""
+    """A learned transition model; a recurrent one starts from the hidden state its context gives."""
 
     dtype = torch.float32
 
     def __init__(self, model: TransitionModel) -> None:
         self.model = model.eval()
-        self._hidden: torch.Tensor | None = None
+        self.recurrent = model.recurrent
 
-    def set_context(self, states: torch.Tensor, actions: torch.Tensor) -> None:
-        """Read the recent observed (L, 4) states and (L,) actions into the model's hidden state."""
-        self._hidden = self.model.filter(states[None], actions[None]) if self.model.recurrent else None
+    def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
+        """Hidden states (E, ...) after reading observed (E, L, 4) states and (E, L) actions (None if memoryless).
 
-    def rollout(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        hidden = None if self._hidden is None else self._hidden.expand(states.shape[0], -1).contiguous()
+        Batches of fewer than ``MIN_ROWS`` are padded with copies of the first episode: torch takes another
+        kernel (matrix-vector) for a single row, whose rounding differs, and an episode must act the same
+        alone as beside others.
+        """
+        if not self.recurrent:
+            return None
+        n = states.shape[0]
+        if 0 < n < MIN_ROWS:
+            pad = MIN_ROWS - n
+            states = torch.cat([states, states[:1].expand(pad, *states.shape[1:])])
+            actions = torch.cat([actions, actions[:1].expand(pad, *actions.shape[1:])])
+        return self.model.filter(states, actions)[:n]
+
+    def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor:
         return self.model.rollout(states, actions, hidden)
 
 
 class MPCController:
-    """Plan over ``horizon`` steps with a sampling optimiser, execute the first action, replan.
+    """Plan over ``horizon`` steps with a sampling optimiser, execute each episode's first action, replan.
 
     Args:
         dynamics: batched predictor of the plant.
-        cost: (M, H, 4) -> (M,) cost of predicted trajectories.
+        cost: (N, H, 4) -> (N,) cost of predicted trajectories.
         optimizer: ``CEM`` or ``RandomShooting``.
         horizon: planning horizon [steps].
-        warm_start: start each plan from the previous distribution shifted by one step.
-        keep_best: add the previous best plan (shifted) to the first batch of candidates.
+        warm_start: start each plan from the episode's previous distribution shifted by one step.
+        keep_best: add the episode's previous best plan (shifted) to its first batch of candidates.
         context: observed steps fed to a recurrent model before each plan.
         stale_best: reproduce the report's planner bug: the best (sequence, cost) is kept across steps
             and only replaced by a cheaper plan, although its cost was computed from an older state.
-        seed: seed of the optimiser's sampling.
+        seed: default sampling seed of episode k when ``reset`` gets no seeds (seed + k).
     """
 
     def __init__(
@@ -91,65 +116,94 @@ class MPCController:
     ) -> None:
         self.dynamics, self.cost, self.optimizer, self.horizon = dynamics, cost, optimizer, horizon
         self.warm_start, self.keep_best, self.stale_best = warm_start, keep_best, stale_best
-        self.device = torch.device(device)
-        self.generator = torch.Generator(device=self.device).manual_seed(seed)
-        self._history: deque[tuple[np.ndarray, int]] = deque(maxlen=max(context, 0))
-        self._context = context
-        self.reset()
+        self.device, self.seed, self._context = torch.device(device), seed, max(context, 0)
+        self.reset([seed])
 
-    def _uniform(self, steps: int) -> torch.Tensor:
-        return torch.full((steps, acrobot.N_ACTIONS), 1.0 / acrobot.N_ACTIONS, dtype=torch.float64, device=self.device)
+    def _uniform(self, n: int, steps: int) -> torch.Tensor:
+        return torch.full((n, steps, acrobot.N_ACTIONS), 1.0 / acrobot.N_ACTIONS, dtype=torch.float64, device=self.device)
 
-    def reset(self, seed: int | None = None) -> None:
-        """Start an episode; with ``seed`` the sampling restarts from it, so each episode replays alone."""
-        if seed is not None:
-            self.generator.manual_seed(seed)
-        self.probs = self._uniform(self.horizon)
-        self.best: torch.Tensor | None = None
-        self._best_cost = float("inf")
-        self._history.clear()
+    def reset(self, seeds: Sequence[int]) -> None:
+        """Start one episode per seed; each samples from its own generator seeded with it, so it replays alone."""
+        n = len(seeds)
+        self.generators = [torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
+        self.probs = self._uniform(n, self.horizon)  # (E, H, A)
+        self.best = torch.zeros(n, self.horizon, dtype=torch.int64, device=self.device)  # (E, H)
+        self.best_cost = torch.full((n,), float("inf"), dtype=torch.float64, device=self.device)
+        self._planned = np.zeros(n, dtype=bool)  # whether an episode has a best plan yet
+        self._history: list[deque[tuple[np.ndarray, int]]] = [deque(maxlen=self._context) for _ in range(n)]
 
-    def observe(self, state: np.ndarray, action: int) -> None:
-        """Record an executed (state, action) for a recurrent model's context."""
-        if self._context:
-            self._history.append((np.asarray(state, dtype=np.float64), int(action)))
+    def observe(self, states: np.ndarray, actions: np.ndarray, idx: Sequence[int] | None = None) -> None:
+        """Record executed (n, 4) states and (n,) actions of episodes ``idx`` for a recurrent model's context."""
+        if not self._context:
+            return
+        for i, s, a in zip(self._rows(idx, len(states)), states, actions, strict=True):
+            self._history[i].append((np.asarray(s, dtype=np.float64), int(a)))
+
+    def _rows(self, idx: Sequence[int] | None, n: int) -> np.ndarray:
+        return np.arange(n) if idx is None else np.asarray(idx, dtype=np.int64)
+
+    def _hidden(self, rows: np.ndarray) -> Hidden:
+        """Each episode's context hidden state (n, ...), grouped by history length (all equal in lockstep runs)."""
+        if not (self._context and self.dynamics.recurrent):
+            return None
+        lengths = np.array([len(self._history[i]) for i in rows])
+        out = None
+        for length in np.unique(lengths):
+            sel = np.flatnonzero(lengths == length)
+            hist = [self._history[rows[j]] for j in sel]
+            s = torch.tensor(np.array([[x for x, _ in h] for h in hist]).reshape(len(sel), length, 4), dtype=self.dynamics.dtype, device=self.device)
+            a = torch.tensor(np.array([[u for _, u in h] for h in hist], dtype=np.int64).reshape(len(sel), length), device=self.device)
+            h = self.dynamics.context(s, a)  # (k, hidden)
+            out = h.new_zeros((len(rows), *h.shape[1:])) if out is None else out
+            out[torch.as_tensor(sel, device=self.device)] = h
+        return out
 
     @torch.inference_mode()
-    def act(self, state: np.ndarray) -> int:
-        """Plan from the observed ``state`` (4,) and return the first action of the best plan."""
-        if self._context and isinstance(self.dynamics, ModelDynamics):
-            hist_s = torch.tensor(np.array([s for s, _ in self._history]).reshape(-1, 4), dtype=self.dynamics.dtype, device=self.device)
-            hist_a = torch.tensor([a for _, a in self._history], dtype=torch.int64, device=self.device)
-            self.dynamics.set_context(hist_s, hist_a)
-        x0 = torch.as_tensor(state, dtype=self.dynamics.dtype, device=self.device)
+    def act(self, states: np.ndarray, idx: Sequence[int] | None = None) -> np.ndarray:
+        """Plan from observed (n, 4) ``states`` of episodes ``idx`` (default: all) and return their (n,) first actions."""
+        rows = self._rows(idx, len(states))
+        r = torch.as_tensor(rows, device=self.device)
+        x0 = torch.as_tensor(np.asarray(states), dtype=self.dynamics.dtype, device=self.device)  # (n, 4)
+        hidden = self._hidden(rows)
 
         def objective(seqs: torch.Tensor) -> torch.Tensor:
-            starts = x0.expand(seqs.shape[0], -1)  # (M, 4)
-            return self.cost(self.dynamics.rollout(starts, seqs)).to(torch.float64)
+            n, m, h = seqs.shape
+            starts = x0[:, None].expand(n, m, 4).reshape(n * m, 4)
+            hid = None if hidden is None else hidden[:, None].expand(n, m, *hidden.shape[1:]).reshape(n * m, *hidden.shape[1:])
+            return self.cost(self.dynamics.rollout(starts, seqs.reshape(n * m, h), hid)).to(torch.float64).reshape(n, m)
 
-        probs = torch.cat([self.probs[1:], self._uniform(1)]) if self.warm_start else self._uniform(self.horizon)
+        probs = self.probs[r]
+        probs = torch.cat([probs[:, 1:], self._uniform(len(rows), 1)], 1) if self.warm_start else self._uniform(len(rows), self.horizon)
         candidates = None
-        if self.keep_best and self.best is not None:
-            candidates = torch.cat([self.best[1:], self.best[-1:]])[None]  # (1, H)
-        result = self.optimizer.optimize(objective, probs, self.generator, candidates)
-        self.probs = result.probs
-        if not self.stale_best or result.best_cost < self._best_cost:
-            self.best, self._best_cost = result.best, result.best_cost
-        return int(self.best[0])
+        planned = self._planned[rows]
+        if self.keep_best and planned.any():
+            if not planned.all():
+                raise ValueError("keep_best: episodes planned together must start together (reset them in one call)")
+            best = self.best[r]
+            candidates = torch.cat([best[:, 1:], best[:, -1:]], 1)[:, None]  # (n, 1, H)
+        result = self.optimizer.optimize(objective, probs, [self.generators[i] for i in rows], candidates)
+        self.probs[r] = result.probs
+        replace = torch.ones_like(result.best_cost, dtype=torch.bool)
+        if self.stale_best:
+            replace = result.best_cost < self.best_cost[r]
+        self.best[r] = torch.where(replace[:, None], result.best, self.best[r])
+        self.best_cost[r] = torch.where(replace, result.best_cost, self.best_cost[r])
+        self._planned[rows] = True
+        return self.best[r, 0].cpu().numpy()
 
 
 class RandomController:
-    """Uniformly random actions, seeded."""
+    """Uniformly random actions, from one seeded generator per episode."""
 
     def __init__(self, seed: int = 0) -> None:
-        self.rng = np.random.default_rng(seed)
+        self.reset([seed])
 
-    def reset(self, seed: int | None = None) -> None:
-        if seed is not None:
-            self.rng = np.random.default_rng(seed)
+    def reset(self, seeds: Sequence[int]) -> None:
+        self.rngs = [np.random.default_rng(int(s)) for s in seeds]
 
-    def observe(self, state: np.ndarray, action: int) -> None:
+    def observe(self, states: np.ndarray, actions: np.ndarray, idx: Sequence[int] | None = None) -> None:
         pass
 
-    def act(self, state: np.ndarray) -> int:  # noqa: ARG002
-        return int(self.rng.integers(acrobot.N_ACTIONS))
+    def act(self, states: np.ndarray, idx: Sequence[int] | None = None) -> np.ndarray:
+        rows = range(len(states)) if idx is None else idx
+        return np.array([int(self.rngs[i].integers(acrobot.N_ACTIONS)) for i in rows], dtype=np.int64)

@@ -1,11 +1,13 @@
-"""Sampling optimisers over discrete action sequences. They know nothing about models.
+"""Sampling optimisers over discrete action sequences, batched over independent problems. They know nothing about models.
 
-An objective maps a batch of action sequences (M, H) (int64) to costs (M,); lower is better.
+An objective maps action sequences (E, M, H) (int64) of E independent problems (episodes) to costs
+(E, M); lower is better. Each problem draws from its own generator, so its result does not depend on
+which other problems share the batch.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -20,18 +22,34 @@ def sample_categorical(probs: torch.Tensor, n: int, generator: torch.Generator) 
     return (u > cdf).sum(-1).clamp_max(probs.shape[1] - 1)
 
 
+def sample_batch(probs: torch.Tensor, n: int, generators: Sequence[torch.Generator]) -> torch.Tensor:
+    """``sample_categorical`` for each problem from its own generator: probs (E, H, A) -> (E, n, H)."""
+    return torch.stack([sample_categorical(p, n, g) for p, g in zip(probs, generators, strict=True)])
+
+
 def with_candidates(seqs: torch.Tensor, candidates: torch.Tensor | None) -> torch.Tensor:
-    """Replace the first rows of sampled sequences (M, H) by given candidates (k, H), if any."""
+    """Replace the first rows of each problem's sampled sequences (E, M, H) by its candidates (E, k, H), if any."""
     if candidates is None:
         return seqs
-    return torch.cat([candidates.to(seqs), seqs[candidates.shape[0] :]], 0)
+    return torch.cat([candidates.to(seqs), seqs[:, candidates.shape[1] :]], 1)
 
 
 @dataclass
 class OptimResult:
-    best: torch.Tensor  # (H,) best action sequence found
-    best_cost: float
-    probs: torch.Tensor  # (H, A) final sampling distribution
+    best: torch.Tensor  # (E, H) best action sequence found per problem
+    best_cost: torch.Tensor  # (E,) float64
+    probs: torch.Tensor  # (E, H, A) final sampling distributions
+
+
+def _keep_better(best: OptimResult | None, seqs: torch.Tensor, costs: torch.Tensor, probs: torch.Tensor) -> OptimResult:
+    """Fold one batch of (E, M, H) sequences and (E, M) costs into the best so far (first minimum wins ties)."""
+    j = torch.argmin(costs, 1)  # (E,) first index of the minimum, as a stable sort would put first
+    rows = torch.arange(seqs.shape[0], device=seqs.device)
+    cand, cand_cost = seqs[rows, j], costs[rows, j]
+    if best is None:
+        return OptimResult(cand.clone(), cand_cost.clone(), probs)
+    better = cand_cost < best.best_cost
+    return OptimResult(torch.where(better[:, None], cand, best.best), torch.where(better, cand_cost, best.best_cost), probs)
 
 
 class CEM:
@@ -49,27 +67,29 @@ class CEM:
         self.smoothing, self.prob_floor = smoothing, prob_floor
 
     def _update(self, probs: torch.Tensor, elites: torch.Tensor) -> torch.Tensor:
-        freq = torch.nn.functional.one_hot(elites, probs.shape[1]).to(probs.dtype).mean(0)  # (H, A)
+        """probs (E, H, A), elites (E, n_elite, H) -> smoothed, floored probs (E, H, A)."""
+        freq = torch.nn.functional.one_hot(elites, probs.shape[-1]).to(probs.dtype).mean(1)  # (E, H, A)
         probs = (1 - self.smoothing) * probs + self.smoothing * freq
         probs = probs.clamp_min(self.prob_floor)
         return probs / probs.sum(-1, keepdim=True)
 
     def optimize(
-        self, objective: Objective, probs: torch.Tensor, generator: torch.Generator, candidates: torch.Tensor | None = None
+        self, objective: Objective, probs: torch.Tensor, generators: Sequence[torch.Generator], candidates: torch.Tensor | None = None
     ) -> OptimResult:
-        """Minimise ``objective`` starting from ``probs`` (H, A); ``candidates`` (k, H) join the first draw."""
-        best, best_cost = None, float("inf")
+        """Minimise ``objective`` from ``probs`` (E, H, A); ``candidates`` (E, k, H) join each problem's first draw."""
+        best = None
         for i in range(self.iterations):
-            seqs = sample_categorical(probs, self.samples, generator)  # (M, H)
+            seqs = sample_batch(probs, self.samples, generators)  # (E, M, H)
             if i == 0:
                 seqs = with_candidates(seqs, candidates)
-            costs = objective(seqs)  # (M,)
-            order = torch.argsort(costs, stable=True)
-            if float(costs[order[0]]) < best_cost:
-                best, best_cost = seqs[order[0]].clone(), float(costs[order[0]])
-            probs = self._update(probs, seqs[order[: self.n_elite]])
+            costs = objective(seqs)  # (E, M)
+            best = _keep_better(best, seqs, costs, probs)
+            elite_idx = torch.argsort(costs, dim=1, stable=True)[:, : self.n_elite]  # (E, n_elite)
+            elites = torch.gather(seqs, 1, elite_idx[..., None].expand(-1, -1, seqs.shape[2]))
+            probs = self._update(probs, elites)
         assert best is not None
-        return OptimResult(best, best_cost, probs)
+        best.probs = probs
+        return best
 
 
 class RandomShooting:
@@ -83,10 +103,8 @@ class RandomShooting:
         self.samples, self.iterations = samples, iterations
 
     def optimize(
-        self, objective: Objective, probs: torch.Tensor, generator: torch.Generator, candidates: torch.Tensor | None = None
+        self, objective: Objective, probs: torch.Tensor, generators: Sequence[torch.Generator], candidates: torch.Tensor | None = None
     ) -> OptimResult:
-        uniform = torch.full_like(probs, 1.0 / probs.shape[1])
-        seqs = with_candidates(sample_categorical(uniform, self.samples * self.iterations, generator), candidates)  # (M x it, H)
-        costs = objective(seqs)
-        j = int(torch.argmin(costs))
-        return OptimResult(seqs[j].clone(), float(costs[j]), uniform)
+        uniform = torch.full_like(probs, 1.0 / probs.shape[-1])
+        seqs = with_candidates(sample_batch(uniform, self.samples * self.iterations, generators), candidates)  # (E, M x it, H)
+        return _keep_better(None, seqs, objective(seqs), uniform)

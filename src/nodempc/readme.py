@@ -1,0 +1,230 @@
+"""The README's results block, generated from the files that measured each of its numbers.
+
+    python -m nodempc.readme            # rewrite the block in README.md (`make readme`)
+    python -m nodempc.readme --check    # exit 1 with a diff when the block disagrees with its sources
+
+The block sits between ``BEGIN`` and ``END`` in README.md; nothing outside it is touched. Its sources,
+relative to the repository root: ``metrics/train/<model>.json``, ``metrics/horizon.json``,
+``metrics/mpc.json``, ``metrics/timings/*.json``, ``benchmarks/results.json`` (optional: without it
+the latency line is left out) and the exported ablation steps ``presets/results/<step>/`` in the
+order of ``presets/ablation.yaml``. ``tests/test_readme.py`` regenerates it from the committed files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import json
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from nodempc import acrobot, timings
+from nodempc.results import paired_reference, paired_verdict, read_metrics, read_presets
+
+BEGIN = "<!-- generated:results -->"
+END = "<!-- /generated:results -->"
+STAGE_ORDER = ("collect", "split", "train", "horizon", "mpc", "report")  # dvc.yaml's order; timing files by prefix
+ABLATION_CONTROLLERS = ("oracle", "gru", "mlp", "node", "oracle_report")
+
+
+@dataclass
+class Sources:
+    """Everything the block shows, as read from its files."""
+
+    train: dict[str, dict[str, Any]]  # {model: metrics/train/<model>.json}
+    horizon: dict[str, dict[str, dict[str, Any]]]  # metrics/horizon.json
+    mpc: dict[str, dict[str, Any]]  # metrics/mpc.json
+    timings: dict[str, dict[str, Any]]  # {timing file stem: its values}
+    bench: dict[str, Any] | None  # benchmarks/results.json, None when missing
+    presets: dict[str, dict[str, Any]]  # {ablation step: {"params", "horizon", "mpc"}}, in ablation order
+    docs: dict[str, str]  # {ablation step: its one-line description}
+
+
+def load_sources(root: Path) -> Sources:
+    """Read every source of the block under the repository root ``root``."""
+    horizon = read_metrics(root / "metrics/horizon.json")
+    models = [m for m in horizon if (root / "metrics/train" / f"{m}.json").is_file()]  # horizon.json's order
+    bench_path = root / "benchmarks/results.json"
+    spec_path = root / "presets/ablation.yaml"
+    spec = yaml.safe_load(spec_path.read_text()) if spec_path.is_file() else {}
+    return Sources(
+        train={m: read_metrics(root / "metrics/train" / f"{m}.json") for m in models},
+        horizon=horizon,
+        mpc=read_metrics(root / "metrics/mpc.json"),
+        timings=timings.load(root / "metrics/timings"),
+        bench=json.loads(bench_path.read_text()) if bench_path.is_file() else None,
+        presets=read_presets(root / "presets/results", spec),
+        docs={name: step.get("doc", "") for name, step in spec.items()},
+    )
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *["| " + " | ".join(r) + " |" for r in rows]]
+
+
+def _g(x: float | None, fmt: str = ".3g") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+
+
+def _stage_rank(stem: str) -> tuple[int, str]:
+    ranks = [i for i, s in enumerate(STAGE_ORDER) if stem == s or stem.startswith(f"{s}_")]
+    return (ranks[0] if ranks else len(STAGE_ORDER), stem)
+
+
+def _inside(values: Mapping[str, Any]) -> str:
+    """What a stage measured inside its wall time: training seconds, planning milliseconds per action."""
+    parts = []
+    if "train_seconds_per_seed" in values:
+        per_seed = values["train_seconds_per_seed"]
+        parts.append(f"training {values['train_seconds']:.0f} s over {len(per_seed)} seeds ("
+                     + ", ".join(f"{s:.0f}" for s in per_seed) + " s each)")
+    ms = {k.removesuffix("/ms_per_action"): v for k, v in values.items() if k.endswith("/ms_per_action")}
+    if ms:
+        parts.append("planning, ms per action: " + ", ".join(f"{c} {v:.3g}" for c, v in ms.items()))
+    shown = (timings.STAGE_SECONDS, "train_seconds", "train_seconds_per_seed")
+    parts += [f"{k} {v:.3g}" for k, v in values.items() if "/" not in k and k not in shown and isinstance(v, int | float)]
+    return "; ".join(parts) or "-"
+
+
+def stage_times(files: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """The table of each stage's wall time (``timings.STAGE_SECONDS``) and what it measured inside it."""
+    stems = sorted(files, key=_stage_rank)
+    rows = [[f"`{stem}`", _duration(files[stem][timings.STAGE_SECONDS]) if timings.STAGE_SECONDS in files[stem] else "-",
+             _inside(files[stem])] for stem in stems]
+    walls = [files[s].get(timings.STAGE_SECONDS) for s in stems]
+    if walls and None not in walls:
+        rows.append(["all of them", _duration(sum(walls)), "-"])
+    return _table(["stage", "wall time", "measured inside it"], rows)
+
+
+def prediction(train: Mapping[str, Mapping[str, Any]], horizon: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[str]:
+    """One row per model (and exact-dynamics reference): one-step test MSE by start and valid horizon by set."""
+    sets = list(next(iter(horizon.values()), {}))
+    kinds = {k.removeprefix("test_mse_") for d in train.values() for k in d
+             if k.startswith("test_mse_") and k not in ("test_mse_std", "test_mse_per_seed")}
+    kinds = sorted(kinds, key=lambda k: (sets.index(k) if k in sets else len(sets), k))  # the sets' order, then the rest
+    rows = [[f"`{m}`", *[_g(train.get(m, {}).get(f"test_mse_{k}"), ".1e") for k in kinds],
+             *[_g(by_set.get(s, {}).get("valid_horizon")) for s in sets]] for m, by_set in horizon.items()]
+    return _table(["model", *[f"test MSE, `{k}` starts" for k in kinds], *[f"valid horizon, `{s}`" for s in sets]], rows)
+
+
+def swing_up(mpc: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """One row per controller: pooled success, mean and median steps, mean return, the paired difference to the oracle."""
+    rows = [[f"`{c}`", str(d["episodes"]), f"{d['success_rate']:.0%}", f"{d['mean_steps']:.1f}", _g(d.get("median_steps")),
+             f"{d['mean_return']:.1f}",
+             paired_verdict(d["paired_vs_oracle"], paired_reference(c)) if "paired_vs_oracle" in d else "-"] for c, d in mpc.items()]
+    return _table(["controller", "episodes", "success", "mean steps", "median steps", "mean return", "steps vs the oracle (paired, 95% t)"],
+                  rows)
+
+
+def latency(bench: Mapping[str, Any] | None) -> list[str]:
+    """The planning milliseconds per action of benchmarks/results.json, per thread count; nothing without the file."""
+    if not bench or not bench.get("single_episode"):
+        return []
+    by_threads: dict[int, list[str]] = {}
+    for row in bench["single_episode"]:
+        by_threads.setdefault(row["threads"], []).append(f"{row['controller']} {row['ms_per_action']:.3g} ms")
+    per = "; ".join(f"{n} thread{'s' if n > 1 else ''}: " + ", ".join(v) for n, v in sorted(by_threads.items()))
+    return [f"Planning time per action, one episode at a time ([`benchmarks/results.json`](benchmarks/results.md)): {per}; "
+            f"the control period is {1000 * acrobot.DT:.0f} ms.", ""]
+
+
+def ablation(presets: Mapping[str, Mapping[str, Any]], docs: Mapping[str, str]) -> list[str]:
+    """One row per exported ablation step: its change, valid horizons and MPC success."""
+    if not presets:
+        return []
+    models = ("gru", "mlp", "node")
+
+    def vh(run: Mapping[str, Any], set_name: str) -> str:
+        return " / ".join(_g(run["horizon"].get(m, {}).get(set_name, {}).get("valid_horizon")) for m in models)
+
+    def protocol(run: Mapping[str, Any]) -> str:
+        m = run["params"]["mpc"]
+        return f"`{m['start']}` starts, {m['max_steps']} steps, {m['episodes']} episodes"
+
+    rows = [[f"`{name}`", docs.get(name, ""), vh(run, "reset"), vh(run, "energy_bounded"), protocol(run),
+             " / ".join(_g(run["mpc"].get(c, {}).get("success_rate"), ".0%") for c in ABLATION_CONTROLLERS)]
+            for name, run in presets.items()]
+    who = " / ".join(models)
+    return ["The ablation (`make ablation`; [`presets/results/<step>/metrics/`](presets/results/README.md), each step adding"
+            " to those above it):", "",
+            *_table(["step", "change", f"valid horizon, `reset` ({who})", f"valid horizon, `energy_bounded` ({who})",
+                     "MPC episodes (its params.yaml)", f"MPC success ({' / '.join(ABLATION_CONTROLLERS)})"], rows), ""]
+
+
+def render_block(src: Sources) -> str:
+    """The whole block, markers included."""
+    seeds = max((len(d.get("seeds", [])) for d in src.train.values()), default=0)
+    lines = [
+        BEGIN,
+        "<!-- written by `make readme` (python -m nodempc.readme) from the files named below; edit those, not this -->",
+        "",
+        f"Prediction ([`metrics/train/<model>.json`](metrics/train), [`metrics/horizon.json`](metrics/horizon.json); mean over"
+        f" {seeds} model seeds): standardised one-step test MSE by start distribution, and the valid horizon [steps] of"
+        " open-loop predictions by set (definitions: [`report/README.md`](report/README.md)).",
+        "",
+        *prediction(src.train, src.horizon),
+        "",
+        "Swing-up on Gymnasium's Acrobot-v1 ([`metrics/mpc.json`](metrics/mpc.json); success and steps pooled over model"
+        " seeds and episodes):",
+        "",
+        *swing_up(src.mpc),
+        "",
+        *latency(src.bench),
+        "Wall time of the last run of each stage ([`metrics/timings/`](metrics/timings/README.md); it excludes the interpreter's"
+        " start-up):",
+        "",
+        *stage_times(src.timings),
+        "",
+        *ablation(src.presets, src.docs),
+        END,
+    ]
+    return "\n".join(lines)
+
+
+def replace_block(text: str, block: str) -> str:
+    """``text`` with the part from ``BEGIN`` to ``END`` (inclusive) replaced by ``block``."""
+    start, end = text.find(BEGIN), text.find(END)
+    if start < 0 or end < start:
+        raise ValueError(f"README: no {BEGIN} ... {END} block to replace")
+    return text[:start] + block + text[end + len(END):]
+
+
+def stale_lines(text: str, src: Sources) -> list[str]:
+    """A unified diff of the README's block against the one its sources give; empty when they agree."""
+    current = text[text.find(BEGIN):text.find(END) + len(END)] if BEGIN in text and END in text else ""
+    fresh = render_block(src)
+    return list(difflib.unified_diff(current.splitlines(), fresh.splitlines(), "README.md", "from the sources", lineterm=""))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Rewrite (or with ``--check`` compare) the README's results block; exit status 1 when a check fails."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--readme", default="README.md")
+    parser.add_argument("--root", default=".", help="repository root the sources are read from")
+    parser.add_argument("--check", action="store_true", help="compare only; print a diff and exit 1 when stale")
+    args = parser.parse_args(argv)
+    path, src = Path(args.readme), load_sources(Path(args.root))
+    text = path.read_text()
+    if args.check:
+        diff = stale_lines(text, src)
+        print("\n".join(diff) if diff else f"{path}: the results block agrees with its sources")
+        return 1 if diff else 0
+    new = replace_block(text, render_block(src))
+    if new != text:
+        path.write_text(new)
+    print(f"{path}: results block {'rewritten' if new != text else 'already up to date'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
