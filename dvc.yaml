@@ -108,9 +108,11 @@ stages:
       - src/nodempc/training.py
       - src/nodempc/planning
       - src/nodempc/control.py
+      - src/nodempc/stats.py
       - src/nodempc/plotting.py
       - data/models
     params:
+      - seed
       - models
       - mpc
     metrics:
@@ -128,6 +130,8 @@ stages:
       - presets/results
       - presets/ablation.yaml
       - src/nodempc/report.py
+      - src/nodempc/results.py
+      - src/nodempc/planning
       - src/nodempc/plotting.py
       - metrics/train
       - metrics/horizon.json

@@ -82,7 +82,7 @@ mpc:
   planner:
     method: cem              # cem | random_shooting
     horizon: 15              # [steps]
-    samples: 200             # sequences per iteration
+    samples: 100             # sequences per iteration (chosen on the tuning episodes: benchmarks/results.md)
     iterations: 3
     elite_fraction: 0.1
     smoothing: 0.5           # weight of the elite frequencies in the update

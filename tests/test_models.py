@@ -9,7 +9,7 @@ from nodempc import acrobot
 from nodempc.data import collect, to_windows
 from nodempc.features import Codec
 from nodempc.models import MODELS, build_model, macs_per_step
-from nodempc.models.node import NODEModel
+from nodempc.models.node import FIXED_STEP_METHODS, NODEModel
 from nodempc.training import (
     CheckpointError,
     DivergenceError,
@@ -36,20 +36,66 @@ def _codec(one, **kw):
     return codec
 
 
+def _states(n: int, seed: int = 0) -> torch.Tensor:
+    """(n, 4) states uniform over the valid box."""
+    return torch.as_tensor(acrobot.STATE_HIGH * (2 * np.random.default_rng(seed).random((n, 4)) - 1), dtype=torch.float32)
+
+
+def _perturbed(name, one, scale=0.3, seed=0, **arch):
+    """A model whose weights are moved off their near-zero start, so that inputs and hidden state matter."""
+    torch.manual_seed(seed)
+    model = build_model(name, _codec(one), **{**SMALL[name], **arch})
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(scale * torch.randn_like(p))
+    return model
+
+
+def _stepped(model, states, actions, hidden):
+    """What ``rollout`` promises: ``step`` after ``step``, each prediction (and hidden state) fed back."""
+    preds = []
+    for t in range(actions.shape[1]):
+        states, hidden = model.step(states, actions[:, t], hidden)
+        preds.append(states)
+    return torch.stack(preds, 1)
+
+
 @pytest.mark.parametrize("name", sorted(MODELS))
-def test_shapes_and_valid_rollouts(name, data):
+def test_rollout_is_repeated_step_and_stays_in_the_box(name, data):
     _, one = data
-    model = build_model(name, _codec(one), **SMALL[name])
-    s = torch.as_tensor(acrobot.STATE_HIGH * (2 * np.random.default_rng(0).random((7, 4)) - 1), dtype=torch.float32)
-    a = torch.randint(0, 3, (7, 12))
-    nxt, _ = model.step(s, a[:, 0])
-    assert nxt.shape == (7, 4)
+    model = _perturbed(name, one)
+    s, a = _states(7), torch.randint(0, 3, (7, 12), generator=torch.Generator().manual_seed(0))
+    with torch.inference_mode():  # as while planning
+        roll = model.rollout(s, a)
+        expected = _stepped(model, s, a, model.initial_hidden(7))
+    assert roll.shape == (7, 12, 4)
+    torch.testing.assert_close(roll, expected, rtol=0, atol=1e-6)
+    assert (roll[:, 1:] - roll[:, :-1]).abs().amax((1, 2)).min() > 1e-3  # the states move: feeding back is tested
     with torch.no_grad():  # a big random output must still land in the valid box
         for p in model.parameters():
             p.normal_(0, 3.0)
-    roll = model.rollout(s, a)
-    assert roll.shape == (7, 12, 4) and torch.isfinite(roll).all()
+        roll = model.rollout(s, a)
+    assert torch.isfinite(roll).all()
     assert (roll.abs() <= torch.as_tensor(acrobot.STATE_HIGH, dtype=torch.float32) + 1e-5).all()
+
+
+def test_gru_rollout_carries_the_hidden_state_it_is_given(data):
+    table, one = data
+    model = _perturbed("gru", one)
+    states, actions = (torch.as_tensor(x) for x in to_windows(table, 4))
+    history_s, history_a = states[:9, :3].float(), actions[:9, :3]  # (9, 3, 4), (9, 3): observed steps
+    s, a = states[:9, 3].float(), torch.randint(0, 3, (9, 10), generator=torch.Generator().manual_seed(1))
+    with torch.inference_mode():
+        hidden = model.filter(history_s, history_a)  # (9, hidden_size)
+        zeros = model.initial_hidden(9)
+        from_history, from_zeros = model.rollout(s, a, hidden), model.rollout(s, a)
+        expected = _stepped(model, s, a, hidden)
+        expected_zeros = _stepped(model, s, a, zeros)
+    assert hidden.shape == zeros.shape == (9, 16) and torch.equal(zeros, torch.zeros(9, 16))
+    assert (hidden - zeros).abs().max() > 1e-2
+    torch.testing.assert_close(from_history, expected, rtol=0, atol=1e-6)
+    torch.testing.assert_close(from_zeros, expected_zeros, rtol=0, atol=1e-6)
+    assert (from_history - from_zeros).abs().max() > 1e-3  # the given hidden state changes the prediction
 
 
 def test_codec_round_trip(data):
@@ -144,18 +190,17 @@ def test_checkpoint_round_trip_and_errors(data, tmp_path):
         load_checkpoint(tmp_path / "other.pt")
 
 
-def test_fused_rk4_matches_torchdiffeq(data):
+@pytest.mark.parametrize("method", [m for m in ("rk4_classic", "rk4") if m in FIXED_STEP_METHODS])  # the schemes with a fused step
+def test_planning_step_equals_the_training_step(method, data):
+    """Outside autograd (planning) the NODE takes a fused step; with autograd (training) it goes through odeint."""
     _, one = data
-    model = build_model("node", _codec(one), **SMALL["node"])
-    s = torch.as_tensor(one[0][:64, 0], dtype=torch.float32)
-    a = torch.randint(0, 3, (64,))
-    with torch.no_grad():
-        assert model._fusable
-        fused = model._fused_rk4(s, a)
-        times = torch.tensor([0.0, acrobot.DT])
-        reference = model.integrate(s, a, times)[-1]
-    assert torch.allclose(fused, reference, atol=1e-6, rtol=0)
-    assert not model._fusable  # with autograd on, training goes through odeint
+    model = _perturbed("node", one, method=method)
+    s, a = _states(64), torch.randint(0, 3, (64,), generator=torch.Generator().manual_seed(0))
+    with torch.inference_mode():
+        planning, _ = model.step(s, a)
+    training, _ = model.step(s, a)
+    assert training.requires_grad  # went through odeint with autograd on
+    torch.testing.assert_close(planning, training.detach(), rtol=0, atol=1e-5)
 
 
 def test_seeds_in_worker_processes_match_serial_training(data, tmp_path):
@@ -177,14 +222,32 @@ def test_seeds_in_worker_processes_match_serial_training(data, tmp_path):
     assert runs[1][0].test_mse != runs[1][1].test_mse  # the two seeds differ
 
 
+def _linear_macs(dims: list[int]) -> int:
+    """in x out of each Linear layer of a perceptron with these widths."""
+    return sum(a * b for a, b in zip(dims[:-1], dims[1:], strict=False))
+
+
+# Evaluations of the vector field per solver step.
+FIELD_EVALS = {"rk4_classic": 4, "rk4": 4, "midpoint": 2, "euler": 1}
+
+
 def test_macs_per_step_count_every_layer_and_solver_stage(data):
     _, one = data
-    codec = _codec(one)  # trig features: 6 inputs + 3 one-hot actions
-    s, a = torch.zeros(5, 4), torch.zeros(5, dtype=torch.long)
+    codec = _codec(one)
+    assert codec.input_dim == 9  # cos/sin of both angles, both velocities, the one-hot action
+    s, a = _states(5), torch.tensor([0, 1, 2, 1, 0])
     mlp = build_model("mlp", codec, hidden=[32, 32])
-    assert macs_per_step(mlp, s, a) == 9 * 32 + 32 * 32 + 32 * 4
+    assert macs_per_step(mlp, s, a) == _linear_macs([9, 32, 32, 4])
     gru = build_model("gru", codec, hidden_size=16, head=[16], window=4)
-    assert macs_per_step(gru, s, a) == 3 * 16 * (9 + 16) + (16 + 9) * 16 + 16 * 4
-    node = build_model("node", codec, hidden=[32, 32], method="rk4")
-    one_eval = macs_per_step(node, s, a) / 4  # rk4: four evaluations of the vector field per step
-    assert one_eval > 32 * 32 and macs_per_step(node, s, a) == 4 * one_eval
+    assert macs_per_step(gru, s, a) == 3 * 16 * (9 + 16) + _linear_macs([16 + 9, 16, 4])  # 3 gates; head reads [h, x]
+    field = _linear_macs([9, 32, 32, 2])  # one evaluation; the mechanical prior leaves 2 outputs to learn
+    for method, evals in FIELD_EVALS.items():
+        if method in FIXED_STEP_METHODS:
+            node = build_model("node", codec, hidden=[32, 32], method=method)
+            assert macs_per_step(node, s, a) == evals * field, method
+    two_steps = build_model("node", codec, hidden=[32, 32], method="midpoint", step_size=acrobot.DT / 2)
+    assert macs_per_step(two_steps, s, a) == 2 * 2 * field
+    adaptive = _perturbed("node", one, method="dopri5")
+    adaptive.field.nfe = 0
+    macs = macs_per_step(adaptive, s, a)
+    assert adaptive.field.nfe > 4 and macs == adaptive.field.nfe * _linear_macs([9, *SMALL["node"]["hidden"], 2])

@@ -1,8 +1,13 @@
-"""The real DVC pipeline on tiny params, in a temporary copy of the repo, with a real MLflow store."""
+"""The real DVC pipeline on tiny params, in a temporary git repo, with a real MLflow store.
 
+One `dvc repro` per session (``pipeline_repo``); the tests that only read its outputs share it, and
+each test that runs DVC or a stage again does so in a copy of its own (``repo_copy``).
+"""
+
+import csv
 import json
+import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -10,97 +15,141 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
-from conftest import ROOT, tiny_params
+from conftest import Repo
 from mlflow.tracking import MlflowClient
 
-BIN = Path(sys.executable).parent
-TRACKED = ["dvc.yaml", "params.yaml", "stages", "src", "presets", ".dvc/config", ".dvcignore", ".gitignore", "pyproject.toml"]
+from nodempc.models import macs_per_step
+from nodempc.training import load_checkpoint
+
+MODELS = ("gru", "mlp", "node")
+STAGES = {"collect", "split", "train@gru", "train@mlp", "train@node", "horizon", "mpc", "report"}
 
 
-def _run(cmd, cwd, env, check=True):
-    out = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
-    if check and out.returncode != 0:
-        raise AssertionError(f"{cmd} failed ({out.returncode}):\n{out.stdout[-3000:]}\n{out.stderr[-3000:]}")
-    return out
+def _json(root: Path, path: str) -> dict:
+    return json.loads((root / path).read_text())
 
 
-@pytest.fixture(scope="module")
-def repo(tmp_path_factory):
-    """A git repo holding the project's pipeline files and tiny params, after one full `dvc repro`."""
-    root = tmp_path_factory.mktemp("repo")
-    for name in TRACKED:
-        src = ROOT / name
-        if src.is_dir():
-            shutil.copytree(src, root / name, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
-        elif src.exists():
-            (root / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy(src, root / name)
-    params = tiny_params(yaml.safe_load((root / "params.yaml").read_text()))
-    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    store = tmp_path_factory.mktemp("store") / "mlflow.db"
-    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}", "MLFLOW_TRACKING_URI": f"sqlite:///{store}",
-           "DVC_NO_ANALYTICS": "1", "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
-           "GIT_COMMITTER_EMAIL": "t@t"}
-    env.pop("DVC_ROOT", None)
-    _run(["git", "init", "-q"], root, env)
-    _run(["git", "add", "-A"], root, env)
-    _run(["git", "commit", "-qm", "tiny"], root, env)
-    _run(["dvc", "repro"], root, env)
-    return root, env, f"sqlite:///{store}"
+def _curve(path: Path) -> list[dict[str, float]]:
+    with path.open() as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _within(lo: float, x: float, hi: float) -> bool:
+    return math.isfinite(x) and lo <= x <= hi
+
+
+def _positive(x: float) -> bool:
+    return math.isfinite(x) and x > 0
 
 
 @pytest.mark.slow
-def test_pipeline_outputs_are_sane(repo):
-    root, _, _ = repo
-    for m in ("gru", "mlp", "node"):
-        train = json.loads((root / "metrics/train" / f"{m}.json").read_text())
-        assert 0 < train["test_mse"] < 10 and train["iterations"] == 60 and train["parameters"] > 0 and train["macs_per_step"] > 0
-        assert json.loads((root / "metrics/timings" / f"train_{m}.json").read_text())["train_seconds"] > 0
-        assert (root / "data/models" / m / "seed0.pt").is_file()
-        assert (root / "metrics/train" / f"{m}_loss.csv").read_text().startswith("iteration,loss")
-    horizon = json.loads((root / "metrics/horizon.json").read_text())
-    for m in ("gru", "mlp", "node"):
-        assert set(horizon[m]) == {"reset", "energy_bounded", "swing_up"}
-        for metrics in horizon[m].values():
-            assert 1 <= metrics["valid_horizon"] <= 20 and metrics["angle_err_1"] >= 0
-    mpc = json.loads((root / "metrics/mpc.json").read_text())
-    assert set(mpc) == {"oracle", "gru", "mlp", "node", "oracle_report", "random"}
-    ms = json.loads((root / "metrics/timings/mpc.json").read_text())
+def test_collect_split_and_train_outputs(pipeline_repo):
+    root, p = pipeline_repo.root, pipeline_repo.params()
+    common = p["train"]["common"]
+    seeds = [p["seed"] + k for k in range(common["seeds"])]
+    collect, split = _json(root, "metrics/collect.json"), _json(root, "metrics/split.json")
+    samples, length = p["collect"]["samples"], p["collect"]["episode_length"]
+    assert collect["rows"] == samples and collect["episodes"] == samples // length
+    assert sum(v for k, v in collect.items() if k.startswith("rows_")) == samples
+    assert split["train_rows"] + split["test_rows"] == samples and split["test_rows"] > 0
+    iterations, log_every, eval_every = common["iterations"], common["log_every"], common["eval_every"]
+    for m in MODELS:
+        train = _json(root, f"metrics/train/{m}.json")
+        assert train["iterations"] == iterations and train["seeds"] == seeds
+        assert len(train["test_mse_per_seed"]) == len(train["best_iteration"]) == len(train["best_val_loss"]) == len(seeds)
+        assert all(_positive(x) for x in [train["test_mse"], *train["test_mse_per_seed"], *train["best_val_loss"], train["test_mse_reset"],
+                                          train["test_mse_energy_bounded"]])
+        assert set(train["best_iteration"]) <= set(range(eval_every, iterations + 1, eval_every))  # a checkpoint it validated
+        assert sorted(p.name for p in (root / "data/models" / m).iterdir()) == [f"seed{k}.pt" for k in range(len(seeds))]
+        model = load_checkpoint(root / "data/models" / m / "seed0.pt")[0]  # the metrics describe the saved model
+        assert train["parameters"] == sum(t.numel() for t in model.parameters())
+        assert train["macs_per_step"] == pytest.approx(macs_per_step(model, torch.zeros(1, 4), torch.zeros(1, dtype=torch.long)), rel=1e-5)
+        timing = _json(root, f"metrics/timings/train_{m}.json")
+        assert _positive(timing["train_seconds"]) and len(timing["train_seconds_per_seed"]) == len(seeds)
+        loss, val = _curve(root / "metrics/train" / f"{m}_loss.csv"), _curve(root / "metrics/train" / f"{m}_val.csv")
+        assert [r["iteration"] for r in loss] == list(range(log_every, iterations + 1, log_every))
+        assert [r["iteration"] for r in val] == list(range(eval_every, iterations + 1, eval_every))
+        for rows, column in ((loss, "loss"), (val, "val_loss")):
+            assert all(set(r) == {"iteration", column, *[f"{column}_seed{k}" for k in range(len(seeds))]} for r in rows)
+            assert all(_within(0, v, math.inf) for r in rows for v in r.values())
+            assert all(r[column] == pytest.approx(sum(r[f"{column}_seed{k}"] for k in range(len(seeds))) / len(seeds), rel=1e-4) for r in rows)
+
+
+@pytest.mark.slow
+def test_horizon_outputs(pipeline_repo):
+    root, p = pipeline_repo.root, pipeline_repo.params()
+    h = p["horizon"]
+    horizon = _json(root, "metrics/horizon.json")
+    assert set(MODELS) <= set(horizon) and {k for k in horizon if k not in MODELS} == {"exact_0.01", "exact_0.0001"}
+    for name, by_set in horizon.items():
+        assert set(by_set) == set(h["sets"])
+        for metrics in by_set.values():
+            assert _within(1, metrics["valid_horizon"], h["steps"]), (name, metrics)
+            assert {f"angle_err_{k}" for k in h["report_steps"]} <= set(metrics)
+            assert all(_within(0, v, math.pi) for k, v in metrics.items() if k.startswith("angle_err_") and not k.endswith("_std"))
+            assert _within(0, metrics.get("left_box", 0.0), 1)
+            if name in MODELS:
+                assert metrics["seeds"] == p["train"]["common"]["seeds"] and metrics["valid_horizon_std"] >= 0
+    for fig in ["error.png", *[f"traj_{s}.png" for s in h["sets"]]]:
+        assert (root / "metrics/figures/horizon" / fig).stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_mpc_outputs_and_report(pipeline_repo):
+    root, p = pipeline_repo.root, pipeline_repo.params()
+    mpc_p, seeds = p["mpc"], p["train"]["common"]["seeds"]
+    episodes, max_steps = mpc_p["episodes"], mpc_p["max_steps"]
+    mpc = _json(root, "metrics/mpc.json")
+    assert set(mpc_p["controllers"]) <= set(mpc)
+    assert {k.split("@")[0] for k in mpc} <= set(mpc_p["controllers"])  # variants are <controller>@<cost>
+    for name, s in mpc.items():
+        per_seed = s.get("per_seed", [None])  # learned controllers run every model seed on the same episodes
+        assert s["episodes"] == episodes * len(per_seed), name
+        assert _within(0, s["success_rate"], 1) and s["success_rate_ci95"][0] <= s["success_rate"] <= s["success_rate_ci95"][1] <= 1
+        assert _within(1, s["mean_steps"], max_steps) and _within(1, s["median_steps"], max_steps)
+        assert _within(-max_steps, s["mean_return"], 0)
+        if "per_seed" in s:
+            assert len(per_seed) == seeds and [d["seed"] for d in per_seed] == [p["seed"] + k for k in range(seeds)]
+            for d in per_seed:
+                assert d["episodes"] == episodes and _within(0, d["success_rate"], 1) and _within(1, d["mean_steps"], max_steps)
+        if "paired_vs_oracle" in s:
+            diff = s["paired_vs_oracle"]
+            assert _within(-max_steps, diff["mean_diff_steps"], max_steps) and diff["ci95"][0] <= diff["mean_diff_steps"] <= diff["ci95"][1]
+    ms = _json(root, "metrics/timings/mpc.json")
     assert ms["oracle/ms_per_action"] > 10 * ms["random/ms_per_action"]  # planning takes time; random does not
-    for s in mpc.values():
-        assert s["episodes"] == 2 and 0 <= s["success_rate"] <= 1 and 1 <= s["mean_steps"] <= 30
     report = (root / "report/README.md").read_text()
     for fig in ["horizon/error.png", "horizon/traj_reset.png", "mpc/tip_height.png", "mpc/summary.png", "mpc/oracle.gif"]:
         assert f"../metrics/figures/{fig}" in report and (root / "metrics/figures" / fig).stat().st_size > 1000
-    assert "figures/learning_curves.png" in report and (root / "report/figures/learning_curves.png").is_file()
+    assert "figures/learning_curves.png" in report and (root / "report/figures/learning_curves.png").stat().st_size > 1000
 
 
 @pytest.mark.slow
-def test_mlflow_store_holds_the_runs(repo):
-    _, _, uri = repo
-    client = MlflowClient(uri)
-    exp = client.get_experiment_by_name("nodempc")
-    runs = client.search_runs([exp.experiment_id], max_results=100)
-    by_name = {r.info.run_name: r for r in runs}
-    expected = {"collect", "split", "train@gru", "train@mlp", "train@node", "horizon", "mpc", "report"}
-    assert expected <= set(by_name)
+def test_mlflow_store_holds_the_runs(pipeline_repo):
+    p = pipeline_repo.params()
+    client = MlflowClient(pipeline_repo.uri)
+    runs = client.search_runs([client.get_experiment_by_name("nodempc").experiment_id], max_results=100)
     parents = [r for r in runs if r.data.tags.get("nodempc.role") == "pipeline"]
-    assert len(parents) == 1
-    for name in expected:
-        run = by_name[name]
-        assert run.info.status == "FINISHED"
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED"
+    stage_runs = [r for r in runs if r.data.tags.get("nodempc.role") != "pipeline"]
+    assert sorted(r.info.run_name for r in stage_runs) == sorted(STAGES)  # one run per stage, no more
+    for run in stage_runs:
+        assert run.info.status == "FINISHED", run.info.run_name
         assert run.data.tags["mlflow.parentRunId"] == parents[0].info.run_id
         assert run.data.tags["nodempc.pipeline"] == parents[0].data.tags["nodempc.pipeline"]
-    train = by_name["train@mlp"]
-    history = client.get_metric_history(train.info.run_id, "seed0/train/loss")
-    assert len(history) == 6 and [m.step for m in history] == [10, 20, 30, 40, 50, 60]
-    assert train.data.params["train.common.iterations"] == "60"
+    by_name = {r.info.run_name: r for r in stage_runs}
+    train, common = by_name["train@mlp"], p["train"]["common"]
+    for k in range(common["seeds"]):
+        history = client.get_metric_history(train.info.run_id, f"seed{k}/train/loss")
+        assert [m.step for m in history] == list(range(common["log_every"], common["iterations"] + 1, common["log_every"]))
+        assert all(math.isfinite(m.value) and m.value > 0 for m in history)
+    assert train.data.params["train.common.iterations"] == str(common["iterations"])
     artifacts = {a.path for a in client.list_artifacts(train.info.run_id)} | {a.path for a in client.list_artifacts(train.info.run_id, "model")}
-    assert "model/seed0.pt" in artifacts and "mlp.json" in artifacts
+    assert {f"model/seed{k}.pt" for k in range(common["seeds"])} | {"mlp.json"} <= artifacts
     mpc_art = {a.path for a in client.list_artifacts(by_name["mpc"].info.run_id, "figures")}
     assert {"figures/tip_height.png", "figures/oracle.gif"} <= mpc_art
-    assert by_name["mpc"].data.metrics["mpc/oracle/episodes"] == 2
+    assert by_name["mpc"].data.metrics["mpc/oracle/episodes"] == p["mpc"]["episodes"]
 
 
 def _partial_files(root: Path) -> list[Path]:
@@ -108,105 +157,98 @@ def _partial_files(root: Path) -> list[Path]:
     return [p for d in ("data", "metrics", "report") for p in (root / d).rglob(".*") if ".tmp" in p.name]
 
 
-@pytest.mark.slow
-def test_force_rerun_reproduces_every_output(repo):
-    root, env, _ = repo
-    lock = (root / "dvc.lock").read_bytes()
-    timings = (root / "metrics/timings/train_mlp.json").read_bytes()
-    out = _run(["dvc", "repro", "--force"], root, env)
-    assert out.stdout.count("Running stage") == 8  # every stage ran again ...
-    assert (root / "metrics/timings/train_mlp.json").read_bytes() != timings  # ... and was timed again,
-    assert (root / "dvc.lock").read_bytes() == lock  # yet every output hash is the same
-    assert "up to date" in _run(["dvc", "status"], root, env).stdout
+def _write_params(repo: Repo, params: dict) -> None:
+    (repo.root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
 
 
 @pytest.mark.slow
-def test_interrupted_repro_leaves_no_partial_output_and_recovers(repo, tmp_path):
-    root, env, uri = repo
+def test_force_rerun_reproduces_every_output(pipeline_repo, repo_copy):
+    lock = (pipeline_repo.root / "dvc.lock").read_bytes()
+    timings = (repo_copy.root / "metrics/timings/train_mlp.json").read_bytes()
+    out = repo_copy.run(["dvc", "repro", "--force"])
+    assert out.stdout.count("Running stage") == len(STAGES)  # every stage ran again ...
+    assert (repo_copy.root / "metrics/timings/train_mlp.json").read_bytes() != timings  # ... and was timed again,
+    assert (repo_copy.root / "dvc.lock").read_bytes() == lock  # yet every output hash is the same
+    assert "up to date" in repo_copy.run(["dvc", "status"]).stdout
+
+
+@pytest.mark.slow
+def test_interrupted_repro_leaves_no_partial_output_and_recovers(pipeline_repo, repo_copy, tmp_path):
+    root = repo_copy.root
     lock = (root / "dvc.lock").read_bytes()
-    params_path = root / "params.yaml"
-    good = params_path.read_text()
-    params = yaml.safe_load(good)
-    params["train"]["common"]["iterations"] = 200_000  # long enough to be interrupted midway
-    params_path.write_text(yaml.safe_dump(params, sort_keys=False))
+    params = repo_copy.params()
+    # Long enough to be interrupted midway, with the seeds in worker processes.
+    params["train"]["common"].update(iterations=200_000, workers=2)
+    _write_params(repo_copy, params)
     log = tmp_path / "repro.log"
-    try:
-        with log.open("w") as f:  # Ctrl-C in a terminal: SIGINT to dvc, the stage and its worker processes
-            proc = subprocess.Popen(["dvc", "repro", "-s", "train@mlp"], cwd=root, env=env, stdout=f, stderr=subprocess.STDOUT,
-                                    start_new_session=True)
-            deadline = time.monotonic() + 120
-            while "training mlp seed" not in log.read_text() and proc.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.2)
-            time.sleep(2.0)
-            os.killpg(proc.pid, signal.SIGINT)
-            rc = proc.wait(timeout=120)
-    finally:
-        params_path.write_text(good)
-    assert rc != 0, log.read_text()[-2000:]
-    assert "interrupted; earlier outputs are left as they were" in log.read_text()
+    with log.open("w") as f:  # Ctrl-C in a terminal: SIGINT to dvc, the stage and its worker processes
+        proc = subprocess.Popen(["dvc", "repro", "-s", "train@mlp"], cwd=root, env=repo_copy.env, stdout=f, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        deadline = time.monotonic() + 120
+        while "training mlp seed" not in log.read_text() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(2.0)
+        os.killpg(proc.pid, signal.SIGINT)
+        rc = proc.wait(timeout=120)
+    text = log.read_text()
+    assert rc != 0, text[-2000:]
+    assert "in 2 worker processes" in text and "interrupted; earlier outputs are left as they were" in text
     assert _partial_files(root) == []
-    runs = MlflowClient(uri).search_runs([MlflowClient(uri).get_experiment_by_name("nodempc").experiment_id],
-                                         "attributes.run_name = 'train@mlp'", order_by=["attributes.start_time DESC"], max_results=1)
-    assert runs[0].info.status == "KILLED"
+    client = MlflowClient(repo_copy.uri)
+    runs = client.search_runs([client.get_experiment_by_name("nodempc").experiment_id], "attributes.run_name = 'train@mlp'")
+    assert [r.info.status for r in runs] == ["KILLED"]
     # DVC removed the stage's outputs before running it; the next repro puts back the same ones.
-    _run(["dvc", "repro"], root, env)
+    (root / "params.yaml").write_bytes((pipeline_repo.root / "params.yaml").read_bytes())
+    repo_copy.run(["dvc", "repro"])
     assert (root / "dvc.lock").read_bytes() == lock
-    assert "up to date" in _run(["dvc", "status"], root, env).stdout
+    assert "up to date" in repo_copy.run(["dvc", "status"]).stdout
 
 
 @pytest.mark.slow
-def test_nothing_to_do_then_only_mpc_and_report_rerun(repo):
-    root, env, _ = repo
-    again = _run(["dvc", "repro"], root, env)
-    assert "Running stage" not in again.stdout
-    good = (root / "params.yaml").read_text()
-    params = yaml.safe_load(good)
-    params["mpc"]["episodes"] = 3
-    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    status = _run(["dvc", "status", "--json"], root, env)
+def test_nothing_to_do_then_only_mpc_and_report_rerun(repo_copy):
+    assert "Running stage" not in repo_copy.run(["dvc", "repro"]).stdout
+    params = repo_copy.params()
+    params["mpc"]["episodes"] += 1
+    _write_params(repo_copy, params)
+    status = repo_copy.run(["dvc", "status", "--json"])
     assert set(json.loads(status.stdout)) == {"mpc", "report"}
-    (root / "params.yaml").write_text(good)
 
 
 @pytest.mark.slow
-def test_bad_params_stop_a_stage_and_keep_outputs(repo):
-    root, env, _ = repo
-    before = (root / "metrics/collect.json").read_bytes()
-    params_path = root / "params.yaml"
-    good = params_path.read_text()
-    try:
-        params = yaml.safe_load(good)
-        params["collect"]["samples"] = -3
-        params_path.write_text(yaml.safe_dump(params, sort_keys=False))
-        out = _run([sys.executable, "stages/collect.py"], root, env, check=False)
-    finally:
-        params_path.write_text(good)
+def test_bad_params_stop_a_stage_and_keep_outputs(repo_copy):
+    before = (repo_copy.root / "metrics/collect.json").read_bytes()
+    params = repo_copy.params()
+    params["collect"]["samples"] = -3
+    _write_params(repo_copy, params)
+    out = repo_copy.run([sys.executable, "stages/collect.py"], check=False)
     assert out.returncode == 2
     errors = [line for line in out.stderr.splitlines() if "ERROR" in line]
     assert len(errors) == 1 and "collect.samples: Input should be greater than 0" in errors[0]
-    assert (root / "metrics/collect.json").read_bytes() == before
+    assert (repo_copy.root / "metrics/collect.json").read_bytes() == before
 
 
 @pytest.mark.slow
-def test_two_queue_workers_share_one_store(repo):
+@pytest.mark.integration
+def test_two_queue_workers_share_one_store(repo_copy):
     """Two `dvc exp run --queue` experiments run by two workers at once: every run lands, none fails on a lock."""
-    root, env, uri = repo
     names = ["q-one", "q-two"]
-    for name, episodes in zip(names, (1, 3), strict=True):
-        _run(["dvc", "exp", "run", "--queue", "-n", name, "-S", f"mpc.episodes={episodes}", "-S", "mpc.seed=7"], root, env)
-    _run(["dvc", "queue", "start", "-j", "2"], root, env)
-    deadline = time.monotonic() + 400
-    while time.monotonic() < deadline:
-        status = _run(["dvc", "queue", "status"], root, env).stdout
-        if not any(word in status for word in ("Queued", "Running")):
-            break
-        time.sleep(2)
-    _run(["dvc", "queue", "stop", "--kill"], root, env, check=False)
+    for name, episodes in zip(names, (1, 2), strict=True):
+        repo_copy.run(["dvc", "exp", "run", "--queue", "-n", name, "-S", f"mpc.episodes={episodes}", "-S", "mpc.seed=7", "-S", "mpc.max_steps=10"])
+    repo_copy.run(["dvc", "queue", "start", "-j", "2"])
+    try:
+        deadline = time.monotonic() + 120
+        while "Queued" in repo_copy.run(["dvc", "queue", "status"]).stdout and time.monotonic() < deadline:
+            time.sleep(1)
+        # `logs --follow` returns when its task ends (it fails on a task still queued).
+        logs = {n: repo_copy.run(["dvc", "queue", "logs", "--follow", n]).stdout for n in names}
+        status = repo_copy.run(["dvc", "queue", "status"]).stdout
+    finally:
+        repo_copy.run(["dvc", "queue", "stop", "--kill"], check=False)
     assert status.count("Success") == 2, status
-    logs = "".join(_run(["dvc", "queue", "logs", n], root, env).stdout for n in names)
-    assert "locked" not in logs.lower() and "Running stage 'mpc'" in logs
-    assert "Running stage 'train" not in logs and "Running stage 'collect'" not in logs  # an mpc param reruns no training
-    client = MlflowClient(uri)
+    for log in logs.values():
+        assert "locked" not in log.lower() and "Running stage 'mpc'" in log and "Running stage 'report'" in log
+        assert "Running stage 'train" not in log and "Running stage 'collect'" not in log  # an mpc param reruns no training
+    client = MlflowClient(repo_copy.uri)
     runs = client.search_runs([client.get_experiment_by_name("nodempc").experiment_id], max_results=500)
     for name in names:
         mine = [r for r in runs if r.data.tags.get("nodempc.pipeline", "").startswith(f"{name}-")]
@@ -214,4 +256,4 @@ def test_two_queue_workers_share_one_store(repo):
         assert {"pipeline", "mpc", "report"} <= set(kinds) and set(kinds.values()) == {"FINISHED"}, (name, kinds)
     episodes = {r.data.tags["nodempc.pipeline"].split("-")[1]: r.data.metrics["mpc/oracle/episodes"] for r in runs
                 if r.info.run_name == "mpc" and r.data.tags.get("nodempc.pipeline", "").startswith("q-")}
-    assert episodes == {"one": 1, "two": 3}
+    assert episodes == {"one": 1, "two": 2}

@@ -146,7 +146,7 @@ class HorizonParams(_Strict):
 class PlannerParams(_Strict):
     method: Literal["cem", "random_shooting"] = "cem"
     horizon: PosInt = 15  # [steps]
-    samples: PosInt = 200  # action sequences per iteration
+    samples: PosInt = 100  # action sequences per iteration
     iterations: PosInt = 3
     elite_fraction: Fraction = 0.1
     smoothing: Annotated[float, Field(ge=0, le=1)] = 0.5  # weight of the new elite frequencies

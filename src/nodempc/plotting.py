@@ -159,7 +159,9 @@ def mpc_summary(summary: Mapping[str, Mapping[str, object]], path: str | Path) -
     for ax, (key, ylabel, title) in zip(axes, panels, strict=True):
         value = np.array([summary[n][key] for n in names], dtype=float)
         ci = np.array([summary[n][f"{key}_ci95"] for n in names], dtype=float)
-        ax.bar(x, value, color=[_color(n) for n in names], yerr=[value - ci[:, 0], ci[:, 1] - value], capsize=3,
+        # Clipped at 0: a Wilson bound of a 100% rate can round a hair below the rate itself.
+        yerr = np.clip([value - ci[:, 0], ci[:, 1] - value], 0.0, None)
+        ax.bar(x, value, color=[_color(n) for n in names], yerr=yerr, capsize=3,
                ecolor="tab:red")
         for bar, name in zip(ax.patches, names, strict=True):
             bar.set_hatch("//" if "@" in name else None)

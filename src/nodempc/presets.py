@@ -5,7 +5,7 @@
     python -m nodempc.presets check                # every step gives valid params; the last = defaults
     python -m nodempc.presets run as-reported      # dvc exp run --temp -n as-reported <its -S flags>, then export
     python -m nodempc.presets run as-reported --name as-reported-80-20 split.test_fraction=0.2   # a variant
-    python -m nodempc.presets ablation [JOBS]      # queue every step, run JOBS at once, wait, export each
+    python -m nodempc.presets ablation [JOBS] [STEP...]   # queue every step (or these), run JOBS at once, wait, export each
     python -m nodempc.presets export NAME...       # copy an experiment's metrics/figures to presets/results/NAME
 """
 
@@ -117,13 +117,16 @@ def parse_queue_status(out: str, names: list[str]) -> dict[str, str]:
     return states
 
 
-def ablation(steps: dict[str, dict[str, Any]], jobs: int, poll: float = 30.0) -> None:
-    """Queue every step as a DVC experiment, run ``jobs`` at once, wait, then export each one that succeeded.
+def ablation(steps: dict[str, dict[str, Any]], jobs: int, only: list[str] | None = None, poll: float = 30.0) -> None:
+    """Queue every step (or those in ``only``, in that order) as a DVC experiment, run ``jobs`` at once, wait,
+    then export each one that succeeded.
 
     Experiments of the same name on this commit are replaced. Afterwards `dvc repro` puts the
     exported steps into report/README.md.
     """
-    names = list(steps)
+    for name in only or []:
+        overrides(steps, name)  # an unknown step fails here, before anything is queued
+    names = only or list(steps)
     subprocess.run(["dvc", "exp", "remove", *names], capture_output=True, check=False)  # earlier runs on this commit
     subprocess.run(["dvc", "queue", "remove", "--success", "--failed"], capture_output=True, check=False)  # finished tasks
     for name in names:
@@ -159,7 +162,7 @@ def main(argv: list[str]) -> None:
         subprocess.run(cmd, check=True)
         print(f"{name}: exported to {export(name)}")
     elif argv[:1] == ["ablation"]:
-        ablation(steps, int(argv[1]) if len(argv) > 1 else 2)
+        ablation(steps, int(argv[1]) if len(argv) > 1 else 2, argv[2:] or None)
     elif argv[:1] == ["export"] and len(argv) >= 2:
         for name in argv[1:]:
             print(f"{name}: exported to {export(name)}")
