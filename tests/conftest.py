@@ -6,6 +6,8 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +25,10 @@ os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 # tensors are tiny, and on 2 shared cores a second thread per process mostly waits for the other one
 # (the horizon stage on tiny params: 14 s with two threads, 3 s with one; same outputs).
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+# The environment of the commands the tests run in temporary repos, taken before any test changes it (and
+# read from the thread that runs the session's pipelines).
+_BASE_ENV = dict(os.environ)
 
 # What a pipeline run needs of the project; copied into a temporary git repo.
 PIPELINE_FILES = ["dvc.yaml", "params.yaml", "stages", "src", "presets", ".dvc/config", ".dvcignore", ".gitignore", "pyproject.toml"]
@@ -49,7 +55,7 @@ def tiny_params(p: dict) -> dict:
     p["train"]["node"]["hidden"] = [32]
     p["train"]["gru"].update(hidden_size=16, head=[16], window=4)
     p["horizon"].update(steps=20, starts=8, swing_up_episodes=1, report_steps=[1, 10, 20])
-    p["mpc"].update(episodes=2, max_steps=30)
+    p["mpc"].update(episodes=2, max_steps=30, threads=1)
     p["mpc"]["planner"].update(horizon=5, samples=30, iterations=2)
     return p
 
@@ -74,20 +80,15 @@ class Repo:
 
 
 def _env(store: Path) -> dict[str, str]:
-    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}", "MLFLOW_TRACKING_URI": f"sqlite:///{store}",
+    env = {**_BASE_ENV, "PATH": f"{BIN}{os.pathsep}{_BASE_ENV['PATH']}", "MLFLOW_TRACKING_URI": f"sqlite:///{store}",
            "DVC_NO_ANALYTICS": "1", "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
            "GIT_COMMITTER_EMAIL": "t@t"}
     env.pop("DVC_ROOT", None)
     return env
 
 
-@pytest.fixture(scope="session")
-def pipeline_repo(tmp_path_factory: pytest.TempPathFactory) -> Repo:
-    """The project's pipeline on tiny params in a git repo, after one full `dvc repro`, with its MLflow store.
-
-    Shared by the whole session: tests only read it. A test that runs anything in it takes ``repo_copy``.
-    """
-    root = tmp_path_factory.mktemp("pipeline") / "repo"
+def _new_pipeline_repo(root: Path) -> Repo:
+    """The project's pipeline files and tiny params in a new git repo at ``root``, its MLflow store beside it."""
     for name in PIPELINE_FILES:
         src, dst = ROOT / name, root / name
         if src.is_dir():
@@ -101,19 +102,7 @@ def pipeline_repo(tmp_path_factory: pytest.TempPathFactory) -> Repo:
     repo.run(["git", "init", "-q"])
     repo.run(["git", "add", "-A"])
     repo.run(["git", "commit", "-qm", "tiny"])
-    repo.run(["dvc", "repro"])  # its first stage creates the MLflow store
-    # As in the project: dvc.lock, metrics/ and report/ in git, data/ in DVC's cache.
-    repo.run(["git", "add", "-A"])
-    repo.run(["git", "commit", "-qm", "repro"])
     return repo
-
-
-@pytest.fixture(scope="session")
-def blank_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A new MLflow sqlite store with its schema migrated and no runs (creating one takes seconds)."""
-    db = tmp_path_factory.mktemp("blank") / "mlflow.db"
-    MlflowClient(f"sqlite:///{db}").search_experiments()
-    return db
 
 
 def copy_repo(repo: Repo, dest: Path, store: Path) -> Repo:
@@ -124,6 +113,104 @@ def copy_repo(repo: Repo, dest: Path, store: Path) -> Repo:
     shutil.copytree(repo.root, dest / "repo", symlinks=True)
     shutil.copy(store, dest / "mlflow.db")  # artifacts go beside the store: dest / "mlartifacts"
     return Repo(dest / "repo", _env(dest / "mlflow.db"), f"sqlite:///{dest / 'mlflow.db'}")
+
+
+_PIPELINE_FIXTURES = ("pipeline_repo", "blank_store", "forced_rerun")
+
+
+class _SessionPipelines:
+    """The session's full pipeline runs, in a thread of their own from the first test on.
+
+    In order: a blank MLflow store (``blank_store``), `dvc repro` in a new repo (``pipeline_repo``) and,
+    if a selected test needs it, `dvc repro --force` in a copy of that repo (``forced_rerun``). Their
+    stages run one at a time, so on 2 cores they take the core that the unit tests (run first:
+    ``pytest_collection_modifyitems``) leave, instead of minutes after them.
+    """
+
+    def __init__(self, tmp_path_factory: pytest.TempPathFactory, force: bool) -> None:
+        blank, root, forced = (tmp_path_factory.mktemp(name) for name in ("blank", "pipeline", "forced"))
+        self._procs: list[subprocess.Popen] = []
+        self._pool = ThreadPoolExecutor(max_workers=1)  # one job after the other, in order
+        self.blank_store = self._pool.submit(self._blank_store, blank / "mlflow.db")
+        self.repo = self._pool.submit(self._repro, root / "repo")
+        self.forced = self._pool.submit(self._force, forced) if force else None
+
+    def _run(self, cmd: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess:
+        proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self._procs.append(proc)
+        out, err = proc.communicate(timeout=600)
+        if proc.returncode != 0:
+            raise AssertionError(f"{cmd} failed ({proc.returncode}):\n{out[-3000:]}\n{err[-3000:]}")
+        return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+    def _blank_store(self, db: Path) -> Path:
+        # In a process of its own: MLflow migrates a new store with alembic, whose context is global.
+        self._run([sys.executable, "-c", "import sys; from mlflow import MlflowClient; MlflowClient(sys.argv[1]).search_experiments()",
+                   f"sqlite:///{db}"], db.parent, _BASE_ENV)
+        return db
+
+    def _repro(self, root: Path) -> Repo:
+        repo = _new_pipeline_repo(root)
+        self._run(["dvc", "repro"], repo.root, repo.env)  # its first stage creates the MLflow store
+        # As in the project: dvc.lock, metrics/ and report/ in git, data/ in DVC's cache.
+        repo.run(["git", "add", "-A"])
+        repo.run(["git", "commit", "-qm", "repro"])
+        return repo
+
+    def _force(self, dest: Path) -> tuple[Repo, subprocess.CompletedProcess]:
+        copy = copy_repo(self.repo.result(), dest, self.blank_store.result())
+        return copy, self._run(["dvc", "repro", "--force"], copy.root, copy.env)
+
+    def close(self) -> None:
+        """Stop what still runs (the session ended before a test needed it)."""
+        for future in (self.blank_store, self.repo, self.forced):
+            if future is not None:
+                future.cancel()
+        for proc in self._procs:
+            if proc.poll() is None:
+                proc.terminate()
+        self._pool.shutdown(wait=True)
+
+
+def _needs(items: list[pytest.Item], *fixtures: str) -> bool:
+    return any(name in getattr(item, "fixturenames", ()) for item in items for name in fixtures)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Run the tests on the session's pipelines last, so that the pipelines run beside the other tests."""
+    items.sort(key=lambda item: _needs([item], *_PIPELINE_FIXTURES))  # stable: the order within each group stays
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _session_pipelines(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[_SessionPipelines | None]:
+    """Start the session's pipeline runs before the first test, if a selected test needs them."""
+    items = request.session.items
+    pipelines = _SessionPipelines(tmp_path_factory, _needs(items, "forced_rerun")) if _needs(items, *_PIPELINE_FIXTURES) else None
+    yield pipelines
+    if pipelines is not None:
+        pipelines.close()
+
+
+@pytest.fixture(scope="session")
+def pipeline_repo(_session_pipelines: _SessionPipelines) -> Repo:
+    """The project's pipeline on tiny params in a git repo after one full `dvc repro`, with its MLflow store.
+
+    Its first stage created the store. Shared by the whole session: tests only read it; a test that
+    runs anything in it takes ``repo_copy``.
+    """
+    return _session_pipelines.repo.result()
+
+
+@pytest.fixture(scope="session")
+def blank_store(_session_pipelines: _SessionPipelines) -> Path:
+    """A new MLflow sqlite store with its schema migrated and no runs, to copy."""
+    return _session_pipelines.blank_store.result()
+
+
+@pytest.fixture(scope="session")
+def forced_rerun(_session_pipelines: _SessionPipelines) -> tuple[Repo, subprocess.CompletedProcess]:
+    """A copy of ``pipeline_repo`` (with a blank store) after `dvc repro --force`, and that command's output."""
+    return _session_pipelines.forced.result()
 
 
 @pytest.fixture
