@@ -2,7 +2,7 @@
 
 Run after `make repro` (it loads data/models/<model>/seed0.pt):
 
-    .venv/bin/python benchmarks/latency.py [--params params.yaml] [--out benchmarks/results.md] [--quick]
+    .venv/bin/python benchmarks/latency.py [--params params.yaml] [--out benchmarks/results.md] [--episodes N] [--quick]
 
 In one run, on the tuning episode seeds (``mpc.tuning_seed`` ..., never the evaluation's ``mpc.seed`` ...):
 
@@ -88,11 +88,12 @@ def main() -> None:
     parser.add_argument("--params", default="params.yaml")
     parser.add_argument("--models", default="data/models")
     parser.add_argument("--out", default="benchmarks/results.md")
-    parser.add_argument("--quick", action="store_true", help="fewer episodes and grid points (a smoke run)")
+    parser.add_argument("--episodes", type=int, default=None, help="tuning episodes (default: mpc.tuning_episodes)")
+    parser.add_argument("--quick", action="store_true", help="4 episodes and 2 grid points (a smoke run)")
     args = parser.parse_args()
     params = load_params(args.params)
     mp, pl, cost = params.mpc, params.mpc.planner, params.mpc.cost
-    n_tune = 4 if args.quick else mp.tuning_episodes
+    n_tune = 4 if args.quick else args.episodes or mp.tuning_episodes
     seeds = list(range(mp.tuning_seed, mp.tuning_seed + n_tune))
     models = {m: load_checkpoint(Path(args.models) / m / "seed0.pt")[0] for m in params.models}
     names = ["oracle", *params.models]
@@ -142,7 +143,8 @@ def render(r: dict[str, Any]) -> str:
         f"Matmul peak measured in this run (float32 1024 x 1024 GEMM): {r['matmul_peak_gflops']['1']:.0f} GFLOP/s on 1 thread, "
         f"{r['matmul_peak_gflops']['2']:.0f} on 2.", "",
         "## One episode alone (the real-time figure) and episodes planned together", "",
-        "| controller | threads | ms per action, alone (median) | ms per action, batched | episodes per minute, batched (66-step episodes) | share of the matmul peak, batched |",
+        "| controller | threads | ms per action, alone (median) | ms per action, batched | episodes per minute, batched "
+        "(66-step episodes) | share of the matmul peak, batched |",
         "|---|---|---|---|---|---|",
     ]
     for s, b in zip(r["single_episode"], r["batched"], strict=True):

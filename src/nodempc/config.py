@@ -176,7 +176,7 @@ class MPCParams(_Strict):
     device: Device = "cpu"
     tuning_seed: int = 5000  # planner settings are tuned on episodes tuning_seed ... (benchmarks/latency.py)
     tuning_episodes: PosInt = 20
-    threads: PosInt = 1  # torch intra-op threads while planning
+    threads: PosInt = 2  # torch intra-op threads while planning
     planner: PlannerParams = PlannerParams()
     cost: CostParams = CostParams()
     # Every learned controller and the oracle also plan with each of these costs (mpc.json keys <name>@<cost>).

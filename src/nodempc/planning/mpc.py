@@ -22,7 +22,6 @@ from nodempc.models.base import Hidden
 from nodempc.planning.costs import CostFn
 from nodempc.planning.optimizers import CEM, RandomShooting
 
-
 MIN_ROWS = 8  # smallest batch for which CPU kernels round each row as they do in any larger batch
 
 
