@@ -1,4 +1,10 @@
-"""Shared fixtures: a private MLflow store per test, the repo root, tiny params, one tiny pipeline run per session."""
+"""Shared fixtures: a private MLflow store per test, the repo root, tiny params, and the session's pipelines.
+
+The pipelines (one `dvc repro` on tiny params in a temporary git repo, and `dvc repro --force` in a copy
+of it) start in a thread of their own before the first test, and the tests that use them run last.
+Tests that only read the pipeline's outputs share ``pipeline_repo``; a test that runs DVC or a stage
+takes a copy of its own (``repo_copy``).
+"""
 
 from __future__ import annotations
 
@@ -13,7 +19,6 @@ from pathlib import Path
 
 import pytest
 import yaml
-from mlflow.tracking import MlflowClient
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -105,6 +110,18 @@ def _new_pipeline_repo(root: Path) -> Repo:
     return repo
 
 
+def _new_store(db: Path) -> Path:
+    """A new MLflow sqlite store at ``db``: schema migrated, no runs (creating one takes seconds).
+
+    In a process of its own: MLflow migrates with alembic, whose context is global to a process.
+    """
+    code = "import sys; from mlflow import MlflowClient; MlflowClient(sys.argv[1]).search_experiments()"
+    out = subprocess.run([sys.executable, "-c", code, f"sqlite:///{db}"], cwd=db.parent, env=_BASE_ENV, capture_output=True, text=True, timeout=300)
+    if out.returncode != 0:
+        raise AssertionError(f"creating {db} failed:\n{out.stderr[-3000:]}")
+    return db
+
+
 def copy_repo(repo: Repo, dest: Path, store: Path) -> Repo:
     """A copy of ``repo`` (workspace, git history, DVC cache and run-cache) with a copy of ``store`` as its MLflow store.
 
@@ -115,7 +132,7 @@ def copy_repo(repo: Repo, dest: Path, store: Path) -> Repo:
     return Repo(dest / "repo", _env(dest / "mlflow.db"), f"sqlite:///{dest / 'mlflow.db'}")
 
 
-_PIPELINE_FIXTURES = ("pipeline_repo", "blank_store", "forced_rerun")
+_PIPELINE_FIXTURES = ("pipeline_repo", "forced_rerun")
 
 
 class _SessionPipelines:
@@ -131,7 +148,7 @@ class _SessionPipelines:
         blank, root, forced = (tmp_path_factory.mktemp(name) for name in ("blank", "pipeline", "forced"))
         self._procs: list[subprocess.Popen] = []
         self._pool = ThreadPoolExecutor(max_workers=1)  # one job after the other, in order
-        self.blank_store = self._pool.submit(self._blank_store, blank / "mlflow.db")
+        self.blank_store = self._pool.submit(_new_store, blank / "mlflow.db")
         self.repo = self._pool.submit(self._repro, root / "repo")
         self.forced = self._pool.submit(self._force, forced) if force else None
 
@@ -142,12 +159,6 @@ class _SessionPipelines:
         if proc.returncode != 0:
             raise AssertionError(f"{cmd} failed ({proc.returncode}):\n{out[-3000:]}\n{err[-3000:]}")
         return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
-
-    def _blank_store(self, db: Path) -> Path:
-        # In a process of its own: MLflow migrates a new store with alembic, whose context is global.
-        self._run([sys.executable, "-c", "import sys; from mlflow import MlflowClient; MlflowClient(sys.argv[1]).search_experiments()",
-                   f"sqlite:///{db}"], db.parent, _BASE_ENV)
-        return db
 
     def _repro(self, root: Path) -> Repo:
         repo = _new_pipeline_repo(root)
@@ -202,9 +213,18 @@ def pipeline_repo(_session_pipelines: _SessionPipelines) -> Repo:
 
 
 @pytest.fixture(scope="session")
-def blank_store(_session_pipelines: _SessionPipelines) -> Path:
+def blank_store(_session_pipelines: _SessionPipelines | None, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A new MLflow sqlite store with its schema migrated and no runs, to copy."""
-    return _session_pipelines.blank_store.result()
+    if _session_pipelines is not None:
+        return _session_pipelines.blank_store.result()
+    return _new_store(tmp_path_factory.mktemp("blank") / "mlflow.db")
+
+
+@pytest.fixture
+def existing_store(mlflow_store: str, blank_store: Path) -> str:
+    """``mlflow_store``, already created (a copy of ``blank_store``): for tests of the runs, not of a new store."""
+    shutil.copy(blank_store, mlflow_store.removeprefix("sqlite:///"))
+    return mlflow_store
 
 
 @pytest.fixture(scope="session")

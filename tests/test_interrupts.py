@@ -55,7 +55,7 @@ def _runs(uri: str):
 # Ctrl-C to the stage alone, and `kill` to a stage whose seeds train in worker processes, which must stop
 # the workers itself. (Ctrl-C to the stage and its workers at once: the interrupted `dvc repro` in test_pipeline.py.)
 @pytest.mark.parametrize(("sig", "seeds"), [(signal.SIGINT, 1), (signal.SIGTERM, 2)])
-def test_interrupted_stage_keeps_outputs_and_ends_its_run_killed(workdir, mlflow_store, sig, seeds):
+def test_interrupted_stage_keeps_outputs_and_ends_its_run_killed(workdir, existing_store, sig, seeds):
     params = yaml.safe_load((workdir / "params.yaml").read_text())
     params["train"]["common"]["seeds"] = seeds
     (workdir / "params.yaml").write_text(yaml.safe_dump(params))
@@ -67,16 +67,16 @@ def test_interrupted_stage_keeps_outputs_and_ends_its_run_killed(workdir, mlflow
     assert (workdir / "models/mlp/seed0.pt").read_bytes() == b"previous model"
     assert (workdir / "mlp.json").read_text() == '{"previous": true}'
     assert not list(workdir.glob("**/.*tmp*")) and not (workdir / "mlp_loss.csv").exists()
-    _, runs = _runs(mlflow_store)
+    _, runs = _runs(existing_store)
     assert [r.info.status for r in runs] == ["KILLED"]
 
 
-def test_sigkilled_stage_run_is_marked_killed_by_the_next_stage(workdir, mlflow_store):
+def test_sigkilled_stage_run_is_marked_killed_by_the_next_stage(workdir, existing_store):
     proc, _ = _start_training(workdir, dict(os.environ))
     proc.kill()
     proc.wait(timeout=30)
     assert (workdir / "models/mlp/seed0.pt").read_bytes() == b"previous model"
-    client, runs = _runs(mlflow_store)
+    client, runs = _runs(existing_store)
     assert [r.info.status for r in runs] == ["RUNNING"]  # nothing could end it from inside
     exp = client.get_experiment_by_name("nodempc")
     assert tracking.reap_orphans(client, exp.experiment_id) == 1

@@ -9,7 +9,7 @@ from nodempc import acrobot
 from nodempc.data import collect, to_windows
 from nodempc.features import Codec
 from nodempc.models import MODELS, build_model, macs_per_step
-from nodempc.models.node import FIXED_STEP_METHODS, NODEModel
+from nodempc.models.node import NODEModel
 from nodempc.training import (
     CheckpointError,
     DivergenceError,
@@ -190,7 +190,7 @@ def test_checkpoint_round_trip_and_errors(data, tmp_path):
         load_checkpoint(tmp_path / "other.pt")
 
 
-@pytest.mark.parametrize("method", [m for m in ("rk4_classic", "rk4") if m in FIXED_STEP_METHODS])  # the schemes with a fused step
+@pytest.mark.parametrize("method", ["rk4_classic", "rk4"])  # the schemes with a fused step
 def test_planning_step_equals_the_training_step(method, data):
     """Outside autograd (planning) the NODE takes a fused step; with autograd (training) it goes through odeint."""
     _, one = data
@@ -224,7 +224,7 @@ def test_seeds_in_worker_processes_match_serial_training(data, tmp_path):
 
 def _linear_macs(dims: list[int]) -> int:
     """in x out of each Linear layer of a perceptron with these widths."""
-    return sum(a * b for a, b in zip(dims[:-1], dims[1:], strict=False))
+    return sum(a * b for a, b in zip(dims[:-1], dims[1:], strict=True))
 
 
 # Evaluations of the vector field per solver step.
@@ -242,12 +242,11 @@ def test_macs_per_step_count_every_layer_and_solver_stage(data):
     assert macs_per_step(gru, s, a) == 3 * 16 * (9 + 16) + _linear_macs([16 + 9, 16, 4])  # 3 gates; head reads [h, x]
     field = _linear_macs([9, 32, 32, 2])  # one evaluation; the mechanical prior leaves 2 outputs to learn
     for method, evals in FIELD_EVALS.items():
-        if method in FIXED_STEP_METHODS:
-            node = build_model("node", codec, hidden=[32, 32], method=method)
-            assert macs_per_step(node, s, a) == evals * field, method
+        node = build_model("node", codec, hidden=[32, 32], method=method)
+        assert macs_per_step(node, s, a) == evals * field, method
     two_steps = build_model("node", codec, hidden=[32, 32], method="midpoint", step_size=acrobot.DT / 2)
     assert macs_per_step(two_steps, s, a) == 2 * 2 * field
-    adaptive = _perturbed("node", one, method="dopri5")
+    adaptive = _perturbed("node", one, method="dopri5", hidden=[32, 32])  # moved off "no change": several steps
     adaptive.field.nfe = 0
     macs = macs_per_step(adaptive, s, a)
-    assert adaptive.field.nfe > 4 and macs == adaptive.field.nfe * _linear_macs([9, *SMALL["node"]["hidden"], 2])
+    assert adaptive.field.nfe > 4 and macs == adaptive.field.nfe * field

@@ -1,7 +1,7 @@
 """The real DVC pipeline on tiny params, in a temporary git repo, with a real MLflow store.
 
-One `dvc repro` per session (``pipeline_repo``); the tests that only read its outputs share it, and
-each test that runs DVC or a stage again does so in a copy of its own (``repo_copy``).
+One `dvc repro` per session (``pipeline_repo``, conftest.py); the tests that only read its outputs share
+it, and each test that runs DVC or a stage again does so in a copy of its own (``repo_copy``).
 """
 
 import csv
@@ -62,7 +62,7 @@ def test_collect_split_and_train_outputs(pipeline_repo):
         assert all(_positive(x) for x in [train["test_mse"], *train["test_mse_per_seed"], *train["best_val_loss"], train["test_mse_reset"],
                                           train["test_mse_energy_bounded"]])
         assert set(train["best_iteration"]) <= set(range(eval_every, iterations + 1, eval_every))  # a checkpoint it validated
-        assert sorted(p.name for p in (root / "data/models" / m).iterdir()) == [f"seed{k}.pt" for k in range(len(seeds))]
+        assert sorted(f.name for f in (root / "data/models" / m).iterdir()) == [f"seed{k}.pt" for k in range(len(seeds))]
         model = load_checkpoint(root / "data/models" / m / "seed0.pt")[0]  # the metrics describe the saved model
         assert train["parameters"] == sum(t.numel() for t in model.parameters())
         assert train["macs_per_step"] == pytest.approx(macs_per_step(model, torch.zeros(1, 4), torch.zeros(1, dtype=torch.long)), rel=1e-5)
@@ -162,17 +162,6 @@ def _write_params(repo: Repo, params: dict) -> None:
 
 
 @pytest.mark.slow
-def test_force_rerun_reproduces_every_output(pipeline_repo, repo_copy):
-    lock = (pipeline_repo.root / "dvc.lock").read_bytes()
-    timings = (repo_copy.root / "metrics/timings/train_mlp.json").read_bytes()
-    out = repo_copy.run(["dvc", "repro", "--force"])
-    assert out.stdout.count("Running stage") == len(STAGES)  # every stage ran again ...
-    assert (repo_copy.root / "metrics/timings/train_mlp.json").read_bytes() != timings  # ... and was timed again,
-    assert (repo_copy.root / "dvc.lock").read_bytes() == lock  # yet every output hash is the same
-    assert "up to date" in repo_copy.run(["dvc", "status"]).stdout
-
-
-@pytest.mark.slow
 def test_interrupted_repro_leaves_no_partial_output_and_recovers(pipeline_repo, repo_copy, tmp_path):
     root = repo_copy.root
     lock = (root / "dvc.lock").read_bytes()
@@ -257,3 +246,14 @@ def test_two_queue_workers_share_one_store(repo_copy):
     episodes = {r.data.tags["nodempc.pipeline"].split("-")[1]: r.data.metrics["mpc/oracle/episodes"] for r in runs
                 if r.info.run_name == "mpc" and r.data.tags.get("nodempc.pipeline", "").startswith("q-")}
     assert episodes == {"one": 1, "two": 2}
+
+
+@pytest.mark.slow
+def test_force_rerun_reproduces_every_output(pipeline_repo, forced_rerun):
+    """`dvc repro --force` in a copy of the session's repo (run beside the other tests: conftest.py)."""
+    repo, out = forced_rerun
+    assert out.stdout.count("Running stage") == len(STAGES)  # every stage ran again ...
+    timings = "metrics/timings/train_mlp.json"
+    assert (repo.root / timings).read_bytes() != (pipeline_repo.root / timings).read_bytes()  # ... and was timed again,
+    assert (repo.root / "dvc.lock").read_bytes() == (pipeline_repo.root / "dvc.lock").read_bytes()  # yet every output hash is the same
+    assert "up to date" in repo.run(["dvc", "status"]).stdout

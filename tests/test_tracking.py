@@ -39,13 +39,13 @@ def test_two_concurrent_writers_lose_no_run(tmp_path, mlflow_store):
     assert len({r.data.tags["nodempc.pipeline"] for r in runs}) == 2 and len(parents) == 2  # one group per params
 
 
-def test_failed_stage_run_ends_failed_and_experiments_group_apart(mlflow_store, monkeypatch):
+def test_failed_stage_run_ends_failed_and_experiments_group_apart(existing_store, monkeypatch):
     with pytest.raises(ValueError, match="boom"), tracking.stage_run("x", {"a": 1}):
         raise ValueError("boom")
     monkeypatch.setenv("DVC_EXP_NAME", "my-exp")
     with tracking.stage_run("x", {"a": 1}) as run:
         run_id = run.run_id
-    client = MlflowClient(mlflow_store)
+    client = MlflowClient(existing_store)
     exp = client.get_experiment_by_name(tracking.EXPERIMENT)
     statuses = {r.info.run_id: r.info.status for r in client.search_runs([exp.experiment_id], "tags.`nodempc.stage` = 'x'")}
     assert sorted(statuses.values()) == ["FAILED", "FINISHED"]

@@ -217,6 +217,10 @@ def presets_section(runs: Mapping[str, Mapping[str, Any]], docs: Mapping[str, st
         "Each row is a DVC experiment of `presets/ablation.yaml` (its changes add to those above it), exported with",
         "`python -m nodempc.presets export`; the last row is this run. " + " ".join(f"`{n}`: {d}." for n, d in docs.items() if n in runs),
         "",
+        "Where each row comes from (its `SOURCE`; an experiment's ref names the commit it ran from). Two rows from different "
+        "commits also differ in code, so the change between them mixes the step with that code change: "
+        + "; ".join(f"`{n}`: `{r.get('source', 'unknown')}`" for n, r in runs.items()) + ".",
+        "",
         "Valid horizon [steps] (mean ± sd over seeds):",
         "",
         _table(["step", *[f"{m} {s}" for s in ("reset", "energy-bounded") for m in models]], rows_h),

@@ -41,13 +41,17 @@ def read_metrics(path: str | Path) -> dict[str, Any]:
 
 
 def read_presets(results: str | Path, names: Iterable[str]) -> dict[str, dict[str, Any]]:
-    """The exported preset experiments among ``names`` (in that order): {name: {"params", "horizon", "mpc"}}."""
+    """The exported preset experiments among ``names`` (in that order): {name: {"params", "horizon", "mpc", "source"}}.
+
+    ``source`` is the folder's ``SOURCE`` line: the experiment's ref, which names the commit it ran from.
+    """
     runs = {}
     for name in names:
         d = Path(results) / name
         if (d / "metrics").is_dir():
+            source = (d / "SOURCE").read_text().strip() if (d / "SOURCE").is_file() else "unknown"
             runs[name] = {"params": yaml.safe_load((d / "params.yaml").read_text()), "horizon": read_metrics(d / "metrics/horizon.json"),
-                          "mpc": read_metrics(d / "metrics/mpc.json")}
+                          "mpc": read_metrics(d / "metrics/mpc.json"), "source": source}
     return runs
 
 

@@ -1,11 +1,8 @@
 # nodempc pipeline parameters. Every stage validates this whole file first (see src/nodempc/config.py):
 # an unknown key, a wrong type or an out-of-range value stops the run with one line naming it.
 seed: 0                      # shared seed: data, split, model init and batches (train uses seed, seed+1, ...)
-models:                      # transition models to train (stages train@<model>), evaluate and control with
+models: [gru, mlp, node]     # transition models to train (stages train@<model>), evaluate and control with
 
-- gru
-- mlp
-- node
 collect:
   samples: 50000             # transitions, as the report
   episode_length: 100        # [steps] per random-action trajectory
@@ -24,7 +21,7 @@ train:
     iterations: 10000
     batch_size: 256          # transitions per step (a GRU window of L steps counts L)
     optimizer: adam          # adam | adamw | rmsprop | sgd
-    lr: 0.003
+    lr: 3.0e-3
     lr_schedule: cosine      # constant | cosine
     weight_decay: 0.0
     grad_clip: 1.0           # max gradient norm; 0 = off
@@ -37,70 +34,55 @@ train:
     action_input: onehot     # onehot | index
     wrap_outputs: true       # wrap angles and clip velocities after each prediction
   mlp:
-    hidden:                    # 3x192: within 1.4x of 3x256 in one-step error at half its planning cost
-    - 192
-    - 192
-    - 192
+    hidden: [192, 192, 192]    # 3x192: within 1.4x of 3x256 in one-step error at half its planning cost
     activation: silu
-    optimizer:               # per-model overrides of train.common's optimizer and lr (null: shared)
-    lr:
+    optimizer: null          # per-model overrides of train.common's optimizer and lr (null: shared)
+    lr: null
   node:
-    hidden:
-    - 128
-    - 128
+    hidden: [128, 128]
     activation: silu
-    method: rk4              # torchdiffeq solver: rk4, euler, midpoint, dopri5, bosh3, ...
-    step_size:               # [s] fixed-step solvers; null = one step of dt
+    method: rk4_classic      # classic RK4, the plant's own scheme; or a torchdiffeq solver: rk4 (its 3/8 rule), euler, dopri5, ...
+    step_size: null          # [s] fixed-step solvers; null = one step of dt
     rtol: 1.0e-7             # adaptive solvers only
     atol: 1.0e-9
     mechanical_prior: true   # d(angle)/dt = velocity; learn only the accelerations
     action: zoh              # zoh (action held over the step) | state (the report's 5th ODE state)
-    optimizer:
-    lr:
+    wrap_end: true           # target next: wrap the ODE's end angles before comparing (false: the report's code)
+    optimizer: null
+    lr: null
   gru:
     hidden_size: 128
-    head:
-    - 128
+    head: [128]
     activation: silu
-    window: 8                # [steps] training windows; also the context read before each plan
-    optimizer:
-    lr:
+    window: 8                # [steps] training windows of 8 transitions from a zero hidden state. Before each plan
+                             # (MPC) and each open-loop prediction (horizon) the GRU reads the 7 = window - 1
+                             # observed (state, action) pairs before the current state, then predicts from it
+    optimizer: null
+    lr: null
 
 horizon:
   steps: 100                 # [steps] open-loop prediction length
   threshold: 0.5             # [rad] angle error that ends the valid horizon
   starts: 100                # starts per random-start set (reset, energy_bounded)
-  sets:
-  - reset
-  - energy_bounded
-  - swing_up
+  sets: [reset, energy_bounded, swing_up]
   swing_up_episodes: 8       # true-dynamics MPC swing-ups from reset; starts at steps 0, 5, 10, 15 of each
-  report_steps:
-  - 1
-  - 10
-  - 25
-  - 50
-  - 100
+  report_steps: [1, 10, 25, 50, 100]
   left_box: error            # a rollout leaving the state box stops the stage (error) or is only measured (report)
 
 mpc:
-  controllers:                                                   # oracle_report: true dynamics, the report's planner
-  - oracle
-  - gru
-  - mlp
-  - node
-  - oracle_report
-  - random
+  controllers: [oracle, gru, mlp, node, oracle_report, random]   # oracle_report: true dynamics, the report's planner
   episodes: 20
-  seed: 1000                 # episode i resets Acrobot-v1 with seed + i
+  seed: 1000                 # episode i resets Acrobot-v1 with seed + i (every controller and model seed: paired)
+  tuning_seed: 5000          # planner settings are tuned on episodes tuning_seed + i (benchmarks/latency.py), never these
+  tuning_episodes: 20
   max_steps: 500             # Acrobot-v1's own limit
   start: reset               # reset (Gymnasium's) | box (uniform over the state box, as the report)
   device: cpu
-  threads: 1                 # torch threads while planning
+  threads: 2                 # torch threads while planning (episodes are planned together: 20 x samples rows)
   planner:
     method: cem              # cem | random_shooting
     horizon: 15              # [steps]
-    samples: 200             # sequences per iteration
+    samples: 100             # sequences per iteration (chosen on the tuning episodes: benchmarks/results.md)
     iterations: 3
     elite_fraction: 0.1
     smoothing: 0.5           # weight of the elite frequencies in the update
@@ -109,10 +91,12 @@ mpc:
     keep_best: true          # previous best plan, shifted, among the candidates
     stale_best: false        # the report's bug: the best cost never reset between steps
   cost:
-    kind: hybrid             # height | energy | hybrid | time | report
+    kind: hybrid             # height | energy | hybrid | tip_energy | time | report (hybrid's energy uses the true masses)
     height_weight: 1.0
     energy_weight: 1.0
+  extra_costs: [tip_energy]  # learned controllers and the oracle also plan with these (keys <name>@<cost> in mpc.json):
+                             # tip_energy needs no masses or inertias, only link lengths and velocities
   gif: true
 
 report:
-  title: 'nodempc: learned-dynamics MPC on Acrobot-v1'
+  title: "nodempc: learned-dynamics MPC on Acrobot-v1"
