@@ -34,7 +34,7 @@ import torch
 
 from nodempc.config import PlannerParams, load_params
 from nodempc.control import run_episode, run_episodes
-from nodempc.models import TransitionModel
+from nodempc.models import TransitionModel, macs_per_step
 from nodempc.planning import make_controller
 from nodempc.training import load_checkpoint
 
@@ -58,8 +58,6 @@ def matmul_peak_gflops(threads: int, n: int = 1024, repeats: int = 10) -> float:
 
 def model_flops_per_step(model: TransitionModel) -> float:
     """FLOPs (2 x multiply-accumulates) of one prediction step per sample, counted by the model's own hooks."""
-    from nodempc.models import macs_per_step
-
     states = torch.zeros(8, 4)
     return 2.0 * macs_per_step(model, states, torch.zeros(8, dtype=torch.long))
 
