@@ -97,7 +97,7 @@ class MPCController:
         context: observed steps fed to a recurrent model before each plan.
         stale_best: reproduce the report's planner bug: the best (sequence, cost) is kept across steps
             and only replaced by a cheaper plan, although its cost was computed from an older state.
-        seed: default sampling seed of episode k when ``reset`` gets no seeds (seed + k).
+        seed: sampling seed of the one episode the controller starts with; ``reset(seeds)`` starts a batch.
     """
 
     def __init__(
@@ -115,7 +115,7 @@ class MPCController:
     ) -> None:
         self.dynamics, self.cost, self.optimizer, self.horizon = dynamics, cost, optimizer, horizon
         self.warm_start, self.keep_best, self.stale_best = warm_start, keep_best, stale_best
-        self.device, self.seed, self._context = torch.device(device), seed, max(context, 0)
+        self.device, self._context = torch.device(device), max(context, 0)
         self.reset([seed])
 
     def _uniform(self, n: int, steps: int) -> torch.Tensor:
