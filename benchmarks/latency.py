@@ -21,6 +21,7 @@ README's generated block reads.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import platform
 import statistics
@@ -62,23 +63,48 @@ def model_flops_per_step(model: TransitionModel) -> float:
     return 2.0 * macs_per_step(model, states, torch.zeros(8, dtype=torch.long))
 
 
-def single_episode_ms(name: str, pl: PlannerParams, cost: Any, model: TransitionModel | None, seed: int) -> float:
+# The planning paths compared: the models' own steps, every sample's every step (the reference), and
+# the default: fused steps (planning/fused.py) over each distinct action prefix once.
+PATHS = {"reference": {"fused": False, "share_prefixes": False}, "default": {"fused": True, "share_prefixes": True}}
+
+
+def controller(name: str, pl: PlannerParams, cost: Any, model: TransitionModel | None, seed: int, path: str) -> Any:
+    """A controller on planning ``path`` whose dynamics count the model rows they compute (``ctrl.rows``)."""
+    ctrl = make_controller(name, pl, cost, model, seed=seed, **PATHS[path])
+    ctrl.rows = 0
+    step, rollout = ctrl.dynamics.step, ctrl.dynamics.rollout
+
+    def counted_step(states: torch.Tensor, actions: torch.Tensor, hidden: Any = None) -> Any:
+        ctrl.rows += states.shape[0]
+        return step(states, actions, hidden)
+
+    def counted_rollout(states: torch.Tensor, actions: torch.Tensor, hidden: Any = None) -> torch.Tensor:
+        ctrl.rows += actions.numel()
+        return rollout(states, actions, hidden)
+
+    ctrl.dynamics.step, ctrl.dynamics.rollout = counted_step, counted_rollout
+    return ctrl
+
+
+def single_episode_ms(name: str, pl: PlannerParams, cost: Any, model: TransitionModel | None, seed: int, path: str) -> float:
     """Median ms per planned action of one episode planned alone, over its first SINGLE_STEPS steps."""
-    ctrl = make_controller(name, pl, cost, model, seed=seed)
+    ctrl = controller(name, pl, cost, model, seed, path)
     run_episode(ctrl, seed, max_steps=3)  # warm-up
     return 1000 * statistics.median(run_episode(ctrl, seed, max_steps=SINGLE_STEPS).seconds_per_action)
 
 
-def batched(name: str, pl: PlannerParams, cost: Any, model: TransitionModel | None, seeds: list[int], max_steps: int) -> dict[str, float]:
-    """Episodes planned together: wall time, planned actions, success and steps."""
-    ctrl = make_controller(name, pl, cost, model, seed=seeds[0])
+def batched(name: str, pl: PlannerParams, cost: Any, model: TransitionModel | None, seeds: list[int], max_steps: int,
+            path: str = "default") -> dict[str, float]:
+    """Episodes planned together: wall time, planned actions, model rows computed, success and steps."""
+    ctrl = controller(name, pl, cost, model, seeds[0], path)
     tic = time.perf_counter()
     eps = run_episodes(ctrl, seeds, max_steps=max_steps)
     seconds = time.perf_counter() - tic
     actions = sum(e.steps for e in eps)
     rows = [len([e for e in eps if e.steps > t]) for t in range(max(e.steps for e in eps))]  # episodes planned at step t
-    return {"seconds": seconds, "actions": actions, "row_steps": float(sum(rows)), "success_rate": float(np.mean([e.terminated for e in eps])),
-            "mean_steps": float(np.mean([e.steps for e in eps]))}
+    return {"seconds": seconds, "actions": actions, "row_steps": float(sum(rows)), "rows_computed": float(ctrl.rows),
+            "success_rate": float(np.mean([e.terminated for e in eps])), "mean_steps": float(np.mean([e.steps for e in eps])),
+            "actions_sha1": [hashlib.sha1(np.asarray(e.actions, dtype=np.int64).tobytes()).hexdigest()[:12] for e in eps]}
 
 
 def main() -> None:
@@ -97,17 +123,18 @@ def main() -> None:
     names = ["oracle", *params.models]
     peaks = {t: matmul_peak_gflops(t) for t in (1, 2)}
     single, batch, compute = [], [], []
-    for threads in (1, 2):
+    for threads, path in ((1, "reference"), (1, "default"), (2, "default")):
         torch.set_num_threads(threads)
         for name in names:
-            ms = single_episode_ms(name, pl, cost, models.get(name), seeds[0])
-            single.append({"controller": name, "threads": threads, "ms_per_action": ms})
-            b = batched(name, pl, cost, models.get(name), seeds, BATCH_STEPS)
-            row = {"controller": name, "threads": threads, "episodes": n_tune, "ms_per_action": 1000 * b["seconds"] / b["actions"],
-                   "episodes_per_minute_at_66_steps": 60 * b["actions"] / b["seconds"] / 66.0}
-            if name in models:  # rollouts: row_steps x samples x iterations x horizon model steps in the plan calls
-                flops = model_flops_per_step(models[name]) * b["row_steps"] * pl.samples * pl.iterations * pl.horizon
-                row["share_of_peak"] = flops / b["seconds"] / 1e9 / peaks[threads]
+            ms = single_episode_ms(name, pl, cost, models.get(name), seeds[0], path)
+            single.append({"controller": name, "threads": threads, "path": path, "ms_per_action": ms})
+            b = batched(name, pl, cost, models.get(name), seeds, BATCH_STEPS, path)
+            dense = b["row_steps"] * pl.samples * pl.iterations * pl.horizon  # model rows of every sample's every step
+            row = {"controller": name, "threads": threads, "path": path, "episodes": n_tune, "ms_per_action": 1000 * b["seconds"] / b["actions"],
+                   "episodes_per_minute_at_66_steps": 60 * b["actions"] / b["seconds"] / 66.0, "rows_computed_share": b["rows_computed"] / dense,
+                   "actions_sha1": b["actions_sha1"]}
+            if name in models:  # the FLOPs of the rows the rollouts computed, per second, against the peak
+                row["share_of_peak"] = model_flops_per_step(models[name]) * b["rows_computed"] / b["seconds"] / 1e9 / peaks[threads]
             batch.append(row)
             print(single[-1], batch[-1], flush=True)
     torch.set_num_threads(mp.threads)
@@ -141,14 +168,25 @@ def render(r: dict[str, Any]) -> str:
         f"Matmul peak measured in this run (float32 1024 x 1024 GEMM): {r['matmul_peak_gflops']['1']:.0f} GFLOP/s on 1 thread, "
         f"{r['matmul_peak_gflops']['2']:.0f} on 2.", "",
         "## One episode alone (the real-time figure) and episodes planned together", "",
-        "| controller | threads | ms per action, alone (median) | ms per action, batched | episodes per minute, batched "
-        "(66-step episodes) | share of the matmul peak, batched |",
-        "|---|---|---|---|---|---|",
+        "Planning paths: `reference` runs the models' own `step` on every sample's every step (torch's float64 oracle); "
+        "`default` runs the fused steps of `planning/fused.py` on each distinct action prefix once (the NumPy oracle, "
+        "dense below 400 rows). *Rows computed*: the model rows the rollouts ran, as a share of every sample's every "
+        "step; *share of the peak*: the FLOPs of those rows per second against the GEMM peak above.", "",
+        "| controller | threads | path | ms per action, alone (median) | ms per action, batched | episodes per minute, batched "
+        "(66-step episodes) | rows computed | share of the matmul peak, batched |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for s, b in zip(r["single_episode"], r["batched"], strict=True):
         share = f"{100 * b['share_of_peak']:.0f}%" if "share_of_peak" in b else "-"
-        lines.append(f"| {s['controller']} | {s['threads']} | {s['ms_per_action']:.1f} | {b['ms_per_action']:.2f} | "
-                     f"{b['episodes_per_minute_at_66_steps']:.0f} | {share} |")
+        lines.append(f"| {s['controller']} | {s['threads']} | {s['path']} | {s['ms_per_action']:.1f} | {b['ms_per_action']:.2f} | "
+                     f"{b['episodes_per_minute_at_66_steps']:.0f} | {100 * b['rows_computed_share']:.0f}% | {share} |")
+    ref = {b["controller"]: b["actions_sha1"] for b in r["batched"] if b["path"] == "reference"}
+    same = [f"{b['controller']} {sum(x == y for x, y in zip(ref[b['controller']], b['actions_sha1'], strict=True))}/{len(ref[b['controller']])}"
+            for b in r["batched"] if b["path"] == "default" and b["threads"] == 1 and b["controller"] in ref]
+    if same:
+        lines += ["", "Batched episodes whose actions (every step up to the cap) are identical on the `reference` and `default` paths: "
+                  f"{', '.join(same)}. The fused steps round differently in float32 (`tests/test_fused.py`), so a near tie between "
+                  "two plans can break the other way; prefix sharing alone changes no number."]
     lines += ["", f"## NODE: success vs planning compute ({r['tuning_episodes']} tuning episodes, batched)", "",
               "| samples | iterations | samples x iterations | success | mean steps | ms per action, batched |", "|---|---|---|---|---|---|"]
     for c in r["success_vs_compute"]:

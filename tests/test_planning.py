@@ -72,6 +72,13 @@ class _FollowTheClock:
         self.contexts.append((states.clone(), actions.clone()))
         return torch.zeros(states.shape[0], 1, dtype=self.dtype)
 
+    def step(self, states, actions, hidden=None):
+        match = (actions == torch.as_tensor(TARGET)[states[:, 3].long() % len(TARGET)]).to(self.dtype)
+        out = states.clone()
+        out[:, 0] += match
+        out[:, 3] += 1
+        return out, hidden
+
     def rollout(self, states, actions, hidden=None):
         t = states[:, 3:4].long() + torch.arange(actions.shape[1])  # (N, H) absolute times
         match = (actions == torch.as_tensor(TARGET)[t % len(TARGET)]).to(self.dtype)
@@ -93,8 +100,9 @@ def _clock_episode(ctrl, steps):
     return done
 
 
-def test_mpc_follows_a_plan_whose_best_action_changes_every_step():
-    ctrl = MPCController(_FollowTheClock(), lambda s: -s[:, -1, 0], CEM(200, 4, 0.1, 0.5, 0.02), horizon=6)
+@pytest.mark.parametrize("share", [True, False], ids=["shared-prefixes", "dense"])
+def test_mpc_follows_a_plan_whose_best_action_changes_every_step(share):
+    ctrl = MPCController(_FollowTheClock(), lambda s: -s[:, -1, 0], CEM(200, 4, 0.1, 0.5, 0.02), horizon=6, share_prefixes=share)
     assert _clock_episode(ctrl, 12) == TARGET[:12].tolist()
 
 
@@ -156,9 +164,9 @@ def _tiny(name):
     return model.eval()
 
 
-@pytest.mark.parametrize("name", ["oracle", "gru", "node"])
+@pytest.mark.parametrize("name", ["oracle", "mlp", "gru", "node"])
 def test_an_episode_alone_and_in_a_batch_takes_the_same_actions(name):
-    planner = PlannerParams(horizon=6, samples=40, iterations=2)
+    planner = PlannerParams(horizon=6, samples=37, iterations=2)  # 37: episodes' rows off any SIMD width
     ctrl = make_controller(name, planner, CostParams(), None if name == "oracle" else _tiny(name), seed=0)
     batch = run_episodes(ctrl, [1000, 1001, 1002], max_steps=25)
     alone = run_episode(ctrl, 1001, max_steps=25)

@@ -135,10 +135,15 @@ def latency(bench: Mapping[str, Any] | None) -> list[str]:
     if not bench or not bench.get("single_episode"):
         return []
     by_threads: dict[int, list[str]] = {}
+    reference = []
     for row in bench["single_episode"]:
-        by_threads.setdefault(row["threads"], []).append(f"{row['controller']} {row['ms_per_action']:.3g} ms")
+        if row.get("path", "default") == "reference":
+            reference.append(f"{row['controller']} {row['ms_per_action']:.3g} ms")
+        else:
+            by_threads.setdefault(row["threads"], []).append(f"{row['controller']} {row['ms_per_action']:.3g} ms")
     per = "; ".join(f"{n} thread{'s' if n > 1 else ''}: " + ", ".join(v) for n, v in sorted(by_threads.items()))
-    return [f"Planning time per action, one episode at a time ([`benchmarks/results.json`](benchmarks/results.md)): {per}; "
+    before = f" (the models' own steps on every sample, 1 thread: {', '.join(reference)})" if reference else ""
+    return [f"Planning time per action, one episode at a time ([`benchmarks/results.json`](benchmarks/results.md)): {per}{before}; "
             f"the control period is {1000 * acrobot.DT:.0f} ms.", ""]
 
 

@@ -43,17 +43,21 @@ def make_controller(
     model: TransitionModel | None = None,
     seed: int = 0,
     device: torch.device | str = "cpu",
+    fused: bool = True,
+    share_prefixes: bool = True,
 ) -> MPCController | RandomController:
     """Build a controller: ``random``, ``oracle`` (true dynamics), ``oracle_report`` (true dynamics under the
-    report's planner and cost, whatever ``planner`` and ``cost`` say) or a learned ``model``'s MPC."""
+    report's planner and cost, whatever ``planner`` and ``cost`` say) or a learned ``model``'s MPC.
+    ``fused=False`` plans through the reference steps (``model.step``, torch's oracle) instead of the fused ones
+    (planning/fused.py); ``share_prefixes=False`` predicts every sample's every step instead of each distinct prefix once."""
     if kind == "random":
         return RandomController(seed)
     if kind == "oracle_report":
         planner, cost, kind = REPORT_PLANNER, REPORT_COST, "oracle"
     if kind == "oracle":
-        dynamics = TrueDynamics(device)
+        dynamics = TrueDynamics(device, fused=fused)
     elif model is not None:
-        dynamics = ModelDynamics(model.to(device))
+        dynamics = ModelDynamics(model.to(device), fused=fused)
     else:
         raise ValueError(f"controller {kind!r} needs a trained model")
     if planner.method == "cem":
@@ -64,6 +68,7 @@ def make_controller(
     return MPCController(
         dynamics, make_cost(cost.kind, cost.height_weight, cost.energy_weight), opt, planner.horizon,
         warm_start=planner.warm_start, keep_best=planner.keep_best, context=context, stale_best=planner.stale_best, seed=seed, device=device,
+        share_prefixes=share_prefixes,
     )
 
 

@@ -20,34 +20,49 @@ from nodempc import acrobot
 from nodempc.models import TransitionModel
 from nodempc.models.base import Hidden
 from nodempc.planning.costs import CostFn
+from nodempc.planning.fused import fused_rollout, prefix_tree_rollout, true_rollout, true_step
 from nodempc.planning.optimizers import CEM, RandomShooting
 
+SHARE_MIN_ROWS_NUMPY = 400  # rows per plan below which the NumPy oracle rolls out densely (measured)
 MIN_ROWS = 8  # smallest batch for which CPU kernels round each row as they do in any larger batch
 
 
 class Dynamics(Protocol):
-    """Batched open-loop prediction: (N, 4) states and (N, H) actions -> (N, H, 4) states."""
+    """Batched prediction: one step of (K, 4) states under (K,) actions, or open loop (N, 4), (N, H) -> (N, H, 4)."""
 
     dtype: torch.dtype
     recurrent: bool
 
     def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden: ...
+    def step(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> tuple[torch.Tensor, Hidden]: ...
     def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor: ...
 
 
 class TrueDynamics:
-    """The exact Acrobot-v1 dynamics in torch (the ``oracle``)."""
+    """The exact Acrobot-v1 dynamics (the ``oracle``): Gymnasium's float64 arithmetic in NumPy, or in torch
+    with ``fused=False`` (the same equations, ~4x the time per planned action on a few hundred rows)."""
 
     recurrent = False
 
-    def __init__(self, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float64) -> None:
+    def __init__(self, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float64, fused: bool = True) -> None:
         self.device, self.dtype = torch.device(device), dtype
         self._torques = torch.tensor(acrobot.TORQUES, dtype=dtype, device=self.device)
+        self.fused = fused and self.device.type == "cpu" and dtype == torch.float64
+        # NumPy's cost per operation on a few hundred rows hardly depends on the rows: sharing prefixes pays
+        # only in larger batches (benchmarks/results.md). Either way the oracle computes the same numbers.
+        self.dense_below = SHARE_MIN_ROWS_NUMPY if self.fused else 0
 
     def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
         return None
 
+    def step(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> tuple[torch.Tensor, Hidden]:
+        if self.fused:
+            return true_step(states, actions), None
+        return acrobot.wrap_and_clip(acrobot.rk4_step(states, self._torques[actions])), None
+
     def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor:
+        if self.fused:
+            return true_rollout(states, actions)
         preds = []
         for t in range(actions.shape[1]):
             states = acrobot.wrap_and_clip(acrobot.rk4_step(states, self._torques[actions[:, t]]))
@@ -56,13 +71,19 @@ class TrueDynamics:
 
 
 class ModelDynamics:
-    """A learned transition model; a recurrent one starts from the hidden state its context gives."""
+    """A learned transition model; a recurrent one starts from the hidden state its context gives.
+
+    With ``fused`` (the default) it plans through the model's ``FusedRollout`` (planning/fused.py) where
+    one exists: the same predictions up to float32 rounding, with a fraction of the operations.
+    """
 
     dtype = torch.float32
+    dense_below = 0  # prefix sharing pays at every batch size
 
-    def __init__(self, model: TransitionModel) -> None:
+    def __init__(self, model: TransitionModel, fused: bool = True) -> None:
         self.model = model.eval()
         self.recurrent = model.recurrent
+        self.fused = fused_rollout(self.model) if fused else None
 
     def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
         """Hidden states (E, ...) after reading observed (E, L, 4) states and (E, L) actions (None if memoryless).
@@ -78,9 +99,18 @@ class ModelDynamics:
             pad = MIN_ROWS - n
             states = torch.cat([states, states[:1].expand(pad, *states.shape[1:])])
             actions = torch.cat([actions, actions[:1].expand(pad, *actions.shape[1:])])
+        if self.fused is not None:
+            return self.fused.filter(states, actions)[:n]
         return self.model.filter(states, actions)[:n]
 
+    def step(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> tuple[torch.Tensor, Hidden]:
+        if self.fused is not None:
+            return self.fused.step(states, actions, hidden)
+        return self.model.step(states, actions, hidden)
+
     def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor:
+        if self.fused is not None:
+            return self.fused(states, actions, hidden)
         return self.model.rollout(states, actions, hidden)
 
 
@@ -98,6 +128,8 @@ class MPCController:
         stale_best: reproduce the report's planner bug: the best (sequence, cost) is kept across steps
             and only replaced by a cheaper plan, although its cost was computed from an older state.
         seed: sampling seed of the one episode the controller starts with; ``reset(seeds)`` starts a batch.
+        share_prefixes: predict each distinct action prefix of an episode's samples once
+            (``prefix_tree_rollout``); the same predictions up to float32 rounding, ~1/4 of the model calls.
     """
 
     def __init__(
@@ -112,8 +144,10 @@ class MPCController:
         stale_best: bool = False,
         seed: int = 0,
         device: torch.device | str = "cpu",
+        share_prefixes: bool = True,
     ) -> None:
         self.dynamics, self.cost, self.optimizer, self.horizon = dynamics, cost, optimizer, horizon
+        self.share_prefixes = share_prefixes
         self.warm_start, self.keep_best, self.stale_best = warm_start, keep_best, stale_best
         self.device, self._context = torch.device(device), max(context, 0)
         self.reset([seed])
@@ -167,6 +201,9 @@ class MPCController:
 
         def objective(seqs: torch.Tensor) -> torch.Tensor:
             n, m, h = seqs.shape
+            if self.share_prefixes and n * m >= getattr(self.dynamics, "dense_below", 0):
+                preds = prefix_tree_rollout(self.dynamics.step, x0, seqs, hidden, min_rows=MIN_ROWS)
+                return self.cost(preds.reshape(n * m, h, -1)).to(torch.float64).reshape(n, m)
             starts = x0[:, None].expand(n, m, 4).reshape(n * m, 4)
             hid = None if hidden is None else hidden[:, None].expand(n, m, *hidden.shape[1:]).reshape(n * m, *hidden.shape[1:])
             return self.cost(self.dynamics.rollout(starts, seqs.reshape(n * m, h), hid)).to(torch.float64).reshape(n, m)
