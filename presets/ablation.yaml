@@ -1,9 +1,11 @@
 # The report's own setup and the steps from it to the default params.yaml, one change at a time.
 # Each step's overrides add to those of the steps before it; the last step equals the defaults.
 # Run: `make as-reported` (step 0 only) or `make ablation` (every step, as queued DVC experiments).
-# The NODE's solver changes (zero-order-hold, rk4) before the features and targets do: with the trig
-# inputs and the delta target, the report's action-as-state NODE under dopri5 at its default tolerances
-# took 20-28 s per training iteration (about 60 hours for 10k; measured, then stopped).
+# The NODE's solver changes (zero-order-hold, rk4) before the data and the features and targets do: on
+# the trajectory data with the wrap-aware target, the report's action-as-state NODE under dopri5 at its
+# default tolerances slowed from ~50 iterations per second to 22-26 s per iteration after ~1,650 of 10k
+# (validation loss 2.9e2: a stiff learned field; about 60 hours in all; measured on 2026-12-14, then
+# stopped); with the trig inputs and the delta target it took 20-28 s per iteration from the start.
 # The cost comes before the planner fixes: under the report's cost episodes rarely end, and CEM over
 # 50 steps for 500 steps x 20 episodes x 5 controllers would take about an hour on 2 cores.
 as-reported:
@@ -53,18 +55,18 @@ wrap-aware:
   doc: "The NODE's end state wrapped before it is compared with the wrapped next state (9-48% of targets were 2 pi off)"
   set:
     train.node.wrap_end: true
-data-coverage:
-  doc: "Random-action trajectories from a reset / energy-bounded mixture, split 80/20 by episode"
-  set:
-    collect.episode_length: 100
-    collect.start: mixture
-    split.test_fraction: 0.2
 zero-order-hold:
   doc: "NODE holds the action constant over the step (torchdiffeq's rk4, the 3/8 rule), with the mechanical prior"
   set:
     train.node.action: zoh
     train.node.method: rk4
     train.node.mechanical_prior: true
+data-coverage:
+  doc: "Random-action trajectories from a reset / energy-bounded mixture, split 80/20 by episode"
+  set:
+    collect.episode_length: 100
+    collect.start: mixture
+    split.test_fraction: 0.2
 features-targets:
   doc: "cos/sin and velocity inputs, one-hot action, standardised wrapped-delta target, wrap and clip"
   set:
