@@ -13,7 +13,7 @@ from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
 from nodempc.control import latency, render_gif, run_episodes, summarize, summarize_seeds
 from nodempc.io import write_json
-from nodempc.planning import controller_variants, make_controller
+from nodempc.planning import controller_variants, make_controller, paired_reference
 from nodempc.seeding import resolve_device
 from nodempc.training import CheckpointError, load_checkpoint
 
@@ -40,7 +40,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
                        for m in models.get(name, [None])]
             seconds = time.perf_counter() - tic
             runs[key] = by_seed
-            oracle = runs.get("oracle" + key.removeprefix(name), [None])[0]  # the same cost's oracle, paired
+            oracle = runs.get(paired_reference(key), [None])[0]  # the same cost's oracle, paired
             s = summarize_seeds(by_seed, [params.seed + k for k in range(len(by_seed))], oracle) if name in models else summarize(by_seed[0])
             summary[key] = s
             episodes = [e for eps in by_seed for e in eps]

@@ -24,7 +24,8 @@ from typing import Any
 import yaml
 
 from nodempc import acrobot, timings
-from nodempc.results import paired_reference, paired_verdict, read_metrics, read_presets
+from nodempc.planning import paired_reference
+from nodempc.results import paired_verdict, read_metrics, read_presets
 
 BEGIN = "<!-- generated:results -->"
 END = "<!-- /generated:results -->"

@@ -10,13 +10,12 @@ import yaml
 
 from nodempc.config import PlannerParams
 from nodempc.models.node import ADAPTIVE_METHODS
-from nodempc.planning import REPORT_COST, REPORT_PLANNER
+from nodempc.planning import REPORT_COST, REPORT_PLANNER, paired_reference
 from nodempc.results import (
     COST_DOC,
     PLANT_COSTS,
     cost_variants,
     describe_planner,
-    paired_reference,
     paired_verdict,
     seed_spread,
 )

@@ -66,12 +66,6 @@ def describe_planner(p: PlannerParams) -> str:
             f"sequences, {', '.join(flags)}")
 
 
-def paired_reference(controller: str) -> str:
-    """The controller a ``paired_vs_oracle`` entry compares with: the oracle under the same cost."""
-    cost = controller.partition("@")[2]
-    return f"oracle@{cost}" if cost else "oracle"
-
-
 def paired_verdict(paired: Mapping[str, Any], reference: str) -> str:
     """The verdict on a paired difference (``paired_vs_oracle``): "ties with" the reference only when its 95% interval
     contains 0, else "slower than" / "faster than" it by the mean difference, with the interval of that magnitude."""

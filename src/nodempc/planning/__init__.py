@@ -36,6 +36,12 @@ def controller_variants(
     return out
 
 
+def paired_reference(key: str) -> str:
+    """The run a controller's ``paired_vs_oracle`` compares with: the oracle under the same cost (key ``<name>[@<cost>]``)."""
+    cost = key.partition("@")[2]
+    return f"oracle@{cost}" if cost else "oracle"
+
+
 def make_controller(
     kind: str,
     planner: PlannerParams,
@@ -74,5 +80,5 @@ def make_controller(
 
 __all__ = [
     "CEM", "COSTS", "REPORT_COST", "REPORT_PLANNER", "MPCController", "ModelDynamics", "RandomController", "RandomShooting",
-    "TrueDynamics", "controller_variants", "make_controller", "make_cost",
+    "TrueDynamics", "controller_variants", "make_controller", "make_cost", "paired_reference",
 ]
