@@ -118,7 +118,7 @@ def test_mpc_outputs_and_report(pipeline_repo):
             diff = s["paired_vs_oracle"]
             assert _within(-max_steps, diff["mean_diff_steps"], max_steps) and diff["ci95"][0] <= diff["mean_diff_steps"] <= diff["ci95"][1]
     ms = _json(root, "metrics/timings/mpc.json")
-    assert ms["oracle/ms_per_action"] > 10 * ms["random/ms_per_action"]  # planning takes time; random does not
+    assert ms["oracle/ms_per_plan"] > 10 * ms["random/ms_per_plan"]  # planning takes time; random does not
     report = (root / "report/README.md").read_text()
     for fig in ["horizon/error.png", "horizon/traj_reset.png", "mpc/tip_height.png", "mpc/summary.png", "mpc/oracle.gif"]:
         assert f"../metrics/figures/{fig}" in report and (root / "metrics/figures" / fig).stat().st_size > 1000

@@ -252,7 +252,7 @@ def test_summary_statistics():
     assert s["episodes"] == 3 and s["success_rate"] == 0.0 and s["mean_steps"] == 40 and s["mean_return"] == -40
     assert not any("ms" in k for k in s)  # machine-dependent timings stay out of the DVC metrics
     t = latency(eps)
-    assert 0 <= t["ms_per_action"] <= t["ms_per_action_p95"]
+    assert 0 <= t["ms_per_plan"] <= t["ms_per_plan_p95"]
     lo, hi = wilson_interval(10, 10)
     assert 0.69 < lo < 0.73 and hi == 1.0
     m, lo, hi = mean_ci95([1.0, 2.0, 3.0])  # t interval: 2 +- 4.303 * 1 / sqrt(3)

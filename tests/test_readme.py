@@ -42,7 +42,7 @@ def repo(tmp_path: Path) -> Path:
     _write(tmp_path / "metrics/horizon.json", horizon)
     run = {"episodes": 20, "success_rate": 1.0, "mean_steps": 66.05, "median_steps": 64.5, "mean_return": -65.05}
     _write(tmp_path / "metrics/mpc.json", {"oracle": run, "gru": dict(run, mean_steps=67.05), "mlp": dict(run, mean_steps=67.35)})
-    _write(tmp_path / "metrics/timings/mpc.json", {"oracle/ms_per_action": 16.9, timings.STAGE_SECONDS: 384.2})
+    _write(tmp_path / "metrics/timings/mpc.json", {"oracle/ms_per_plan": 16.9, timings.STAGE_SECONDS: 384.2})
     step = tmp_path / "presets/results/as-reported"
     _write(step / "params.yaml", "mpc: {start: box, max_steps: 100, episodes: 3}\n")
     _write(step / "metrics/horizon.json", horizon)
@@ -88,12 +88,12 @@ def test_latency_line_only_with_the_benchmark_json(repo):
 
 
 def test_stage_times_come_from_the_timing_files():
-    files = {"mpc": {"oracle/ms_per_action": 17.81, timings.STAGE_SECONDS: 384.2},
+    files = {"mpc": {"oracle/ms_per_plan": 17.81, timings.STAGE_SECONDS: 384.2},
              "collect": {"seconds": 0.05, timings.STAGE_SECONDS: 2.0},
              "train_mlp": {"train_seconds": 103.4, "train_seconds_per_seed": [38.1, 38.2, 27.2], timings.STAGE_SECONDS: 60.0}}
     table = "\n".join(readme.stage_times(files))
     assert table.index("`collect`") < table.index("`train_mlp`") < table.index("`mpc`")  # the pipeline's order
-    assert "| `mpc` | 6.4 min | planning, ms per action: oracle 17.8 |" in table
+    assert "| `mpc` | 6.4 min | planning, ms per batched plan call: oracle 17.8 |" in table
     assert "| `train_mlp` | 60 s | training 103 s over 3 seeds (38, 38, 27 s each) |" in table
     assert "| `collect` | 2 s | seconds 0.05 |" in table and "| all of them | 7.4 min | - |" in table
     del files["collect"][timings.STAGE_SECONDS]

@@ -145,7 +145,7 @@ def latency(episodes: list[Episode]) -> dict[str, float]:
     For episodes planned together a call plans the whole batch: the real-time figure per action is that
     of an episode alone (``benchmarks/latency.py``)."""
     ms = 1000 * np.concatenate([e.seconds_per_action for e in episodes])
-    return {"ms_per_action": float(np.median(ms)), "ms_per_action_p95": float(np.percentile(ms, 95))}
+    return {"ms_per_plan": float(np.median(ms)), "ms_per_plan_p95": float(np.percentile(ms, 95))}
 
 
 def render_gif(states: np.ndarray, path: str | Path, every: int = 1, size: int = 250, fps: int = 10) -> None:

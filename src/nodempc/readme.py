@@ -82,19 +82,19 @@ def _stage_rank(stem: str) -> tuple[int, str]:
 
 
 def _inside(values: Mapping[str, Any]) -> str:
-    """What a stage measured inside its wall time: training seconds, seconds per controller (or ms per action)."""
+    """What a stage measured inside its wall time: training seconds, seconds per controller (or ms per plan call)."""
     parts = []
     if "train_seconds_per_seed" in values:
         per_seed = values["train_seconds_per_seed"]
         parts.append(f"training {values['train_seconds']:.0f} s over {len(per_seed)} seeds ("
                      + ", ".join(f"{s:.0f}" for s in per_seed) + " s each)")
     secs = {k.removesuffix("/seconds"): v for k, v in values.items() if k.endswith("/seconds")}
-    ms = {k.removesuffix("/ms_per_action"): v for k, v in values.items() if k.endswith("/ms_per_action")}
+    ms = {k.removesuffix("/ms_per_plan"): v for k, v in values.items() if k.endswith("/ms_per_plan")}
     if secs:  # the mpc stage plans a controller's episodes together: its time for all of them
         parts.append("seconds per controller, all its model seeds and episodes planned together: "
                      + ", ".join(f"{c} {v:.3g}" for c, v in secs.items()))
     elif ms:
-        parts.append("planning, ms per action: " + ", ".join(f"{c} {v:.3g}" for c, v in ms.items()))
+        parts.append("planning, ms per batched plan call: " + ", ".join(f"{c} {v:.3g}" for c, v in ms.items()))
     shown = (timings.STAGE_SECONDS, "train_seconds", "train_seconds_per_seed")
     parts += [f"{k} {v:.3g}" for k, v in values.items() if "/" not in k and k not in shown and isinstance(v, int | float)]
     return "; ".join(parts) or "-"
