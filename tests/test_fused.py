@@ -81,8 +81,15 @@ def test_fused_node_predicts_what_the_node_predicts(method, codec):
 
 
 @pytest.mark.parametrize("codec", [dict(), dict(features="raw", target="next", action_input="index")], ids=["default", "raw-next-index"])
-def test_fused_gru_predicts_what_the_gru_predicts_from_its_context(codec):
-    _check(_model("gru", _codec(**codec), hidden_size=16, head=[16], window=4), FusedGRU)
+@pytest.mark.parametrize("head", [[16], []], ids=["head", "linear-head"])
+def test_fused_gru_predicts_what_the_gru_predicts_from_its_context(codec, head):
+    _check(_model("gru", _codec(**codec), hidden_size=16, head=head, window=4), FusedGRU)
+
+
+def test_networks_of_one_linear_layer_fold_both_ends():
+    """The report's GRU has a single Linear head; an MLP or a NODE field may too."""
+    _check(_model("mlp", _codec(), hidden=[]), FusedMLP)
+    _check(_model("node", _codec(), hidden=[]), FusedNODE)
 
 
 def test_models_without_a_fused_form_plan_with_their_own_rollout():

@@ -48,33 +48,48 @@ def _inputs(states: torch.Tensor, action_cols: torch.Tensor, trig: bool) -> torc
     return torch.cat([th.cos(), th.sin(), states[:, 2:], action_cols], 1)
 
 
-class _InputLayer:
-    """The first Linear of a network fed ``codec.encode(state, action)`` (after ``extra`` leading columns),
-    with the standardisation folded in: it takes ``_inputs`` (unstandardised) instead."""
-
-    def __init__(self, layer: nn.Linear, codec: Codec, extra: int = 0) -> None:
-        w, b = layer.weight.detach().double(), layer.bias.detach().double()
-        n_feat = codec.feature_dim
-        w_extra, w_feat, w_act = w[:, :extra], w[:, extra : extra + n_feat], w[:, extra + n_feat :]
-        std, mean = codec.feat_std.double(), codec.feat_mean.double()
-        w_feat = w_feat / std
-        self.bias = (b - w_feat @ mean).float()  # (out,)
-        if codec.features == "trig":
-            w_feat = w_feat[:, _TRIG_ORDER]
-        self.weight_t = torch.cat([w_extra, w_feat, w_act], 1).T.contiguous().float()  # (extra + F + A, out)
+def _fold_input(layer: nn.Linear, codec: Codec, extra: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(weight^T, bias) in float64 of a Linear fed ``codec.encode(state, action)`` after ``extra`` leading
+    columns, folded so that it takes ``_inputs`` (unstandardised) instead."""
+    w, b = layer.weight.detach().double(), layer.bias.detach().double()
+    n_feat = codec.feature_dim
+    w_extra, w_feat, w_act = w[:, :extra], w[:, extra : extra + n_feat], w[:, extra + n_feat :]
+    w_feat = w_feat / codec.feat_std.double()
+    bias = b - w_feat @ codec.feat_mean.double()
+    if codec.features == "trig":
+        w_feat = w_feat[:, _TRIG_ORDER]
+    return torch.cat([w_extra, w_feat, w_act], 1).T, bias  # (extra + F + A, out), (out,)
 
 
-def _hidden_layers(net: nn.Sequential) -> tuple[list[tuple[torch.Tensor, torch.Tensor]], Callable[[torch.Tensor], torch.Tensor], nn.Linear]:
-    """(weight^T, bias) of the Linear layers between the first and the last, the activation, the last Linear."""
-    linears = [m for m in net if isinstance(m, nn.Linear)]
-    acts = [m for m in net if not isinstance(m, nn.Linear)]
-    if len(linears) < 2 or len(acts) != len(linears) - 1 or len({type(a) for a in acts}) != 1:
-        raise ValueError("fused rollouts need Linear / activation pairs and a last Linear")
-    middle = [(m.weight.detach().T.contiguous(), m.bias.detach().clone()) for m in linears[1:-1]]
-    return middle, _functional(acts[0]), linears[-1]
+class _FoldedNet:
+    """An ``mlp`` network (Linear / activation pairs, a last Linear) with the codec's standardisation folded
+    into its first Linear and ``y * scale + shift`` into its last (the same one when it has a single layer)."""
+
+    def __init__(self, net: nn.Sequential, codec: Codec, extra: int = 0, scale: torch.Tensor | None = None,
+                 shift: torch.Tensor | None = None) -> None:
+        linears = [m for m in net if isinstance(m, nn.Linear)]
+        acts = [m for m in net if not isinstance(m, nn.Linear)]
+        if not linears or len(acts) != len(linears) - 1 or len({type(a) for a in acts}) > 1:
+            raise ValueError("fused rollouts need Linear / activation pairs and a last Linear")
+        self.act = _functional(acts[0]) if acts else None
+        layers = [(m.weight.detach().double().T, m.bias.detach().double()) for m in linears]
+        layers[0] = _fold_input(linears[0], codec, extra)
+        if scale is not None:
+            w_t, b = layers[-1]
+            scale, shift = scale.double(), (torch.zeros_like(scale) if shift is None else shift).double()
+            layers[-1] = (w_t * scale, b * scale + shift)
+        self.layers = [(w_t.float().contiguous(), b.float()) for w_t, b in layers]
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        last = len(self.layers) - 1
+        for i, (w_t, b) in enumerate(self.layers):
+            x = torch.addmm(b, x, w_t)
+            if i < last:
+                x = self.act(x)
+        return x
 
 
-def _functional(act: nn.Module):  # noqa: ANN202
+def _functional(act: nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
     """The activation as a plain function (a module call costs microseconds of hooks)."""
     if isinstance(act, nn.SiLU):
         return nn.functional.silu
@@ -85,13 +100,6 @@ def _functional(act: nn.Module):  # noqa: ANN202
     if isinstance(act, nn.ELU):
         return lambda x: nn.functional.elu(x, act.alpha)
     raise ValueError(f"no fused form of the activation {type(act).__name__}")
-
-
-def _output_layer(last: nn.Linear, scale: torch.Tensor, shift: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The last Linear with ``y * scale + shift`` folded in: (weight^T, bias)."""
-    w, b = last.weight.detach().double(), last.bias.detach().double()
-    scale, shift = scale.double(), shift.double()
-    return (w * scale[:, None]).T.contiguous().float(), (b * scale + shift).float()
 
 
 def _wrap_clip_(states: torch.Tensor) -> None:
@@ -142,12 +150,12 @@ class FusedRollout:
             s = out[:, t]
         return out
 
-    def _decode_into(self, s: torch.Tensor, x: torch.Tensor, out: torch.Tensor) -> None:
-        """The last layer (de-standardisation folded in) from features x, as next states into ``out``."""
+    def _decode_into(self, s: torch.Tensor, y: torch.Tensor, out: torch.Tensor) -> None:
+        """The network's de-standardised output y as next states from s, into ``out``."""
         if self.delta:
-            torch.add(s, torch.addmm(self.out_b, x, self.out_w), out=out)
+            torch.add(s, y, out=out)
         else:
-            torch.addmm(self.out_b, x, self.out_w, out=out)
+            out.copy_(y)
         if self.wrap:
             _wrap_clip_(out)
 
@@ -155,15 +163,10 @@ class FusedRollout:
 class FusedMLP(FusedRollout):
     def __init__(self, model: MLPModel) -> None:
         super().__init__(model)
-        self.first = _InputLayer(model.net[0], self.codec)
-        self.middle, self.act, last = _hidden_layers(model.net)
-        self.out_w, self.out_b = _output_layer(last, self.codec.target_std, self.codec.target_mean)
+        self.net = _FoldedNet(model.net, self.codec, scale=self.codec.target_std, shift=self.codec.target_mean)
 
     def _step(self, s: torch.Tensor, cols: torch.Tensor, hidden: Hidden, out: torch.Tensor) -> Hidden:
-        x = self.act(torch.addmm(self.first.bias, _inputs(s, cols, self.trig), self.first.weight_t))
-        for w_t, b in self.middle:
-            x = self.act(torch.addmm(b, x, w_t))
-        self._decode_into(s, x, out)
+        self._decode_into(s, self.net(_inputs(s, cols, self.trig)), out)
         return None
 
 
@@ -173,20 +176,13 @@ class FusedNODE(FusedRollout):
     def __init__(self, model: NODEModel) -> None:
         super().__init__(model)
         field = model.field
-        self.first = _InputLayer(field.net[0], self.codec)
-        self.middle, self.act, last = _hidden_layers(field.net)
-        scale = (self.codec.target_std / field.dt)[2:]
-        self.out_w, self.out_b = _output_layer(last, scale, torch.zeros_like(scale))
+        self.net = _FoldedNet(field.net, self.codec, scale=(self.codec.target_std / field.dt)[2:])
         self.a, self.b = _TABLEAUX[model.method]
         self.dt = model.dt
 
     def _acc(self, th: torch.Tensor, v: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
         """The learned accelerations (N, 2) at angles th and velocities v under the action's columns."""
-        feats = torch.cat([th.cos(), th.sin(), v, cols], 1) if self.trig else torch.cat([th, v, cols], 1)
-        x = self.act(torch.addmm(self.first.bias, feats, self.first.weight_t))
-        for w_t, b in self.middle:
-            x = self.act(torch.addmm(b, x, w_t))
-        return torch.addmm(self.out_b, x, self.out_w)
+        return self.net(torch.cat([th.cos(), th.sin(), v, cols], 1) if self.trig else torch.cat([th, v, cols], 1))
 
     def _step(self, s: torch.Tensor, cols: torch.Tensor, hidden: Hidden, out: torch.Tensor) -> Hidden:
         dt = self.dt
@@ -220,15 +216,13 @@ class FusedGRU(FusedRollout):
         super().__init__(model)
         gru, codec = model.gru, self.codec
         self.hidden_size = model.hidden_size
-        self.gates_in = _InputLayer(_linear(gru.weight_ih_l0, gru.bias_ih_l0), codec)  # inputs -> 3 hidden_size
+        self.gates_in = _FoldedNet(nn.Sequential(_linear(gru.weight_ih_l0, gru.bias_ih_l0)), codec)  # inputs -> 3 hidden_size
         self.w_hh_t, self.b_hh = gru.weight_hh_l0.detach().T.contiguous(), gru.bias_hh_l0.detach().clone()
-        self.head_in = _InputLayer(model.head[0], codec, extra=self.hidden_size)
-        self.middle, self.act, last = _hidden_layers(model.head)
-        self.out_w, self.out_b = _output_layer(last, codec.target_std, codec.target_mean)
+        self.head = _FoldedNet(model.head, codec, extra=self.hidden_size, scale=codec.target_std, shift=codec.target_mean)
 
     def _cell(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         size = self.hidden_size
-        gi = torch.addmm(self.gates_in.bias, inputs, self.gates_in.weight_t)  # (K, 3 size): r, z, n
+        gi = self.gates_in(inputs)  # (K, 3 size): r, z, n
         gh = torch.addmm(self.b_hh, h, self.w_hh_t)
         rz = torch.sigmoid(gi[:, : 2 * size] + gh[:, : 2 * size])
         r, z = rz[:, :size], rz[:, size:]
@@ -247,10 +241,7 @@ class FusedGRU(FusedRollout):
         h = torch.zeros(s.shape[0], self.hidden_size) if hidden is None else hidden.float()
         inputs = _inputs(s, cols, self.trig)
         h = self._cell(inputs, h)
-        x = self.act(torch.addmm(self.head_in.bias, torch.cat([h, inputs], 1), self.head_in.weight_t))
-        for w_t, b in self.middle:
-            x = self.act(torch.addmm(b, x, w_t))
-        self._decode_into(s, x, out)
+        self._decode_into(s, self.head(torch.cat([h, inputs], 1)), out)
         return h
 
 
