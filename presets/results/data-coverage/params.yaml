@@ -48,19 +48,22 @@ train:
     - 10
     - 20
     activation: elu
-    method: dopri5           # torchdiffeq solver: rk4, euler, midpoint, dopri5, bosh3, ...
+    method: rk4              # classic RK4, the plant's own scheme; or a torchdiffeq solver: rk4 (its 3/8 rule), euler, dopri5, ...
     step_size:               # [s] fixed-step solvers; null = one step of dt
     rtol: 1.0e-7             # adaptive solvers only
     atol: 1.0e-9
-    mechanical_prior: false  # d(angle)/dt = velocity; learn only the accelerations
-    action: state            # zoh (action held over the step) | state (the report's 5th ODE state)
+    mechanical_prior: true   # d(angle)/dt = velocity; learn only the accelerations
+    action: zoh              # zoh (action held over the step) | state (the report's 5th ODE state)
+    wrap_end: true           # target next: wrap the ODE's end angles before comparing (false: the report's code)
     optimizer:
     lr:
   gru:
     hidden_size: 30
     head: []
     activation: silu
-    window: 1                # [steps] training windows; also the context read before each plan
+    window: 1                # [steps] training windows of 8 transitions from a zero hidden state. Before each plan
+                             # (MPC) and each open-loop prediction (horizon) the GRU reads the 7 = window - 1
+                             # observed (state, action) pairs before the current state, then predicts from it
     optimizer: sgd
     lr:
 
@@ -90,15 +93,17 @@ mpc:
   - oracle_report
   - random
   episodes: 3
-  seed: 1000                 # episode i resets Acrobot-v1 with seed + i
+  seed: 1000                 # episode i resets Acrobot-v1 with seed + i (every controller and model seed: paired)
+  tuning_seed: 5000          # planner settings are tuned on episodes tuning_seed + i (benchmarks/latency.py), never these
+  tuning_episodes: 20
   max_steps: 100             # Acrobot-v1's own limit
   start: box                 # reset (Gymnasium's) | box (uniform over the state box, as the report)
   device: cpu
-  threads: 1                 # torch threads while planning
+  threads: 2                 # torch threads while planning (episodes are planned together: 20 x samples rows)
   planner:
     method: random_shooting  # cem | random_shooting
     horizon: 50              # [steps]
-    samples: 4               # sequences per iteration
+    samples: 4               # sequences per iteration (chosen on the tuning episodes: benchmarks/results.md)
     iterations: 5
     elite_fraction: 0.1
     smoothing: 0.5           # weight of the elite frequencies in the update
@@ -107,9 +112,11 @@ mpc:
     keep_best: false         # previous best plan, shifted, among the candidates
     stale_best: true         # the report's bug: the best cost never reset between steps
   cost:
-    kind: report             # height | energy | hybrid | time | report
+    kind: report             # height | energy | hybrid | tip_energy | time | report (hybrid's energy uses the true masses)
     height_weight: 1.0
     energy_weight: 1.0
+  extra_costs: []            # learned controllers and the oracle also plan with these (keys <name>@<cost> in mpc.json):
+                             # tip_energy needs no masses or inertias, only link lengths and velocities
   gif: true
 
 report:

@@ -8,13 +8,13 @@ models:                      # transition models to train (stages train@<model>)
 - node
 collect:
   samples: 50000             # transitions, as the report
-  episode_length: 100        # [steps] per random-action trajectory
-  start: mixture             # reset | energy_bounded | box | mixture
+  episode_length: 1          # [steps] per random-action trajectory
+  start: box                 # reset | energy_bounded | box | mixture
   mixture: {reset: 0.5, energy_bounded: 0.5}   # fractions of episodes per start distribution (sum to 1)
   max_energy: 20.0           # [J] energy_bounded starts lie below this; upright rest is 19.6 J
 
 split:
-  test_fraction: 0.2         # of the episodes, held out
+  test_fraction: 0.5         # of the episodes, held out
 
 train:
   common:                    # shared by all models: same data, same step budget
