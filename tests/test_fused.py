@@ -154,3 +154,17 @@ def test_prefix_tree_rollout_is_the_dense_rollout_bit_for_bit(name, fused):
     with torch.inference_mode():
         prefix_tree_rollout(lambda s, a, h: (calls.append(len(a)) or dyn.step(s, a, h)), starts, seqs, hidden)
     assert 8 <= calls[0] <= 9 and sum(calls) < 0.6 * e * m * horizon  # <= 3 first-step nodes per problem, padded to 8
+
+
+def test_a_model_trained_after_the_controller_was_built_plans_with_its_new_weights():
+    model = _model("mlp", _codec(), hidden=[32])
+    ctrl = make_controller("mlp", PlannerParams(horizon=4, samples=16, iterations=1), CostParams(), model)
+    states, actions = _inputs(n=16, horizon=4)
+    before = ctrl.dynamics.rollout(states, actions).clone()
+    with torch.no_grad():  # what an optimiser step does: change the parameters in place
+        model.net[-1].bias.add_(0.5)
+    ctrl.act(np.zeros((1, 4)))  # the controller syncs before it plans
+    after = ctrl.dynamics.rollout(states, actions)
+    with torch.inference_mode():
+        np.testing.assert_allclose(after.numpy(), model.rollout(states, actions).numpy(), atol=HORIZON_ATOL)
+    assert not torch.allclose(before, after)

@@ -74,7 +74,9 @@ class ModelDynamics:
     """A learned transition model; a recurrent one starts from the hidden state its context gives.
 
     With ``fused`` (the default) it plans through the model's ``FusedRollout`` (planning/fused.py) where
-    one exists: the same predictions up to float32 rounding, with a fraction of the operations.
+    one exists: the same predictions up to float32 rounding, with a fraction of the operations. The fused
+    form copies the weights; ``sync`` (called by the controller before each plan) rebuilds it when the
+    model's parameters have changed in place since, as an optimiser step changes them.
     """
 
     dtype = torch.float32
@@ -83,7 +85,21 @@ class ModelDynamics:
     def __init__(self, model: TransitionModel, fused: bool = True) -> None:
         self.model = model.eval()
         self.recurrent = model.recurrent
-        self.fused = fused_rollout(self.model) if fused else None
+        self._use_fused = fused
+        self.fused = None
+        self._versions: list[int] = []
+        self.sync()
+
+    def _param_versions(self) -> list[int]:
+        return [t._version for t in (*self.model.parameters(), *self.model.buffers())]
+
+    def sync(self) -> None:
+        """Rebuild the fused form if any parameter or buffer of the model changed since it was built."""
+        if not self._use_fused:
+            return
+        versions = self._param_versions()
+        if versions != self._versions:
+            self.fused, self._versions = fused_rollout(self.model), versions
 
     def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
         """Hidden states (E, ...) after reading observed (E, L, 4) states and (E, L) actions (None if memoryless).
@@ -194,6 +210,8 @@ class MPCController:
     @torch.inference_mode()
     def act(self, states: np.ndarray, idx: Sequence[int] | None = None) -> np.ndarray:
         """Plan from observed (n, 4) ``states`` of episodes ``idx`` (default: all) and return their (n,) first actions."""
+        if hasattr(self.dynamics, "sync"):
+            self.dynamics.sync()  # a model trained since the last plan plans with its new weights
         rows = self._rows(idx, len(states))
         r = torch.as_tensor(rows, device=self.device)
         x0 = torch.as_tensor(np.asarray(states), dtype=self.dynamics.dtype, device=self.device)  # (n, 4)
