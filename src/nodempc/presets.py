@@ -139,8 +139,8 @@ def ablation(steps: dict[str, dict[str, Any]], jobs: int, only: list[str] | None
             break
         running = sum(states.get(n) == "Running" for n in names)
         if running < jobs and any(states.get(n) == "Queued" for n in names):
-            # DVC's extra workers sometimes exit after a task with others still queued (seen with 2 workers):
-            # `dvc queue start -j N` tops the pool up to N and starts none when it is full.
+            # DVC's workers sometimes exit after a task with others still queued (treeverse/dvc#10562; its
+            # "Worker status" line is unreliable too, #8614): `dvc queue start -j N` tops the pool up to N.
             subprocess.run(["dvc", "queue", "start", "-j", str(jobs)], capture_output=True, check=False)
         print(f"{(time.monotonic() - tic) / 60:5.1f} min: " + ", ".join(f"{n} {states.get(n, '?')}" for n in names), flush=True)
         time.sleep(poll)
