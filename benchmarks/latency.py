@@ -186,7 +186,7 @@ def render(r: dict[str, Any]) -> str:
     if same:
         lines += ["", "Batched episodes whose actions (every step up to the cap) are identical on the `reference` and `default` paths: "
                   f"{', '.join(same)}. The fused steps round differently in float32 (`tests/test_fused.py`), so a near tie between "
-                  "two plans can break the other way; prefix sharing alone changes no number."]
+                  "two plans can break the other way; on the fused steps and the oracle, prefix sharing alone changes no number."]
     lines += ["", f"## NODE: success vs planning compute ({r['tuning_episodes']} tuning episodes, batched)", "",
               "| samples | iterations | samples x iterations | success | mean steps | ms per action, batched |", "|---|---|---|---|---|---|"]
     for c in r["success_vs_compute"]:

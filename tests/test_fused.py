@@ -96,23 +96,60 @@ def test_models_without_a_fused_form_plan_with_their_own_rollout():
     assert fused_rollout(_model("node", _codec(), hidden=[8], method="dopri5")) is None
     assert fused_rollout(_model("node", _codec(), hidden=[8], action="state", mechanical_prior=False)) is None
     assert fused_rollout(_model("node", _codec(), hidden=[8], mechanical_prior=False)) is None
+    assert fused_rollout(_model("node", _codec(wrap_outputs=False), hidden=[8])) is None
+    assert fused_rollout(_model("node", _codec(), hidden=[8], method="rk4_classic", step_size=0.05)) is None
     dopri = _model("node", _codec(), hidden=[8], method="dopri5")
     ctrl = make_controller("node", PlannerParams(horizon=3, samples=8, iterations=1), CostParams(), dopri)
     assert ctrl.dynamics.fused is None
 
 
-def test_numpy_oracle_is_gymnasiums_step_bit_for_bit():
+def test_numpy_oracle_is_gymnasiums_step():
+    """Equal to env.step to 1e-12 and bit for bit on nearly every row (NumPy's vectorised cos/sin can
+    round the last bit unlike the scalar path Gymnasium's one state takes)."""
     rng = np.random.default_rng(0)
     env = gym.make("Acrobot-v1").unwrapped
     env.reset(seed=0)
-    starts = rng.uniform(-acrobot.STATE_HIGH, acrobot.STATE_HIGH, size=(5, 4))
-    actions = rng.integers(0, 3, size=(5, 30))
+    n, horizon = 400, 5
+    starts = rng.uniform(-acrobot.STATE_HIGH, acrobot.STATE_HIGH, size=(n, 4))
+    actions = rng.integers(0, 3, size=(n, horizon))
     got = true_rollout(torch.tensor(starts), torch.tensor(actions)).numpy()
-    for i in range(5):
+    expected = np.empty_like(got)
+    for i in range(n):
         env.state = starts[i].copy()
-        for t in range(30):
+        for t in range(horizon):
             env.step(int(actions[i, t]))
-            np.testing.assert_array_equal(got[i, t], env.state)
+            expected[i, t] = env.state
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+    assert np.mean(np.all(got == expected, axis=(1, 2))) > 0.95
+
+
+def test_fused_gru_reads_its_context_as_the_gru_does():
+    model = _model("gru", _codec(), hidden_size=32, head=[32], window=5)
+    states, actions = _inputs(n=24, horizon=4)
+    hist = states[:, None] + 0.1 * torch.arange(4.0)[None, :, None]
+    with torch.inference_mode():
+        np.testing.assert_allclose(fused_rollout(model).filter(hist, actions).numpy(), model.filter(hist, actions).numpy(), atol=1e-5)
+
+
+@pytest.mark.parametrize("activation", ["relu", "elu", "tanh"])
+def test_fused_node_with_other_activations(activation):
+    _check(_model("node", _codec(), hidden=[32, 32], activation=activation), FusedNODE)
+
+
+def test_a_model_made_under_inference_mode_still_plans():
+    with torch.inference_mode():
+        model = _model("mlp", _codec(), hidden=[16])
+    ctrl = make_controller("mlp", PlannerParams(horizon=3, samples=8, iterations=1), CostParams(), model)
+    assert ctrl.dynamics.fused is not None and ctrl.act(np.zeros((1, 4))).shape == (1,)
+
+
+def test_tiny_batches_share_prefixes_with_padding():
+    dyn = ModelDynamics(_model("mlp", _codec(), hidden=[32]))
+    starts, seqs = torch.zeros(1, 4), torch.tensor([[[0, 1, 2], [0, 1, 1], [2, 2, 2]]])
+    with torch.inference_mode():
+        tree = prefix_tree_rollout(dyn.step, starts, seqs)
+        dense = dyn.rollout(starts.expand(9, 4), seqs[0].repeat(3, 1))[:3]  # >= 8 rows, as the tree pads to
+    assert tree.dtype == torch.float32 and torch.equal(tree[0], dense)
 
 
 @pytest.mark.parametrize("name", ["oracle", "mlp", "node", "gru"])

@@ -50,12 +50,13 @@ def make_controller(
     seed: int = 0,
     device: torch.device | str = "cpu",
     fused: bool = True,
-    share_prefixes: bool = True,
+    share_prefixes: bool | None = None,
 ) -> MPCController | RandomController:
     """Build a controller: ``random``, ``oracle`` (true dynamics), ``oracle_report`` (true dynamics under the
     report's planner and cost, whatever ``planner`` and ``cost`` say) or a learned ``model``'s MPC.
-    ``fused=False`` plans through the reference steps (``model.step``, torch's oracle) instead of the fused ones
-    (planning/fused.py); ``share_prefixes=False`` predicts every sample's every step instead of each distinct prefix once."""
+    ``fused=False`` plans the reference way: the models' own steps (torch's oracle) on every sample's every step.
+    ``share_prefixes`` (default: as ``fused``) predicts each distinct action prefix once (planning/fused.py);
+    on the fused steps and the oracle that gives the dense rollout's numbers bit for bit."""
     if kind == "random":
         return RandomController(seed)
     if kind == "oracle_report":
@@ -74,7 +75,7 @@ def make_controller(
     return MPCController(
         dynamics, make_cost(cost.kind, cost.height_weight, cost.energy_weight), opt, planner.horizon,
         warm_start=planner.warm_start, keep_best=planner.keep_best, context=context, stale_best=planner.stale_best, seed=seed, device=device,
-        share_prefixes=share_prefixes,
+        share_prefixes=fused if share_prefixes is None else share_prefixes,
     )
 
 

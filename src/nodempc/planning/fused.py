@@ -285,7 +285,8 @@ def true_rollout(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """The exact Acrobot-v1 dynamics over (N, H) actions from (N, 4) states, in float64 NumPy.
 
     NumPy's cost per operation on a few hundred rows is a fraction of torch's, and ``acrobot.step`` on
-    arrays is Gymnasium's own arithmetic (``tests/test_acrobot.py``), so the oracle plans with the plant's numbers.
+    arrays is Gymnasium's arithmetic in Gymnasium's order: equal to ``env.step`` to 1e-12, and bit for bit
+    on nearly every row (NumPy's vectorised cos/sin can round the last bit unlike its scalar path).
     """
     s = states.detach().cpu().numpy().astype(np.float64)
     a = actions.detach().cpu().numpy()
@@ -314,9 +315,11 @@ def prefix_tree_rollout(
 
     A node's prediction is a function of its own row only (``min_rows``: fewer rows are padded, as
     ``ModelDynamics.context`` does), so a problem's result does not depend on the others in the batch,
-    and the result equals the dense rollout's bit for bit (``tests/test_fused.py``; with layer widths
-    that are multiples of 32, as the defaults: torch's vector loops end a tensor whose size is not with
-    scalar code, whose exp or cos can round the last bit differently).
+    and the result equals the dense rollout's bit for bit (``tests/test_fused.py``). That holds at 1 or 2
+    torch threads (the mpc stage's ``mpc.threads``) and layer widths that are multiples of 32 (the
+    defaults): torch's vector loops end a tensor whose size is not with scalar code, and at more threads
+    it splits elementwise operations of >= 32,768 elements into chunks with such ends, whose exp or cos
+    can round the last bit differently, so a row's result could move with the batch there.
     ``hidden`` (E, ...) is each problem's recurrent state. Returns (E, M, H, 4) states.
     """
     e, m, horizon = seqs.shape
@@ -333,12 +336,12 @@ def prefix_tree_rollout(
         nodes = present.nonzero().squeeze(1)  # the distinct keys, ascending (as torch.unique, without its sort)
         inverse = (present.cumsum(0) - 1)[key]  # each row's node
         k = nodes.shape[0]
-        if k > dense_fraction * n:  # little left to share: finish row by row
-            out = torch.empty(n, horizon, starts.shape[1], dtype=starts.dtype, device=starts.device) if out is None else out
+        if k > dense_fraction * n and n >= min_rows:  # little left to share: finish row by row
             s = node_states[node_of_row]
             h = None if node_hidden is None else node_hidden[node_of_row]
             for t2 in range(t, horizon):
                 s, h = step(s, acts[:, t2], h)
+                out = s.new_empty(n, horizon, s.shape[1]) if out is None else out
                 out[:, t2] = s
             break
         parent, a = nodes // acrobot.N_ACTIONS, nodes % acrobot.N_ACTIONS

@@ -39,8 +39,8 @@ class Dynamics(Protocol):
 
 
 class TrueDynamics:
-    """The exact Acrobot-v1 dynamics (the ``oracle``): Gymnasium's float64 arithmetic in NumPy, or in torch
-    with ``fused=False`` (the same equations, ~4x the time per planned action on a few hundred rows)."""
+    """The exact Acrobot-v1 dynamics (the ``oracle``): Gymnasium's float64 arithmetic in NumPy (``true_step``),
+    or in torch with ``fused=False`` (the same equations, about twice the time per planned action)."""
 
     recurrent = False
 
@@ -85,21 +85,26 @@ class ModelDynamics:
     def __init__(self, model: TransitionModel, fused: bool = True) -> None:
         self.model = model.eval()
         self.recurrent = model.recurrent
-        self._use_fused = fused
+        self._use_fused, self._built = fused, False
         self.fused = None
-        self._versions: list[int] = []
+        self._versions: list[tuple[int, int]] | None = None
         self.sync()
 
-    def _param_versions(self) -> list[int]:
-        return [t._version for t in (*self.model.parameters(), *self.model.buffers())]
+    def _param_versions(self) -> list[tuple[int, int]] | None:
+        """(storage, in-place version) of every parameter and buffer; None for inference tensors, which
+        keep no version counter (and cannot be changed in place outside inference mode)."""
+        try:
+            return [(t.data_ptr(), t._version) for t in (*self.model.parameters(), *self.model.buffers())]
+        except RuntimeError:
+            return None
 
     def sync(self) -> None:
         """Rebuild the fused form if any parameter or buffer of the model changed since it was built."""
         if not self._use_fused:
             return
         versions = self._param_versions()
-        if versions != self._versions:
-            self.fused, self._versions = fused_rollout(self.model), versions
+        if not self._built or (versions is not None and versions != self._versions):
+            self.fused, self._versions, self._built = fused_rollout(self.model), versions, True
 
     def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
         """Hidden states (E, ...) after reading observed (E, L, 4) states and (E, L) actions (None if memoryless).
@@ -219,7 +224,8 @@ class MPCController:
 
         def objective(seqs: torch.Tensor) -> torch.Tensor:
             n, m, h = seqs.shape
-            if self.share_prefixes and n * m >= getattr(self.dynamics, "dense_below", 0):
+            # (on an accelerator the tree's per-step nonzero() would sync with the host: plan densely there)
+            if self.share_prefixes and self.device.type == "cpu" and n * m >= getattr(self.dynamics, "dense_below", 0):
                 preds = prefix_tree_rollout(self.dynamics.step, x0, seqs, hidden, min_rows=MIN_ROWS)
                 return self.cost(preds.reshape(n * m, h, -1)).to(torch.float64).reshape(n, m)
             starts = x0[:, None].expand(n, m, 4).reshape(n * m, 4)
