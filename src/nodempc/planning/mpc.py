@@ -226,11 +226,12 @@ class MPCController:
             n, m, h = seqs.shape
             # (on an accelerator the tree's per-step nonzero() would sync with the host: plan densely there)
             if self.share_prefixes and self.device.type == "cpu" and n * m >= getattr(self.dynamics, "dense_below", 0):
-                preds = prefix_tree_rollout(self.dynamics.step, x0, seqs, hidden, min_rows=MIN_ROWS)
-                return self.cost(preds.reshape(n * m, h, -1)).to(torch.float64).reshape(n, m)
-            starts = x0[:, None].expand(n, m, 4).reshape(n * m, 4)
-            hid = None if hidden is None else hidden[:, None].expand(n, m, *hidden.shape[1:]).reshape(n * m, *hidden.shape[1:])
-            return self.cost(self.dynamics.rollout(starts, seqs.reshape(n * m, h), hid)).to(torch.float64).reshape(n, m)
+                preds = prefix_tree_rollout(self.dynamics.step, x0, seqs, hidden, min_rows=MIN_ROWS).reshape(n * m, h, -1)
+            else:
+                starts = x0[:, None].expand(n, m, 4).reshape(n * m, 4)
+                hid = None if hidden is None else hidden[:, None].expand(n, m, *hidden.shape[1:]).reshape(n * m, *hidden.shape[1:])
+                preds = self.dynamics.rollout(starts, seqs.reshape(n * m, h), hid)
+            return self.cost(preds).to(torch.float64).reshape(n, m)
 
         probs = self.probs[r]
         probs = torch.cat([probs[:, 1:], self._uniform(len(rows), 1)], 1) if self.warm_start else self._uniform(len(rows), self.horizon)
