@@ -88,7 +88,13 @@ stages:
       - seed
       - models
       - collect.max_energy
-      - horizon
+      - horizon.steps
+      - horizon.threshold
+      - horizon.starts
+      - horizon.sets
+      - horizon.swing_up_episodes
+      - horizon.report_steps
+      - horizon.left_box
       - mpc.planner
       - mpc.cost
     metrics:
@@ -96,6 +102,41 @@ stages:
           cache: false
     outs:
       - metrics/figures/horizon:
+          cache: false
+
+  horizon_dt:
+    cmd: python stages/horizon_dt.py --models data/models --metrics metrics/horizon_dt.json --figures metrics/figures/horizon_dt
+    deps:
+      - stages/horizon_dt.py
+      - src/nodempc/acrobot.py
+      - src/nodempc/continuous.py
+      - src/nodempc/data.py
+      - src/nodempc/evaluation.py
+      - src/nodempc/features.py
+      - src/nodempc/models
+      - src/nodempc/training.py
+      - src/nodempc/planning
+      - src/nodempc/control.py
+      - src/nodempc/plotting.py
+      - data/models
+    params:
+      - seed
+      - models
+      - collect.max_energy
+      - horizon.dts
+      - horizon.seconds
+      - horizon.threshold
+      - horizon.starts
+      - horizon.sets
+      - horizon.swing_up_episodes
+      - horizon.left_box
+      - mpc.planner
+      - mpc.cost
+    metrics:
+      - metrics/horizon_dt.json:
+          cache: false
+    outs:
+      - metrics/figures/horizon_dt:
           cache: false
 
   mpc:
@@ -114,12 +155,55 @@ stages:
     params:
       - seed
       - models
-      - mpc
+      - mpc.controllers
+      - mpc.episodes
+      - mpc.seed
+      - mpc.max_steps
+      - mpc.start
+      - mpc.device
+      - mpc.threads
+      - mpc.planner
+      - mpc.cost
+      - mpc.extra_costs
+      - mpc.gif
     metrics:
       - metrics/mpc.json:
           cache: false
     outs:
       - metrics/figures/mpc:
+          cache: false
+
+  rates:
+    cmd: python stages/rates.py --models data/models --metrics metrics/rates.json --figures metrics/figures/rates
+    deps:
+      - stages/rates.py
+      - src/nodempc/acrobot.py
+      - src/nodempc/features.py
+      - src/nodempc/models
+      - src/nodempc/training.py
+      - src/nodempc/planning
+      - src/nodempc/control.py
+      - src/nodempc/stats.py
+      - src/nodempc/plotting.py
+      - data/models
+    params:
+      - seed
+      - models
+      - mpc.controllers
+      - mpc.episodes
+      - mpc.seed
+      - mpc.max_steps
+      - mpc.start
+      - mpc.device
+      - mpc.threads
+      - mpc.planner
+      - mpc.cost
+      - mpc.rates
+    metrics:
+      - metrics/rates.json:
+          cache: false
+    outs:
+      - metrics/figures/rates:
           cache: false
 
   report:
@@ -135,9 +219,13 @@ stages:
       - src/nodempc/plotting.py
       - metrics/train
       - metrics/horizon.json
+      - metrics/horizon_dt.json
       - metrics/mpc.json
+      - metrics/rates.json
       - metrics/figures/horizon
+      - metrics/figures/horizon_dt
       - metrics/figures/mpc
+      - metrics/figures/rates
     params:
       - models
       - report

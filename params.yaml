@@ -9,6 +9,8 @@ collect:
   start: mixture             # reset | energy_bounded | box | mixture
   mixture: {reset: 0.5, energy_bounded: 0.5}   # fractions of episodes per start distribution (sum to 1)
   max_energy: 20.0           # [J] energy_bounded starts lie below this; upright rest is 19.6 J
+  timing: fixed              # fixed: every step Acrobot-v1's 0.2 s | irregular: each transition its own step (column dt)
+  dt_range: [0.05, 0.4]      # [s] irregular steps are uniform over [low, high]
 
 split:
   test_fraction: 0.2         # of the episodes, held out
@@ -68,6 +70,8 @@ horizon:
   swing_up_episodes: 8       # true-dynamics MPC swing-ups from reset; starts at steps 0, 5, 10, 15 of each
   report_steps: [1, 10, 25, 50, 100]
   left_box: error            # a rollout leaving the state box stops the stage (error) or is only measured (report)
+  dts: [0.05, 0.1, 0.2, 0.4] # [s] stage horizon_dt: each model that can answer at a step predicts over horizon.seconds
+  seconds: 20.0              # [s] its span (a whole number of steps of every dt)
 
 mpc:
   controllers: [oracle, gru, mlp, node, oracle_report, random]   # oracle_report: true dynamics, the report's planner
@@ -97,6 +101,8 @@ mpc:
   extra_costs: [tip_energy]  # learned controllers and the oracle also plan with these (keys <name>@<cost> in mpc.json):
                              # tip_energy needs no masses or inertias, only link lengths and velocities
   gif: true
+  rates: [0.2, 0.1]          # [s] stage rates: plan and act at each step on Acrobot-v1 with its dt set; the planning
+                             # horizon (planner.horizon x 0.2 s) and the cap (max_steps x 0.2 s) stay in seconds
 
 report:
   title: "nodempc: learned-dynamics MPC on Acrobot-v1"

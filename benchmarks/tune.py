@@ -65,7 +65,7 @@ def mse_by_start(model: TransitionModel, table: pa.Table, length: int) -> dict[s
     """Teacher-forced standardised MSE over the windows of ``length`` steps of each start distribution in ``table``."""
     out = {}
     for kind in sorted(set(table["start"].to_pylist())):
-        states, actions = to_windows(table.filter(pc.equal(table["start"], kind)), length)  # (N, L + 1, 4), (N, L)
+        states, actions, _ = to_windows(table.filter(pc.equal(table["start"], kind)), length)  # (N, L + 1, 4), (N, L)
         if len(states):
             out[kind] = evaluate_loss(model, torch.as_tensor(states, dtype=torch.float32), torch.as_tensor(actions), False)
     return out

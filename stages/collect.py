@@ -19,15 +19,18 @@ def main(params: Params, args: argparse.Namespace) -> None:
     with tracking.stage_run("collect", params.model_dump()) as run:
         run.log_params(flatten({"seed": params.seed, "collect": p.model_dump()}))
         tic = time.perf_counter()
-        table = collect(p.samples, p.episode_length, p.start, p.mixture, p.max_energy, params.seed, progress=True)
+        table = collect(p.samples, p.episode_length, p.start, p.mixture, p.max_energy, params.seed, progress=True,
+                        timing=p.timing, dt_range=tuple(p.dt_range))
         seconds = time.perf_counter() - tic
         write_table(table, args.out)
         starts = Counter(table["start"].to_pylist())
         metrics = {"rows": table.num_rows, "episodes": len(set(table["episode"].to_pylist()))}
         metrics.update({f"rows_{k}": v for k, v in sorted(starts.items())})
+        dts = table["dt"].to_numpy()
+        metrics.update(timing=p.timing, dt_min=float(dts.min()), dt_max=float(dts.max()), dt_mean=float(dts.mean()))
         write_json(args.metrics, metrics)
         timings.record("collect", {"seconds": seconds})
-        run.log_metrics({f"collect/{k}": v for k, v in {**metrics, "seconds": seconds}.items()})
+        run.log_metrics({f"collect/{k}": v for k, v in {**metrics, "seconds": seconds}.items() if not isinstance(v, str)})
         run.log_artifact(args.metrics)
         log.info("wrote %d transitions (%s) to %s in %.2f s", table.num_rows, dict(starts), args.out, seconds)
 

@@ -43,7 +43,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
             raise CheckpointError(f"{Path(args.models) / m}: no model files (run: dvc repro train@{m})")
     models = {m: [load_checkpoint(p)[0] for p in found] for m, found in paths.items()}
     with tracking.stage_run("horizon", params.model_dump()) as run:
-        run.log_params(flatten({"seed": params.seed, "models": params.models, "horizon": h.model_dump(),
+        run.log_params(flatten({"seed": params.seed, "models": params.models, "horizon": h.model_dump(exclude={"dts", "seconds"}),
                                 "collect": {"max_energy": params.collect.max_energy},
                                 "mpc": {"planner": params.mpc.planner.model_dump(), "cost": params.mpc.cost.model_dump()}}))
         # Every model sees the same starts; a recurrent one reads its context from the true history first.

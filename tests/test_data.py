@@ -104,6 +104,6 @@ def test_split_by_episode():
 
 def test_windows_stay_within_episodes():
     table = _collect(samples=200, episode_length=20)
-    states, actions = to_windows(table, 5)
+    states, actions, dts = to_windows(table, 5)
     assert states.shape == (10 * 16, 6, 4) and actions.shape == (160, 5)
     np.testing.assert_allclose(acrobot.step(states[:, 2], actions[:, 2]), states[:, 3], atol=1e-12)

@@ -82,7 +82,7 @@ def test_rollout_is_repeated_step_and_stays_in_the_box(name, data):
 def test_gru_rollout_carries_the_hidden_state_it_is_given(data):
     table, one = data
     model = _perturbed("gru", one)
-    states, actions = (torch.as_tensor(x) for x in to_windows(table, 4))
+    states, actions = (torch.as_tensor(x) for x in to_windows(table, 4)[:2])
     history_s, history_a = states[:9, :3].float(), actions[:9, :3]  # (9, 3, 4), (9, 3): observed steps
     s, a = states[:9, 3].float(), torch.randint(0, 3, (9, 10), generator=torch.Generator().manual_seed(1))
     with torch.inference_mode():

@@ -24,7 +24,7 @@ from nodempc.models import macs_per_step
 from nodempc.training import load_checkpoint
 
 MODELS = ("gru", "mlp", "node")
-STAGES = {"collect", "split", "train@gru", "train@mlp", "train@node", "horizon", "mpc", "report"}
+STAGES = {"collect", "split", "train@gru", "train@mlp", "train@node", "horizon", "horizon_dt", "mpc", "rates", "report"}
 
 
 def _json(root: Path, path: str) -> dict:

@@ -63,7 +63,7 @@ def test_fused_planning_step_is_the_training_step(method):
     s = torch.tensor(_starts(), dtype=torch.float32)
     a = torch.randint(0, 3, (len(s),))
     with torch.inference_mode():
-        assert model._fusable
+        assert model._fusable()
         fused = model._fused_step(s, a)
         via_odeint = model.integrate(s, a, torch.tensor([0.0, acrobot.DT]))[-1]
     torch.testing.assert_close(fused, via_odeint, atol=1e-6, rtol=1e-6)

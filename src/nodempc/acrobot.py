@@ -24,6 +24,7 @@ References: Sutton & Barto (1998), *Reinforcement Learning: An Introduction*;
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -122,8 +123,13 @@ def wrap_and_clip(state: Any) -> Any:
     return out
 
 
-def rk4_step(state: Any, torque: Any, dt: float = DT) -> Any:
-    """One classic RK4 step of ``dsdt`` with the torque held constant (no wrapping)."""
+def rk4_step(state: Any, torque: Any, dt: Any = DT) -> Any:
+    """One classic RK4 step of ``dsdt`` with the torque held constant (no wrapping).
+
+    ``dt`` [s] is a number or one step per row (an array or tensor broadcastable to ``state[..., 0]``).
+    """
+    if not isinstance(dt, int | float):
+        dt = dt[..., None]
     half = dt / 2.0
     k1 = dsdt(state, torque)
     k2 = dsdt(state + half * k1, torque)
@@ -132,21 +138,40 @@ def rk4_step(state: Any, torque: Any, dt: float = DT) -> Any:
     return state + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-def step(state: Any, action: Any) -> Any:
+def _torque(state: Any, action: Any) -> Any:
+    if isinstance(state, torch.Tensor):
+        return torch.as_tensor(TORQUES, dtype=state.dtype, device=state.device)[action]
+    return np.asarray(TORQUES, dtype=np.float64)[np.asarray(action)]
+
+
+def step(state: Any, action: Any, dt: Any = DT) -> Any:
     """Batched ``AcrobotEnv.step`` on the internal state.
 
     Args:
         state: (B, 4) states.
         action: (B,) integer actions in {0, 1, 2}.
+        dt: [s] the step, Gymnasium's ``env.unwrapped.dt`` (0.2 in Acrobot-v1): a number, or (B,) one per row.
 
     Returns:
         (B, 4) next states, wrapped and clipped as Gymnasium does.
     """
-    if isinstance(state, torch.Tensor):
-        torque = torch.as_tensor(TORQUES, dtype=state.dtype, device=state.device)[action]
-    else:
-        torque = np.asarray(TORQUES, dtype=np.float64)[np.asarray(action)]
-    return wrap_and_clip(rk4_step(state, torque))
+    return wrap_and_clip(rk4_step(state, _torque(state, action), dt))
+
+
+EXACT_SUBSTEP = 0.005  # [s] RK4 sub-step of the exact flow: its one-step error is ~1e-11 rad, far below any model's
+
+
+def exact_step(state: Any, action: Any, dt: float = DT, substep: float = EXACT_SUBSTEP) -> Any:
+    """The exact flow over ``dt`` [s] (RK4 sub-steps of at most ``substep``), then wrapped and clipped as the plant is.
+
+    The plant integrates one RK4 step of its whole ``dt``: at 0.2 s it is ~3e-4 rad off this flow, and
+    the gap grows as dt^5 per step. This is the physics the plant approximates.
+    """
+    n = max(1, math.ceil(dt / substep - 1e-9))
+    torque, h = _torque(state, action), dt / n
+    for _ in range(n):
+        state = rk4_step(state, torque, h)
+    return wrap_and_clip(state)
 
 
 def tip_height(state: Any) -> Any:

@@ -13,6 +13,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from nodempc.acrobot import DT
 from nodempc.models.node import ADAPTIVE_METHODS, FIXED_STEP_METHODS
 
 PosInt = Annotated[int, Field(gt=0)]
@@ -25,6 +26,19 @@ ModelName = Literal["gru", "mlp", "node"]
 StartKind = Literal["reset", "energy_bounded", "box"]
 OdeMethod = Literal[FIXED_STEP_METHODS + ADAPTIVE_METHODS]  # type: ignore[valid-type]
 EvalSet = Literal["reset", "energy_bounded", "swing_up"]
+
+
+def whole_steps(seconds: float, dt: float) -> bool:
+    """Whether a span of ``seconds`` is a whole number (>= 1) of steps of ``dt`` (to 1e-9 of a step)."""
+    n = seconds / dt
+    return round(n) >= 1 and abs(n - round(n)) < 1e-9
+
+
+def steps_in(seconds: float, dt: float) -> int:
+    """The whole number of ``dt`` steps in ``seconds`` (see ``whole_steps``)."""
+    if not whole_steps(seconds, dt):
+        raise ValueError(f"{seconds:g} s is not a whole number of {dt:g} s steps")
+    return round(seconds / dt)
 
 
 class ParamsError(ValueError):
@@ -43,9 +57,13 @@ class CollectParams(_Strict):
     start: Literal["reset", "energy_bounded", "box", "mixture"] = "mixture"
     mixture: dict[StartKind, Annotated[float, Field(ge=0, le=1)]] = {"reset": 0.5, "energy_bounded": 0.5}
     max_energy: float = 20.0  # [J] bound of energy_bounded starts; upright rest is 19.6 J
+    timing: Literal["fixed", "irregular"] = "fixed"  # fixed: Acrobot-v1's 0.2 s; irregular: each transition its own step
+    dt_range: list[PosFloat] = [0.05, 0.4]  # [s] irregular steps are uniform over [low, high]
 
     @model_validator(mode="after")
     def _mixture_sums_to_one(self) -> CollectParams:
+        if len(self.dt_range) != 2 or not self.dt_range[0] < self.dt_range[1]:
+            raise ValueError(f"collect.dt_range: must be [low, high] with 0 < low < high, got {self.dt_range}")
         if self.start == "mixture" and not math.isclose(sum(self.mixture.values()), 1.0, abs_tol=1e-9):
             raise ValueError(f"collect.mixture: fractions must sum to 1, got {sum(self.mixture.values()):g}")
         if self.samples < self.episode_length:
@@ -133,11 +151,20 @@ class HorizonParams(_Strict):
     # start and step ("error"), or only measure it as the metric left_box ("report": the report's
     # unwrapped models leave it by design).
     left_box: Literal["error", "report"] = "error"
+    # Continuous time (stage horizon_dt): every model that can answer at each step dt [s] predicts over the
+    # same span of ``seconds``; each must be a whole number of steps.
+    dts: list[PosFloat] = [0.05, 0.1, 0.2, 0.4]
+    seconds: PosFloat = 20.0
 
     @model_validator(mode="after")
     def _steps_cover_report(self) -> HorizonParams:
         if not self.sets:
             raise ValueError("horizon.sets: must name at least one set")
+        if not self.dts or len(set(self.dts)) != len(self.dts):
+            raise ValueError(f"horizon.dts: must name at least one step, each once, got {self.dts}")
+        for dt in self.dts:
+            if not whole_steps(self.seconds, dt):
+                raise ValueError(f"horizon.dts: horizon.seconds = {self.seconds:g} s is not a whole number of {dt:g} s steps")
         if max(self.report_steps) > self.steps:
             raise ValueError(f"horizon.report_steps: must be <= horizon.steps ({self.steps})")
         return self
@@ -182,6 +209,10 @@ class MPCParams(_Strict):
     # Every learned controller and the oracle also plan with each of these costs (mpc.json keys <name>@<cost>).
     extra_costs: list[CostKind] = ["tip_energy"]
     gif: bool = True
+    # Control rates (stage rates): the oracle and every model that can answer at the step plan and act at each
+    # dt [s] on Acrobot-v1 with its dt set; the planning horizon and the episode cap stay in seconds
+    # (planner.horizon and max_steps count steps of 0.2 s), so each must be a whole number of steps.
+    rates: list[PosFloat] = [0.2, 0.1]
 
     @model_validator(mode="after")
     def _non_empty(self) -> MPCParams:
@@ -194,6 +225,12 @@ class MPCParams(_Strict):
                              f"episodes {evaluation.start}..{evaluation.stop - 1}")
         if self.cost.kind in self.extra_costs:
             raise ValueError(f"mpc.extra_costs: {self.cost.kind!r} is already mpc.cost.kind")
+        if len(set(self.rates)) != len(self.rates):
+            raise ValueError(f"mpc.rates: each step once, got {self.rates}")
+        for dt in self.rates:
+            for what, seconds in (("mpc.planner.horizon", self.planner.horizon * DT), ("mpc.max_steps", self.max_steps * DT)):
+                if not whole_steps(seconds, dt):
+                    raise ValueError(f"mpc.rates: {what} = {seconds:g} s is not a whole number of {dt:g} s steps")
         return self
 
 

@@ -35,10 +35,16 @@ class Episode:
     ret: float  # sum of Gymnasium's rewards
     terminated: bool  # reached the line
     seconds_per_action: list[float] = field(default_factory=list)  # planning time of each step (shared by the batch)
+    dt: float = acrobot.DT  # [s] the plant's step
 
     @property
     def steps(self) -> int:
         return len(self.actions)
+
+    @property
+    def seconds(self) -> float:
+        """Simulated time the episode ran [s]: to the line, or the cap."""
+        return self.steps * self.dt
 
 
 def _start(env: gym.Env, seed: int, start: str) -> np.ndarray:
@@ -50,8 +56,13 @@ def _start(env: gym.Env, seed: int, start: str) -> np.ndarray:
     return obs
 
 
-def run_episodes(controller: Controller, seeds: Sequence[int], max_steps: int = acrobot.MAX_EPISODE_STEPS, start: str = "reset") -> list[Episode]:
+def run_episodes(
+    controller: Controller, seeds: Sequence[int], max_steps: int = acrobot.MAX_EPISODE_STEPS, start: str = "reset", dt: float = acrobot.DT
+) -> list[Episode]:
     """Run one episode of Acrobot-v1 per seed under ``controller``, all planned together.
+
+    ``dt`` [s] sets the plant's step (``env.unwrapped.dt``, as Gymnasium documents); the TimeLimit becomes
+    ``max_steps`` steps of that dt (pass the cap in steps of dt: 1,000 at 0.1 s is Acrobot-v1's 100 s).
 
     Each episode is its own Gymnasium environment (with its TimeLimit and termination), reset with
     its seed; at each step the controller plans every unfinished episode in one call, and finished
@@ -59,7 +70,9 @@ def run_episodes(controller: Controller, seeds: Sequence[int], max_steps: int = 
     ``start="box"`` overwrites the reset state with a uniform draw over the whole state box (the
     report's MPC experiment), seeded by the episode's seed.
     """
-    envs = [gym.make(ENV_ID) for _ in seeds]
+    envs = [gym.make(ENV_ID, max_episode_steps=max_steps) for _ in seeds]
+    for env in envs:
+        env.unwrapped.dt = dt
     try:
         obs = [_start(env, s, start) for env, s in zip(envs, seeds, strict=True)]
         controller.reset(list(seeds))
@@ -86,16 +99,18 @@ def run_episodes(controller: Controller, seeds: Sequence[int], max_steps: int = 
             active = still
             if not active:
                 break
-        return [Episode(s, np.array(states[i]), np.array(actions[i], dtype=np.int64), ret[i], bool(terminated[i]), timings[i])
+        return [Episode(s, np.array(states[i]), np.array(actions[i], dtype=np.int64), ret[i], bool(terminated[i]), timings[i], dt)
                 for i, s in enumerate(seeds)]
     finally:
         for env in envs:
             env.close()
 
 
-def run_episode(controller: Controller, seed: int, max_steps: int = acrobot.MAX_EPISODE_STEPS, start: str = "reset") -> Episode:
+def run_episode(
+    controller: Controller, seed: int, max_steps: int = acrobot.MAX_EPISODE_STEPS, start: str = "reset", dt: float = acrobot.DT
+) -> Episode:
     """One episode alone (``run_episodes`` with a batch of one): its timings are the real-time figure."""
-    return run_episodes(controller, [seed], max_steps, start)[0]
+    return run_episodes(controller, [seed], max_steps, start, dt)[0]
 
 
 def summarize(episodes: list[Episode]) -> dict[str, Any]:
@@ -168,7 +183,9 @@ def render_gif(states: np.ndarray, path: str | Path, every: int = 1, size: int =
         frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps) * every, loop=0)
 
 
-def closed_loop_true(controller: Controller, starts: np.ndarray, steps: int, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+def closed_loop_true(
+    controller: Controller, starts: np.ndarray, steps: int, seeds: Sequence[int], dt: float = acrobot.DT
+) -> tuple[np.ndarray, np.ndarray]:
     """Run ``controller`` on the exact batched dynamics for ``steps`` from (E, 4) starts, ignoring termination.
 
     Returns (states (E, steps + 1, 4), actions (E, steps)): the states swing-ups visit, and beyond.
@@ -179,6 +196,6 @@ def closed_loop_true(controller: Controller, starts: np.ndarray, steps: int, see
     for _ in range(steps):
         a = controller.act(states[-1])
         controller.observe(states[-1], a)
-        states.append(acrobot.step(states[-1], a))
+        states.append(acrobot.step(states[-1], a, dt))
         actions.append(a)
     return np.stack(states, 1), np.stack(actions, 1).astype(np.int64)

@@ -26,6 +26,7 @@ SCHEMA = pa.schema(
         pa.field("start", pa.string(), nullable=False),
         *[pa.field(c, pa.float64(), nullable=False) for c in STATE_COLUMNS],
         pa.field("action", pa.int8(), nullable=False),
+        pa.field("dt", pa.float64(), nullable=False),  # [s] the transition's step (0.2 under collect.timing: fixed)
         *[pa.field(c, pa.float64(), nullable=False) for c in NEXT_COLUMNS],
     ]
 )
@@ -61,12 +62,25 @@ def sample_starts(kind: str, n: int, rng: np.random.Generator, max_energy: float
     raise ValueError(f"unknown start distribution {kind!r}; choose one of {START_KINDS}")
 
 
-def rollout_true(starts: np.ndarray, actions: np.ndarray, progress: bool = False) -> np.ndarray:
-    """Exact batched dynamics: (B, 4) starts and (B, T) actions -> (B, T + 1, 4) states."""
+def rollout_true(
+    starts: np.ndarray, actions: np.ndarray, progress: bool = False, dt: float | np.ndarray = acrobot.DT, exact: bool = False
+) -> np.ndarray:
+    """The plant, batched: (B, 4) starts and (B, T) actions -> (B, T + 1, 4) states.
+
+    ``dt`` [s] is the plant's step (Gymnasium's ``env.unwrapped.dt``): a number, or (B, T) one per
+    transition. ``exact`` integrates the exact flow over each step (``acrobot.exact_step``, a number dt
+    only) instead of the plant's one RK4 step.
+    """
     states = np.empty((starts.shape[0], actions.shape[1] + 1, 4))
     states[:, 0] = starts
+    per_step = isinstance(dt, np.ndarray)
+    if exact and per_step:
+        raise ValueError("rollout_true: the exact flow takes one dt for the whole batch")
     for t in tqdm(range(actions.shape[1]), desc="collect", disable=not progress, unit="step"):
-        states[:, t + 1] = acrobot.step(states[:, t], actions[:, t])
+        if exact:
+            states[:, t + 1] = acrobot.exact_step(states[:, t], actions[:, t], dt)
+        else:
+            states[:, t + 1] = acrobot.step(states[:, t], actions[:, t], dt[:, t] if per_step else dt)
     return states
 
 
@@ -88,21 +102,34 @@ def collect(
     max_energy: float,
     seed: int,
     progress: bool = False,
+    timing: str = "fixed",
+    dt_range: tuple[float, float] = (0.05, 0.4),
 ) -> pa.Table:
-    """Collect ``samples`` uniformly-random-action transitions in trajectories of ``episode_length``."""
+    """Collect ``samples`` uniformly-random-action transitions in trajectories of ``episode_length``.
+
+    ``timing="fixed"`` steps the plant by Acrobot-v1's 0.2 s; ``"irregular"`` gives every transition its
+    own step, uniform over ``dt_range`` [s] (drawn after the actions, so the fixed data's draws stay as they were).
+    """
     rng = np.random.default_rng(seed)
     n_episodes = -(-samples // episode_length)
     counts = episodes_per_start(start, mixture, n_episodes)
     kinds = np.concatenate([[k] * c for k, c in counts.items()])
     starts = np.concatenate([sample_starts(k, c, rng, max_energy) for k, c in counts.items()])
     actions = rng.integers(0, acrobot.N_ACTIONS, size=(n_episodes, episode_length))
-    states = rollout_true(starts, actions, progress)  # (E, L + 1, 4)
+    if timing == "fixed":
+        dts = np.full(actions.shape, acrobot.DT)
+    elif timing == "irregular":
+        dts = rng.uniform(dt_range[0], dt_range[1], size=actions.shape)
+    else:
+        raise ValueError(f"unknown timing {timing!r}; choose fixed or irregular")
+    states = rollout_true(starts, actions, progress, dt=acrobot.DT if timing == "fixed" else dts)  # (E, L + 1, 4)
     episode = np.repeat(np.arange(n_episodes, dtype=np.int32), episode_length)
     t = np.tile(np.arange(episode_length, dtype=np.int32), n_episodes)
     cols: dict[str, np.ndarray] = {"episode": episode, "t": t, "start": np.repeat(kinds, episode_length)}
     for i, c in enumerate(STATE_COLUMNS):
         cols[c] = states[:, :-1, i].reshape(-1)
     cols["action"] = actions.reshape(-1).astype(np.int8)
+    cols["dt"] = dts.reshape(-1)
     for i, c in enumerate(NEXT_COLUMNS):
         cols[c] = states[:, 1:, i].reshape(-1)
     table = pa.table(cols, schema=SCHEMA)
@@ -141,6 +168,9 @@ def read_table(path: str | Path) -> pa.Table:
         values = table[c].to_numpy()
         if not np.isfinite(values).all():
             raise DataError(f"{path}: column {c!r} holds {int((~np.isfinite(values)).sum())} NaN or infinite values")
+    dts = table["dt"].to_numpy()
+    if not (np.isfinite(dts).all() and (dts > 0).all()):
+        raise DataError(f"{path}: column 'dt' holds {int((~(np.isfinite(dts) & (dts > 0))).sum())} values that are not positive and finite")
     actions = table["action"].to_numpy()
     if actions.min() < 0 or actions.max() >= acrobot.N_ACTIONS:
         raise DataError(f"{path}: column 'action' holds values outside 0..{acrobot.N_ACTIONS - 1}")
@@ -162,11 +192,11 @@ def split_by_episode(table: pa.Table, test_fraction: float, seed: int) -> tuple[
     return table.filter(pa.array(~is_test)), table.filter(pa.array(is_test))
 
 
-def to_windows(table: pa.Table, length: int) -> tuple[np.ndarray, np.ndarray]:
+def to_windows(table: pa.Table, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All contiguous windows of ``length`` transitions within an episode.
 
     Returns:
-        states: (N, length + 1, 4) and actions: (N, length), with N windows over all episodes.
+        states: (N, length + 1, 4), actions: (N, length) and steps dt [s]: (N, length), with N windows over all episodes.
     """
     ep = table["episode"].to_numpy()
     s = np.stack([table[c].to_numpy() for c in STATE_COLUMNS], -1)
@@ -175,11 +205,12 @@ def to_windows(table: pa.Table, length: int) -> tuple[np.ndarray, np.ndarray]:
     # A window may start at row i when rows i .. i+length-1 are consecutive steps of one episode.
     t = table["t"].to_numpy()
     n = len(ep) - length + 1
+    dts = table["dt"].to_numpy()
     if n <= 0:
-        return np.empty((0, length + 1, 4)), np.empty((0, length), dtype=np.int64)
+        return np.empty((0, length + 1, 4)), np.empty((0, length), dtype=np.int64), np.empty((0, length))
     ok = (ep[length - 1 :] == ep[:n]) & (t[length - 1 :] - t[:n] == length - 1)
     idx = np.flatnonzero(ok)
     offsets = np.arange(length)
     rows = idx[:, None] + offsets  # (N, length)
     states = np.concatenate([s[rows], s_next[rows[:, -1:]]], 1)
-    return states, a[rows]
+    return states, a[rows], dts[rows]

@@ -46,6 +46,9 @@ class Codec(nn.Module):
         target: ``delta`` (wrapped state change) or ``next`` (the next state itself).
         action_input: ``onehot`` (3 columns) or ``index`` (the action number 0/1/2 as one column).
         wrap_outputs: wrap angles and clip velocities after each prediction.
+        dt_input: the transition's step dt [s] is a last input column, standardised (a discrete-time model
+            trained on irregular samples: the continuous-time MBRL literature's baseline). The NODE never
+            takes it: it integrates over dt instead.
     """
 
     def __init__(
@@ -54,14 +57,19 @@ class Codec(nn.Module):
         target: TargetKind = "delta",
         action_input: ActionInput = "onehot",
         wrap_outputs: bool = True,
+        dt_input: bool = False,
     ) -> None:
         super().__init__()
         self.features, self.target, self.action_input, self.wrap_outputs = features, target, action_input, wrap_outputs
+        self.dt_input = dt_input
         n_feat = 6 if features == "trig" else 4
         self.register_buffer("feat_mean", torch.zeros(n_feat))
         self.register_buffer("feat_std", torch.ones(n_feat))
         self.register_buffer("target_mean", torch.zeros(acrobot.STATE_DIM))
         self.register_buffer("target_std", torch.ones(acrobot.STATE_DIM))
+        if dt_input:  # (only then: the checkpoints of fixed-step models keep their keys)
+            self.register_buffer("dt_mean", torch.zeros(()))
+            self.register_buffer("dt_std", torch.ones(()))
 
     @property
     def feature_dim(self) -> int:
@@ -69,10 +77,16 @@ class Codec(nn.Module):
 
     @property
     def input_dim(self) -> int:
-        return self.feature_dim + (acrobot.N_ACTIONS if self.action_input == "onehot" else 1)
+        return self.feature_dim + (acrobot.N_ACTIONS if self.action_input == "onehot" else 1) + int(self.dt_input)
 
-    def fit(self, states: np.ndarray, next_states: np.ndarray) -> None:
-        """Set the normalisation statistics from training transitions (N, 4) -> (N, 4)."""
+    def fit(self, states: np.ndarray, next_states: np.ndarray, dts: np.ndarray | None = None) -> None:
+        """Set the normalisation statistics from training transitions (N, 4) -> (N, 4) over steps (N,) [s]."""
+        if self.dt_input:
+            if dts is None:
+                raise ValueError("Codec(dt_input=True).fit needs the transitions' steps dt")
+            d = torch.as_tensor(dts, dtype=torch.float64)
+            self.dt_mean.copy_(d.mean())
+            self.dt_std.copy_(d.std().clamp_min(_MIN_STD) if d.numel() > 1 else torch.ones(()))
         s = torch.as_tensor(states, dtype=torch.float64)
         feats = state_features(s, self.features)
         targets = self._raw_target(s, torch.as_tensor(next_states, dtype=torch.float64))
@@ -94,9 +108,14 @@ class Codec(nn.Module):
             return nn.functional.one_hot(actions.long(), acrobot.N_ACTIONS).to(dtype)
         return actions.to(dtype)[..., None]
 
-    def encode(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """(B, 4) states and (B,) actions -> (B, input_dim) network inputs."""
-        return torch.cat([self.encode_state(states), self.encode_action(actions, states.dtype)], -1)
+    def encode(self, states: torch.Tensor, actions: torch.Tensor, dt: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, 4) states, (B,) actions [and (B,) steps dt, with ``dt_input``] -> (B, input_dim) network inputs."""
+        cols = [self.encode_state(states), self.encode_action(actions, states.dtype)]
+        if self.dt_input:
+            if dt is None:
+                raise ValueError("a model with a dt input needs the step dt of each prediction")
+            cols.append(((dt.to(states.dtype) - self.dt_mean) / self.dt_std)[..., None])
+        return torch.cat(cols, -1)
 
     def target_norm(self, states: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
         """The standardised training target for the transition states -> next_states, (B, 4)."""

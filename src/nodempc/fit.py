@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -16,9 +16,9 @@ from tqdm import tqdm
 
 from nodempc.data import DataError, split_by_episode, to_windows
 from nodempc.features import Codec
-from nodempc.models import build_model, macs_per_step
+from nodempc.models import MODELS, build_model, macs_per_step
 from nodempc.seeding import seed_everything
-from nodempc.training import TrainConfig, TrainResult, evaluate_loss, save_checkpoint, train_model, window_length
+from nodempc.training import TrainConfig, TrainResult, evaluate_loss, regular_steps, save_checkpoint, train_model, window_length
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +29,7 @@ class CodecConfig:
     target: str = "delta"
     action_input: str = "onehot"
     wrap_outputs: bool = True
+    dt_input: bool = False  # set by fit_seeds for a discrete-time model on irregular data
 
 
 @dataclass
@@ -41,7 +42,7 @@ class SeedResult:
     macs_per_step: float  # multiply-accumulates of one prediction step, per sample
 
 
-def _windows(table: pa.Table, length: int, what: str) -> tuple[np.ndarray, np.ndarray]:
+def _windows(table: pa.Table, length: int, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     windows = to_windows(table, length)
     if windows[0].shape[0] == 0:
         raise DataError(f"{what}: no trajectory window of {length} steps; collect longer episodes or shorten the window")
@@ -58,16 +59,17 @@ class _Job:
     arch: dict[str, Any]
     codec_cfg: CodecConfig
     cfg: TrainConfig
-    train_w: tuple[np.ndarray, np.ndarray]
-    val_w: tuple[np.ndarray, np.ndarray]
-    test_w: dict[str, tuple[np.ndarray, np.ndarray]]
+    train_w: tuple[np.ndarray, np.ndarray, np.ndarray]
+    val_w: tuple[np.ndarray, np.ndarray, np.ndarray]
+    test_w: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
     one_step: np.ndarray
+    one_step_dt: np.ndarray
     out_dir: Path
     device: str
     progress: bool
 
 
-def _test_windows(table: pa.Table, length: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _test_windows(table: pa.Table, length: int) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Test windows overall and per start distribution (the ``start`` column)."""
     out = {"all": _windows(table, length, "test split")}
     for kind in sorted(set(table["start"].to_pylist())):
@@ -82,15 +84,16 @@ def _fit_one(job: _Job) -> SeedResult:
     device = torch.device(job.device)
     gen = seed_everything(job.seed)
     codec = Codec(**asdict(job.codec_cfg))
-    codec.fit(job.one_step[:, 0], job.one_step[:, 1])
+    codec.fit(job.one_step[:, 0], job.one_step[:, 1], job.one_step_dt)
     model = build_model(job.name, codec, **job.arch)
     n_params = sum(p.numel() for p in model.parameters())
     log.info("training %s seed %d: %d parameters, %d windows", job.name, job.seed, n_params, len(job.train_w[0]))
     res = train_model(f"{job.name}/seed{job.seed}", model, job.train_w, job.val_w, job.cfg, gen, device, progress=job.progress)
-    test_mse = {
-        kind: evaluate_loss(res.model, torch.as_tensor(w[0], dtype=torch.float32, device=device), torch.as_tensor(w[1], device=device), False)
-        for kind, w in job.test_w.items()
-    }
+    test_mse = {}
+    for kind, w in job.test_w.items():
+        s, a, dts = regular_steps(w, res.model.dt)
+        test_mse[kind] = evaluate_loss(res.model, torch.as_tensor(s, dtype=torch.float32, device=device), torch.as_tensor(a, device=device), False,
+                                       dts=None if dts is None else torch.as_tensor(dts, dtype=torch.float32, device=device))
     path = job.out_dir / f"seed{job.k}.pt"
     meta = {"seed": job.seed, "train": asdict(job.cfg), "test_mse": test_mse, "best_iteration": res.best_iteration}
     res.model = res.model.cpu()
@@ -98,7 +101,7 @@ def _fit_one(job: _Job) -> SeedResult:
     log.info("%s seed %d: test MSE %.3g (best iteration %d) in %.1f s -> %s",
              job.name, job.seed, test_mse["all"], res.best_iteration, res.seconds, path)
     sample = torch.as_tensor(job.one_step[:64, 0], dtype=torch.float32)
-    macs = macs_per_step(res.model, sample, torch.zeros(len(sample), dtype=torch.long))
+    macs = macs_per_step(res.model, sample, torch.zeros(len(sample), dtype=torch.long))  # at the model's own step
     return SeedResult(job.seed, path, res, test_mse, n_params, macs)
 
 
@@ -129,11 +132,17 @@ def fit_seeds(
     """
     length = window_length(name, cfg.rollout_steps, gru_window)
     fit_part, val_part = split_by_episode(train_table, val_fraction, seeds[0])
+    one_step = to_windows(fit_part, 1)
+    if not MODELS[name].continuous_time and not np.all(train_table["dt"].to_numpy() == MODELS[name].dt):
+        # Irregular steps: a discrete-time model takes each transition's dt as an input (the NODE integrates over it).
+        codec_cfg = replace(codec_cfg, dt_input=True)
+        log.info("%s: the training data hold irregular steps: dt is an input", name)
     common = {
         "name": name, "arch": arch, "codec_cfg": codec_cfg, "cfg": cfg,
         "train_w": _windows(fit_part, length, "train split"), "val_w": _windows(val_part, length, "validation split"),
         "test_w": _test_windows(test_table, length),
-        "one_step": to_windows(fit_part, 1)[0],  # (N, 2, 4): normalisation statistics from training data only
+        "one_step": one_step[0],  # (N, 2, 4): normalisation statistics from training data only
+        "one_step_dt": one_step[2][:, 0],
         "out_dir": Path(out_dir), "device": str(device),
     }
     Path(out_dir).mkdir(parents=True, exist_ok=True)

@@ -171,3 +171,86 @@ def mpc_summary(summary: Mapping[str, Mapping[str, object]], path: str | Path) -
             label.set_horizontalalignment("right")
     axes[0].set_ylim(0, 1.05)
     _save(fig, path)
+
+
+def _dt_alpha(dts: Sequence[str], key: str) -> float:
+    """Line shade of a step among ``dts`` (sorted by value): the finest step palest."""
+    order = sorted(dts, key=float)
+    return 0.35 + 0.65 * order.index(key) / max(1, len(order) - 1)
+
+
+def error_vs_time(curves: Mapping[str, Mapping[str, np.ndarray]], threshold: float, path: str | Path) -> None:
+    """Median angle error against time [s] for each (model, query step dt), one panel per set (stage horizon_dt).
+
+    Args:
+        curves: {set: {"<model>@<dt>": (2, P) time and error}}; the model ``plant`` is the plant at dt
+            against the exact flow (dotted).
+    """
+    fig, axes = plt.subplots(1, len(curves), figsize=(4.4 * len(curves), 3.6), squeeze=False, sharey=True)
+    for ax, (set_name, by_key) in zip(axes[0], curves.items(), strict=True):
+        dts = sorted({k.partition("@")[2] for k in by_key}, key=float)
+        for key, (t, err) in by_key.items():
+            name, _, dt = key.partition("@")
+            ls = ":" if name == "plant" else ("-" if float(dt) == acrobot.DT else "--")
+            ax.plot(t[1:], np.maximum(err[1:], 1e-12), color=_color(name) if name != "plant" else "tab:gray", ls=ls,
+                    alpha=_dt_alpha(dts, dt), lw=1.0, label=f"{name} @ {dt} s")
+        ax.axhline(threshold, color="red", lw=0.8, ls="--")
+        ax.set(yscale="log", xlabel="time [s]", title=f"{set_name} (random action every step)")
+    axes[0, 0].set_ylabel("median larger angle error [rad]")
+    axes[0, -1].legend(fontsize=6, ncol=2)
+    _save(fig, path)
+
+
+def valid_horizon_vs_dt(results: Mapping[str, Mapping[str, Mapping[str, Mapping[str, float]]]], path: str | Path,
+                        keys: Sequence[str] = ("valid_horizon_s", "valid_horizon_s_held")) -> None:
+    """Valid horizon [s] against the query step dt, one panel per set, a line per model (n/a steps left out).
+
+    Solid: random actions every step; dashed: the 0.2 s signal held. The plant row is the plant at dt
+    against the exact flow (gray).
+    """
+    sets = list(next(iter(results.values())))
+    fig, axes = plt.subplots(1, len(sets), figsize=(4.2 * len(sets), 3.4), squeeze=False, sharey=True)
+    for ax, set_name in zip(axes[0], sets, strict=True):
+        for name, by_set in results.items():
+            by_dt = by_set[set_name]
+            for key, ls in zip(keys, ("-", "--"), strict=False):
+                metric = f"{key.replace('valid_horizon_s', 'valid_horizon_s_exact')}" if name == "plant" else key
+                pts = sorted((float(d), m[metric]) for d, m in by_dt.items() if metric in m)
+                if pts:
+                    x, y = np.array(pts).T
+                    ax.plot(x, y, marker="o", ms=3, ls=ls, color=_color(name) if name != "plant" else "tab:gray",
+                            label=f"{name}{' (vs exact flow)' if name == 'plant' else ''}{', held 0.2 s' if ls == '--' else ''}")
+        ax.axvline(acrobot.DT, color="black", lw=0.6, ls=":")
+        ticks = sorted({float(d) for by_set in results.values() for d in by_set[set_name]})
+        ax.set(xscale="log", xlabel="query step dt [s]", title=set_name)
+        ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+        ax.minorticks_off()
+    axes[0, 0].set_ylabel("valid horizon [s] (median over starts)")
+    axes[0, -1].legend(fontsize=6)
+    _save(fig, path)
+
+
+def rates_summary(results: Mapping[str, Mapping[str, Mapping]], path: str | Path) -> None:
+    """Success rate and mean seconds to the line of each controller at each control step (stage rates); n/a left out."""
+    rates = list(results)
+    names = list(dict.fromkeys(n for by in results.values() for n in by))
+    fig, axes = plt.subplots(1, 2, figsize=(8.5, 3.2))
+    width = 0.8 / max(1, len(rates))
+    for j, rate in enumerate(rates):
+        for i, name in enumerate(names):
+            r = results[rate].get(name, {})
+            x = i + (j - (len(rates) - 1) / 2) * width
+            if not r.get("answers"):
+                axes[0].text(x, 0.02, "n/a", ha="center", fontsize=6, rotation=90)
+                continue
+            for ax, key in zip(axes, ("success_rate", "mean_seconds"), strict=True):
+                lo, hi = r[f"{key}_ci95"]
+                ax.bar(x, r[key], width, color=_color(name), alpha=_dt_alpha(rates, rate), edgecolor="black", lw=0.4,
+                       yerr=[[max(0.0, r[key] - lo)], [max(0.0, hi - r[key])]], capsize=2, ecolor="tab:red",
+                       label=f"{rate} s" if i == 0 and ax is axes[0] else None)
+    for ax, (ylabel, title) in zip(axes, (("success rate", "Reached the line (95% Wilson)"),
+                                           ("seconds per episode", "Time to the line [s] (cap = never)")), strict=True):
+        ax.set(xticks=np.arange(len(names)), xticklabels=names, ylabel=ylabel, title=title)
+    axes[0].set_ylim(0, 1.05)
+    axes[0].legend(title="control step (shade)", fontsize=7)
+    _save(fig, path)

@@ -1,10 +1,12 @@
-"""Named params presets (presets/ablation.yaml) as `dvc exp run -S` overrides.
+"""Named params presets as `dvc exp run -S` overrides: the ablation steps (presets/ablation.yaml, cumulative)
+and stand-alone studies (presets/studies.yaml, each on the defaults alone).
 
     python -m nodempc.presets list
     python -m nodempc.presets args as-reported     # the -S flags of one step (cumulative)
     python -m nodempc.presets check                # every step gives valid params; the last = defaults
     python -m nodempc.presets run as-reported      # dvc exp run --temp -n as-reported <its -S flags>, then export
     python -m nodempc.presets run as-reported --name as-reported-80-20 split.test_fraction=0.2   # a variant
+    python -m nodempc.presets queue irregular      # dvc exp run --queue -n irregular <its -S flags> (then: dvc queue start)
     python -m nodempc.presets ablation [JOBS] [STEP...]   # queue every step (or these), run JOBS at once, wait, export each
     python -m nodempc.presets export NAME...       # copy an experiment's metrics/figures to presets/results/NAME
 """
@@ -25,14 +27,26 @@ import yaml
 from nodempc.config import Params, parse_params
 
 
+STUDIES = Path("presets/studies.yaml")  # stand-alone experiments (not cumulative)
+
+
 def load(path: str | Path = "presets/ablation.yaml") -> dict[str, dict[str, Any]]:
     return yaml.safe_load(Path(path).read_text())
 
 
-def overrides(steps: dict[str, dict[str, Any]], name: str) -> dict[str, Any]:
-    """The cumulative overrides of step ``name``: its own and those of every step before it."""
+def load_studies(path: str | Path = STUDIES) -> dict[str, dict[str, Any]]:
+    return yaml.safe_load(Path(path).read_text()) if Path(path).is_file() else {}
+
+
+def overrides(steps: dict[str, dict[str, Any]], name: str, studies: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+    """The cumulative overrides of step ``name``: its own and those of every step before it; or, for a
+    stand-alone study of ``studies``, its own only."""
+    if studies and name in studies:
+        if name in steps:
+            raise KeyError(f"preset {name!r} is both an ablation step and a study")
+        return dict(studies[name]["set"])
     if name not in steps:
-        raise KeyError(f"unknown preset {name!r}; choose one of {list(steps)}")
+        raise KeyError(f"unknown preset {name!r}; choose one of {[*steps, *(studies or {})]}")
     out: dict[str, Any] = {}
     for step, spec in steps.items():
         out.update(spec["set"])
@@ -86,11 +100,13 @@ def export(name: str, results: Path = RESULTS) -> Path:
     return out
 
 
-def run_command(steps: dict[str, dict[str, Any]], step: str, rest: list[str]) -> tuple[str, list[str]]:
-    """The experiment name and `dvc exp run --temp` command of ``step``; ``rest``: [--name EXP] [key=value ...]."""
+def run_command(
+    steps: dict[str, dict[str, Any]], step: str, rest: list[str], studies: dict[str, dict[str, Any]] | None = None, mode: str = "--temp"
+) -> tuple[str, list[str]]:
+    """The experiment name and `dvc exp run --temp` (or ``--queue``) command of ``step``; ``rest``: [--name EXP] [key=value ...]."""
     name = rest[rest.index("--name") + 1] if "--name" in rest else step
     extra = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in rest if "=" in kv)}
-    return name, ["dvc", "exp", "run", "--temp", "-n", name, *set_flags({**overrides(steps, step), **extra})]
+    return name, ["dvc", "exp", "run", mode, "-n", name, *set_flags({**overrides(steps, step, studies), **extra})]
 
 
 _ACTIVE = ("Queued", "Running")
@@ -153,19 +169,21 @@ def ablation(steps: dict[str, dict[str, Any]], jobs: int, only: list[str] | None
 
 
 def main(argv: list[str]) -> None:
-    steps = load()
+    steps, studies = load(), load_studies()
     if argv[:1] == ["list"]:
-        for name, spec in steps.items():
+        for name, spec in {**steps, **studies}.items():
             print(f"{name}: {spec['doc']}")
     elif argv[:1] == ["args"] and len(argv) == 2:
-        print(" ".join(f"'{f}'" for f in set_flags(overrides(steps, argv[1]))))
-    elif argv[:1] == ["run"] and len(argv) >= 2:
-        # run STEP [--name EXP] [key=value ...]: a step, optionally with extra overrides as a variant of it.
-        # --temp: run in a temporary copy, leaving the workspace and its params.yaml as they are.
-        name, cmd = run_command(steps, argv[1], argv[2:])
+        print(" ".join(f"'{f}'" for f in set_flags(overrides(steps, argv[1], studies))))
+    elif argv[:1] in (["run"], ["queue"]) and len(argv) >= 2:
+        # run|queue STEP [--name EXP] [key=value ...]: a step or study, optionally with extra overrides as a variant.
+        # run: in a temporary copy (--temp), leaving the workspace and its params.yaml as they are, then exported;
+        # queue: a queued experiment of this commit (start it with `dvc queue start`, export it when it is done).
+        name, cmd = run_command(steps, argv[1], argv[2:], studies, "--temp" if argv[0] == "run" else "--queue")
         subprocess.run(["dvc", "exp", "remove", name], capture_output=True, check=False)  # an earlier run on this commit
         subprocess.run(cmd, check=True)
-        print(f"{name}: exported to {export(name)}")
+        if argv[0] == "run":
+            print(f"{name}: exported to {export(name)}")
     elif argv[:1] == ["ablation"]:
         ablation(steps, int(argv[1]) if len(argv) > 1 else 2, argv[2:] or None)
     elif argv[:1] == ["export"] and len(argv) >= 2:
@@ -175,9 +193,11 @@ def main(argv: list[str]) -> None:
         base = yaml.safe_load(Path("params.yaml").read_text())
         for name in steps:
             parse_params(apply(base, overrides(steps, name)), f"preset {name}")
+        for name in studies:
+            parse_params(apply(base, overrides(steps, name, studies)), f"study {name}")
         if parse_params(apply(base, overrides(steps, list(steps)[-1]))) != Params.model_validate(base):
             raise SystemExit("the last ablation step does not give the default params")
-        print(f"{len(steps)} presets valid; the last equals params.yaml")
+        print(f"{len(steps)} presets and {len(studies)} studies valid; the last preset equals params.yaml")
     else:
         raise SystemExit(__doc__)
 

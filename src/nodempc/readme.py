@@ -29,7 +29,7 @@ from nodempc.results import paired_verdict, read_metrics, read_presets
 
 BEGIN = "<!-- generated:results -->"
 END = "<!-- /generated:results -->"
-STAGE_ORDER = ("collect", "split", "train", "horizon", "mpc", "report")  # dvc.yaml's order; timing files by prefix
+STAGE_ORDER = ("collect", "split", "train", "horizon", "horizon_dt", "mpc", "rates", "report")  # dvc.yaml's order; timing files by prefix
 ABLATION_CONTROLLERS = ("oracle", "gru", "mlp", "node", "oracle_report")
 
 

@@ -55,7 +55,9 @@ class TrainResult:
     val_curve: list[tuple[int, float]] = field(default_factory=list)  # (iteration, validation loss)
 
 
-def sequence_loss(model: TransitionModel, states: torch.Tensor, actions: torch.Tensor, free_run: bool) -> torch.Tensor:
+def sequence_loss(
+    model: TransitionModel, states: torch.Tensor, actions: torch.Tensor, free_run: bool, dts: torch.Tensor | None = None
+) -> torch.Tensor:
     """Mean standardised-target MSE over a window.
 
     Args:
@@ -63,15 +65,16 @@ def sequence_loss(model: TransitionModel, states: torch.Tensor, actions: torch.T
         actions: (B, L) actions.
         free_run: feed the model's own predictions back (a multi-step rollout loss); otherwise each
             step starts from the true state (teacher forcing; for L = 1 the one-step loss).
+        dts: (B, L) each transition's step [s] (irregular data); None: every step is the model's own.
     """
     if not free_run:
-        out = model.sequence_norm(states[:, :-1], actions)  # (B, L, 4)
+        out = model.sequence_norm(states[:, :-1], actions, dts)  # (B, L, 4)
         return torch.mean((out - model.codec.target_norm(states[:, :-1], states[:, 1:])) ** 2)
     hidden = model.initial_hidden(states.shape[0])
     current = states[:, 0]
     total = states.new_zeros(())
     for t in range(actions.shape[1]):
-        out, hidden = model.forward_norm(current, actions[:, t], hidden)  # (B, 4)
+        out, hidden = model.forward_norm(current, actions[:, t], hidden, None if dts is None else dts[:, t])  # (B, 4)
         total = total + torch.mean((out - model.codec.target_norm(current, states[:, t + 1])) ** 2)
         current = model.codec.decode(current, out)
     return total / actions.shape[1]
@@ -87,22 +90,41 @@ def _optimizer(cfg: TrainConfig, params: Any) -> torch.optim.Optimizer:
     return kinds[cfg.optimizer](params, lr=cfg.lr, weight_decay=cfg.weight_decay)
 
 
+Windows = tuple[np.ndarray, np.ndarray, np.ndarray | None]  # states (N, L + 1, 4), actions (N, L), steps (N, L) or None
+
+
+def regular_steps(windows: tuple[np.ndarray, ...], dt: float) -> Windows:
+    """(states, actions, steps) windows with the steps dropped (None) when every one is ``dt``: a model
+    trained at its own fixed step computes exactly what it did before steps were recorded."""
+    states, actions, *rest = windows
+    dts = rest[0] if rest else None
+    if dts is not None and np.all(dts == dt):
+        dts = None
+    return states, actions, dts
+
+
+def _tensor_dts(dts: np.ndarray | None, device: torch.device | str = "cpu") -> torch.Tensor | None:
+    return None if dts is None else torch.as_tensor(dts, dtype=torch.float32, device=device)
+
+
 @torch.no_grad()
-def evaluate_loss(model: TransitionModel, states: torch.Tensor, actions: torch.Tensor, free_run: bool, chunk: int = 8192) -> float:
+def evaluate_loss(
+    model: TransitionModel, states: torch.Tensor, actions: torch.Tensor, free_run: bool, chunk: int = 8192, dts: torch.Tensor | None = None
+) -> float:
     """``sequence_loss`` over a whole set, in chunks."""
     model.eval()
     total = 0.0
     for i in range(0, states.shape[0], chunk):
         s, a = states[i : i + chunk], actions[i : i + chunk]
-        total += float(sequence_loss(model, s, a, free_run)) * s.shape[0]
+        total += float(sequence_loss(model, s, a, free_run, None if dts is None else dts[i : i + chunk])) * s.shape[0]
     return total / states.shape[0]
 
 
 def train_model(
     name: str,
     model: TransitionModel,
-    train: tuple[np.ndarray, np.ndarray],
-    val: tuple[np.ndarray, np.ndarray],
+    train: tuple[np.ndarray, ...],
+    val: tuple[np.ndarray, ...],
     cfg: TrainConfig,
     generator: torch.Generator,
     device: torch.device,
@@ -113,16 +135,19 @@ def train_model(
 
     Args:
         name: model name, for messages.
-        train, val: (states (N, L + 1, 4), actions (N, L)) windows.
+        train, val: (states (N, L + 1, 4), actions (N, L)[, steps (N, L) or None]) windows (``regular_steps``).
         cfg: optimisation settings.
         generator: seeded generator for batch sampling.
         on_log: called with (iteration, metrics) every ``log_every`` iterations and at validation.
     """
     model.to(device)
+    train, val = regular_steps(train, model.dt), regular_steps(val, model.dt)
     s_train = torch.as_tensor(train[0], dtype=torch.float32)
     a_train = torch.as_tensor(train[1])
+    dt_train = _tensor_dts(train[2])
     s_val = torch.as_tensor(val[0], dtype=torch.float32, device=device)
     a_val = torch.as_tensor(val[1], device=device)
+    dt_val = _tensor_dts(val[2], device)
     free_run = cfg.rollout_steps > 1
     # The batch counts transitions, so that every model sees the same number of targets per step:
     # a window of L steps holds L of them.
@@ -139,7 +164,8 @@ def train_model(
     for it in bar:
         model.train()
         idx = torch.randint(0, s_train.shape[0], (n_windows,), generator=generator)
-        loss = sequence_loss(model, s_train[idx].to(device), a_train[idx].to(device), free_run)
+        dts = None if dt_train is None else dt_train[idx].to(device)
+        loss = sequence_loss(model, s_train[idx].to(device), a_train[idx].to(device), free_run, dts)
         if not torch.isfinite(loss):
             raise DivergenceError(f"model {name!r} diverged at iteration {it}: loss is {float(loss)}")
         opt.zero_grad(set_to_none=True)
@@ -156,7 +182,7 @@ def train_model(
             if on_log:
                 on_log(it, {"train/loss": mean, "train/lr": sched.get_last_lr()[0]})
         if it % cfg.eval_every == 0 or it == cfg.iterations:
-            val_loss = evaluate_loss(model, s_val, a_val, free_run)
+            val_loss = evaluate_loss(model, s_val, a_val, free_run, dts=dt_val)
             if not math.isfinite(val_loss):
                 raise DivergenceError(f"model {name!r} diverged at iteration {it}: validation loss is {val_loss}")
             result.val_curve.append((it, val_loss))
@@ -179,7 +205,8 @@ def save_checkpoint(path: str | Path, name: str, model: TransitionModel, arch: d
         "version": CHECKPOINT_VERSION,
         "name": name,
         "arch": arch,
-        "codec": {"features": codec.features, "target": codec.target, "action_input": codec.action_input, "wrap_outputs": codec.wrap_outputs},
+        "codec": {"features": codec.features, "target": codec.target, "action_input": codec.action_input, "wrap_outputs": codec.wrap_outputs,
+                  **({"dt_input": True} if codec.dt_input else {})},  # (a fixed-step model's file stays as it was)
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "meta": meta,
     }

@@ -9,7 +9,7 @@ from torch import nn
 
 from nodempc import acrobot
 from nodempc.features import Codec
-from nodempc.models.base import Hidden, TransitionModel, mlp
+from nodempc.models.base import Hidden, Step, TransitionModel, mlp
 
 
 class GRUModel(TransitionModel):
@@ -45,16 +45,20 @@ class GRUModel(TransitionModel):
     def initial_hidden(self, batch: int) -> Hidden:
         return torch.zeros(batch, self.hidden_size, device=self.codec.feat_mean.device)
 
-    def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden) -> tuple[torch.Tensor, Hidden]:
-        x = self.codec.encode(states, actions)  # (B, input_dim)
+    def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden, dt: Step = None) -> tuple[torch.Tensor, Hidden]:
+        self.check_dt(dt)
+        x = self.codec.encode(states, actions, self.dt_column(dt, states))  # (B, input_dim)
         if hidden is None:
             hidden = self.initial_hidden(states.shape[0])
         _, h = self.gru(x[:, None], hidden[None])  # h: (1, B, hidden_size)
         hidden = h[0]
         return self.head(torch.cat([hidden, x], -1)), hidden
 
-    def sequence_norm(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def sequence_norm(self, states: torch.Tensor, actions: torch.Tensor, dt: Step = None) -> torch.Tensor:
+        self.check_dt(dt)
         b, length = actions.shape
-        x = self.codec.encode(states.reshape(b * length, -1), actions.reshape(-1)).reshape(b, length, -1)
+        flat_states = states.reshape(b * length, -1)
+        flat_dt = dt.reshape(-1) if isinstance(dt, torch.Tensor) and dt.ndim > 0 else dt
+        x = self.codec.encode(flat_states, actions.reshape(-1), self.dt_column(flat_dt, flat_states)).reshape(b, length, -1)
         h, _ = self.gru(x)  # (B, L, hidden_size), one fused call over the window
         return self.head(torch.cat([h, x], -1))

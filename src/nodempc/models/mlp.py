@@ -8,7 +8,7 @@ import torch
 
 from nodempc import acrobot
 from nodempc.features import Codec
-from nodempc.models.base import Hidden, TransitionModel, mlp
+from nodempc.models.base import Hidden, Step, TransitionModel, mlp
 
 
 class MLPModel(TransitionModel):
@@ -24,5 +24,6 @@ class MLPModel(TransitionModel):
         super().__init__(codec)
         self.net = mlp(codec.input_dim, hidden, acrobot.STATE_DIM, activation)
 
-    def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden) -> tuple[torch.Tensor, Hidden]:
-        return self.net(self.codec.encode(states, actions)), None
+    def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden, dt: Step = None) -> tuple[torch.Tensor, Hidden]:
+        self.check_dt(dt)
+        return self.net(self.codec.encode(states, actions, self.dt_column(dt, states))), None

@@ -14,7 +14,7 @@ from torchdiffeq._impl.solvers import FixedGridODESolver
 
 from nodempc import acrobot
 from nodempc.features import Codec
-from nodempc.models.base import Hidden, TransitionModel, mlp
+from nodempc.models.base import Hidden, Step, TransitionModel, mlp
 
 
 class ClassicRK4(FixedGridODESolver):
@@ -81,8 +81,25 @@ class ActionStateField(nn.Module):
         return self.net(self.codec.encode(y[:, :4], y[:, 4]))
 
 
+class _TimeScaled(nn.Module):
+    """g(s, y) = dt_b f(y) over s in [0, 1]: the flow of f over each row's own step dt_b in one odeint call
+    (torchdiffeq takes one time grid per call)."""
+
+    def __init__(self, field: nn.Module, dts: torch.Tensor) -> None:
+        super().__init__()
+        self.field, self.dts = field, dts[:, None]
+
+    def forward(self, t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        return self.field(t, y) * self.dts
+
+
 class NODEModel(TransitionModel):
     """Next state = odeint(f, state, [0, dt]) with torchdiffeq, then wrapped and clipped.
+
+    The field is a time derivative in physical units, so the model answers at any step dt (``step(...,
+    dt=)``): one step of its scheme over dt (or sub-steps of ``step_size``), as Gymnasium's plant with its
+    ``dt`` set takes one RK4 step of it. Rows with their own steps (irregular data) integrate in one call
+    by rescaling time (``_TimeScaled``).
 
     Args:
         codec: input/target encoding with its normalisation statistics.
@@ -100,6 +117,8 @@ class NODEModel(TransitionModel):
             (wrapped) next state. Without it, ~9% of energy-bounded transitions that cross +-pi get targets
             2 pi off, as in the report's own code (the ``as-reported`` preset keeps that flaw).
     """
+
+    continuous_time = True
 
     def __init__(
         self,
@@ -125,10 +144,26 @@ class NODEModel(TransitionModel):
         else:
             self.field = ActionStateField(codec, hidden, activation, dt)
 
-    def _options(self, span: float) -> dict:
+    def _options(self, span: float, longest: float | None = None) -> dict:
+        """odeint's arguments over a span; under rescaled time (span 1) ``longest`` is the longest row's step [s],
+        so that no row's sub-step exceeds ``step_size``."""
         if self.method in FIXED_STEP_METHODS:
-            return {"method": self.method, "options": {"step_size": self.step_size or span}}
+            sub = span if self.step_size is None else min(span, self.step_size * span / (longest or span))
+            return {"method": self.method, "options": {"step_size": sub}}
         return {"method": self.method, "rtol": self.rtol, "atol": self.atol}
+
+    def integrate_rows(self, states: torch.Tensor, actions: torch.Tensor, dts: torch.Tensor) -> torch.Tensor:
+        """The end states (B, 4) after each row's own step ``dts`` (B,) [s] under constant ``actions`` (B,), not wrapped."""
+        times = torch.tensor([0.0, 1.0], dtype=states.dtype, device=states.device)
+        options = self._options(1.0, float(dts.max()))
+        if self.action == "zoh":
+            self.field.actions = actions
+            try:
+                return odeint(_TimeScaled(self.field, dts.to(states.dtype)), states, times, **options)[-1]
+            finally:
+                self.field.actions = None
+        y0 = torch.cat([states, actions.to(states.dtype)[:, None]], -1)
+        return odeint(_TimeScaled(self.field, dts.to(states.dtype)), y0, times, **options)[-1, :, :4]
 
     def integrate(self, states: torch.Tensor, actions: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
         """Integrate from ``states`` (B, 4) under constant ``actions`` (B,) over ``times`` (T,) [s].
@@ -144,18 +179,20 @@ class NODEModel(TransitionModel):
         y0 = torch.cat([states, actions.to(states.dtype)[:, None]], -1)  # (B, 5)
         return odeint(self.field, y0, times, **self._options(float(times[1] - times[0])))[..., :4]
 
-    @property
-    def _fusable(self) -> bool:
-        """One rk4-type step per control period, outside autograd: the fused step gives the same numbers."""
-        return self.method in FUSED_METHODS and self.action == "zoh" and self.step_size in (None, self.dt) and not torch.is_grad_enabled()
+    def _fusable(self, dt: float | None = None) -> bool:
+        """One rk4-type step per step dt, outside autograd: the fused step gives the same numbers."""
+        dt = self.dt if dt is None else dt
+        return self.method in FUSED_METHODS and self.action == "zoh" and self.step_size in (None, dt) and not torch.is_grad_enabled()
 
-    def _fused_step(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def _fused_step(self, states: torch.Tensor, actions: torch.Tensor, dt: float | torch.Tensor | None = None) -> torch.Tensor:
         """One step of the model's own scheme (classic RK4 or torchdiffeq's 3/8 rule) without odeint's bookkeeping.
 
         Planning calls the model H x iterations times per action; odeint's Python overhead per call
         was about half of the NODE's planning time. ``tests/test_solvers.py`` checks it against odeint.
+        ``dt``: the step [s] (default: the model's), or (B, 1) one per row.
         """
-        f, dt, t = self.field, self.dt, None
+        f, t = self.field, None
+        dt = self.dt if dt is None else dt
         f.actions = actions
         try:
             k1 = f(t, states)
@@ -171,12 +208,19 @@ class NODEModel(TransitionModel):
         finally:
             f.actions = None
 
-    def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden) -> tuple[torch.Tensor, Hidden]:
-        if self._fusable:
-            end = self._fused_step(states, actions)
+    def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden, dt: Step = None) -> tuple[torch.Tensor, Hidden]:
+        if isinstance(dt, torch.Tensor) and dt.ndim > 0:  # one step per row
+            if self._fusable(None) and self.step_size is None:
+                end = self._fused_step(states, actions, dt.to(states.dtype)[:, None])
+            else:
+                end = self.integrate_rows(states, actions, dt)
         else:
-            times = torch.tensor([0.0, self.dt], dtype=states.dtype, device=states.device)
-            end = self.integrate(states, actions, times)[-1]  # (B, 4)
+            span = self.dt if dt is None else float(dt)
+            if self._fusable(span):
+                end = self._fused_step(states, actions, span)
+            else:
+                times = torch.tensor([0.0, span], dtype=states.dtype, device=states.device)
+                end = self.integrate(states, actions, times)[-1]  # (B, 4)
         if self.wrap_end and self.codec.target == "next":
             # The data's next state is wrapped; the ODE's end state is not. (With a delta target the
             # codec already wraps the difference.)

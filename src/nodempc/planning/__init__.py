@@ -6,7 +6,8 @@ from collections.abc import Sequence
 
 import torch
 
-from nodempc.config import CostParams, PlannerParams
+from nodempc import acrobot
+from nodempc.config import CostParams, PlannerParams, steps_in
 from nodempc.models import TransitionModel
 from nodempc.planning.costs import COSTS, make_cost
 from nodempc.planning.mpc import ModelDynamics, MPCController, RandomController, TrueDynamics
@@ -51,20 +52,26 @@ def make_controller(
     device: torch.device | str = "cpu",
     fused: bool = True,
     share_prefixes: bool | None = None,
+    dt: float | None = None,
 ) -> MPCController | RandomController:
     """Build a controller: ``random``, ``oracle`` (true dynamics), ``oracle_report`` (true dynamics under the
     report's planner and cost, whatever ``planner`` and ``cost`` say) or a learned ``model``'s MPC.
     ``fused=False`` plans the reference way: the models' own steps (torch's oracle) on every sample's every step.
     ``share_prefixes`` (default: as ``fused``) predicts each distinct action prefix once (planning/fused.py);
-    on the fused steps and the oracle that gives the dense rollout's numbers bit for bit."""
+    on the fused steps and the oracle that gives the dense rollout's numbers bit for bit.
+
+    ``dt`` [s] (default: Acrobot-v1's 0.2 s) is the step the controller plans and acts at: the plant's
+    step for the oracle, the prediction step for a model (refused where it cannot answer). The planning
+    horizon stays in seconds (``planner.horizon`` counts 0.2 s steps) and the cost counts time in seconds."""
     if kind == "random":
         return RandomController(seed)
     if kind == "oracle_report":
         planner, cost, kind = REPORT_PLANNER, REPORT_COST, "oracle"
+    step = acrobot.DT if dt is None else float(dt)
     if kind == "oracle":
-        dynamics = TrueDynamics(device, fused=fused)
+        dynamics = TrueDynamics(device, fused=fused, dt=step)
     elif model is not None:
-        dynamics = ModelDynamics(model.to(device), fused=fused)
+        dynamics = ModelDynamics(model.to(device), fused=fused, dt=dt)
     else:
         raise ValueError(f"controller {kind!r} needs a trained model")
     if planner.method == "cem":
@@ -73,7 +80,7 @@ def make_controller(
         opt = RandomShooting(planner.samples, planner.iterations)
     context = model.context if model is not None else 0
     return MPCController(
-        dynamics, make_cost(cost.kind, cost.height_weight, cost.energy_weight), opt, planner.horizon,
+        dynamics, make_cost(cost.kind, cost.height_weight, cost.energy_weight, step), opt, steps_in(planner.horizon * acrobot.DT, step),
         warm_start=planner.warm_start, keep_best=planner.keep_best, context=context, stale_best=planner.stale_best, seed=seed, device=device,
         share_prefixes=fused if share_prefixes is None else share_prefixes,
     )

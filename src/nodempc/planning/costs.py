@@ -45,8 +45,11 @@ def tip_energy_gap(states: torch.Tensor) -> torch.Tensor:
     return (specific - g * (l1 + l2)).abs() / (2 * g * (l1 + l2))
 
 
-def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0) -> CostFn:
-    """Build a cost (M, H, 4) -> (M,).
+def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0, dt: float = acrobot.DT) -> CostFn:
+    """Build a cost (M, H, 4) -> (M,), over predicted states every ``dt`` [s].
+
+    Every cost counts time in units of Acrobot-v1's 0.2 s step: each predicted state weighs dt / 0.2, so
+    a plan at another rate pays the same for the same motion (at 0.2 s the weight is exactly 1).
 
     * ``height``: summed height gap while alive.
     * ``energy``: summed energy gap while alive.
@@ -57,6 +60,21 @@ def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0)
     * ``time``: steps alive (time to the line), with the final height gap as a tie-break.
     * ``report``: the report's L2 of (tip height - 1) over the horizon, not absorbing.
     """
+    cost = _per_step_cost(kind, height_weight, energy_weight)
+    weight = dt / acrobot.DT
+    if weight == 1.0:
+        return cost
+    if kind == "time":  # only its running part (steps alive) counts time; the terminal tie-break does not
+
+        def scaled_time(s: torch.Tensor) -> torch.Tensor:
+            alive = alive_mask(s)
+            return weight * alive.sum(1) + 0.5 * alive[:, -1] * height_gap(s[:, -1])
+
+        return scaled_time
+    return lambda s: weight * cost(s)
+
+
+def _per_step_cost(kind: str, height_weight: float, energy_weight: float) -> CostFn:
     if kind == "report":
         return lambda s: ((acrobot.tip_height(s) - 1.0) ** 2).sum(1)
     if kind == "height":

@@ -48,11 +48,15 @@ def _inputs(states: torch.Tensor, action_cols: torch.Tensor, trig: bool) -> torc
     return torch.cat([th.cos(), th.sin(), states[:, 2:], action_cols], 1)
 
 
-def _fold_input(layer: nn.Linear, codec: Codec, extra: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(weight^T, bias) in float64 of a Linear fed ``codec.encode(state, action)`` after ``extra`` leading
-    columns, folded so that it takes ``_inputs`` (unstandardised) instead."""
+def _fold_input(layer: nn.Linear, codec: Codec, extra: int, dt: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """(weight^T, bias) in float64 of a Linear fed ``codec.encode(state, action[, dt])`` after ``extra`` leading
+    columns, folded so that it takes ``_inputs`` (unstandardised) instead. A dt input column is constant over
+    a plan at one step ``dt``: it folds into the bias."""
     w, b = layer.weight.detach().double(), layer.bias.detach().double()
     n_feat = codec.feature_dim
+    if codec.dt_input:
+        w_dt, w = w[:, -1], w[:, :-1]
+        b = b + w_dt * (float(dt) - codec.dt_mean.double()) / codec.dt_std.double()
     w_extra, w_feat, w_act = w[:, :extra], w[:, extra : extra + n_feat], w[:, extra + n_feat :]
     w_feat = w_feat / codec.feat_std.double()
     bias = b - w_feat @ codec.feat_mean.double()
@@ -66,14 +70,14 @@ class _FoldedNet:
     into its first Linear and ``y * scale + shift`` into its last (the same one when it has a single layer)."""
 
     def __init__(self, net: nn.Sequential, codec: Codec, extra: int = 0, scale: torch.Tensor | None = None,
-                 shift: torch.Tensor | None = None) -> None:
+                 shift: torch.Tensor | None = None, dt: float | None = None) -> None:
         linears = [m for m in net if isinstance(m, nn.Linear)]
         acts = [m for m in net if not isinstance(m, nn.Linear)]
         if not linears or len(acts) != len(linears) - 1 or len({type(a) for a in acts}) > 1:
             raise ValueError("fused rollouts need Linear / activation pairs and a last Linear")
         self.act = _functional(acts[0]) if acts else None
         layers = [(m.weight.detach().double().T, m.bias.detach().double()) for m in linears]
-        layers[0] = _fold_input(linears[0], codec, extra)
+        layers[0] = _fold_input(linears[0], codec, extra, dt)
         if scale is not None:
             w_t, b = layers[-1]
             scale, shift = scale.double(), (torch.zeros_like(scale) if shift is None else shift).double()
@@ -122,7 +126,8 @@ class FusedRollout:
 
     recurrent = False
 
-    def __init__(self, model: TransitionModel) -> None:
+    def __init__(self, model: TransitionModel, dt: float | None = None) -> None:
+        self.dt = model.dt if dt is None else float(dt)  # [s] every step predicts over it
         self.codec = model.codec
         self.trig = self.codec.features == "trig"
         self.delta = self.codec.target == "delta"
@@ -161,9 +166,9 @@ class FusedRollout:
 
 
 class FusedMLP(FusedRollout):
-    def __init__(self, model: MLPModel) -> None:
-        super().__init__(model)
-        self.net = _FoldedNet(model.net, self.codec, scale=self.codec.target_std, shift=self.codec.target_mean)
+    def __init__(self, model: MLPModel, dt: float | None = None) -> None:
+        super().__init__(model, dt)
+        self.net = _FoldedNet(model.net, self.codec, scale=self.codec.target_std, shift=self.codec.target_mean, dt=self.dt)
 
     def _step(self, s: torch.Tensor, cols: torch.Tensor, hidden: Hidden, out: torch.Tensor) -> Hidden:
         self._decode_into(s, self.net(_inputs(s, cols, self.trig)), out)
@@ -173,12 +178,11 @@ class FusedMLP(FusedRollout):
 class FusedNODE(FusedRollout):
     """One step of the model's own RK scheme (classic or 3/8) with the zero-order-hold, mechanical-prior field."""
 
-    def __init__(self, model: NODEModel) -> None:
-        super().__init__(model)
+    def __init__(self, model: NODEModel, dt: float | None = None) -> None:
+        super().__init__(model, dt)
         field = model.field
         self.net = _FoldedNet(field.net, self.codec, scale=(self.codec.target_std / field.dt)[2:])
         self.a, self.b = _TABLEAUX[model.method]
-        self.dt = model.dt
 
     def _acc(self, th: torch.Tensor, v: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
         """The learned accelerations (N, 2) at angles th and velocities v under the action's columns."""
@@ -212,13 +216,13 @@ class FusedGRU(FusedRollout):
 
     recurrent = True
 
-    def __init__(self, model: GRUModel) -> None:
-        super().__init__(model)
+    def __init__(self, model: GRUModel, dt: float | None = None) -> None:
+        super().__init__(model, dt)
         gru, codec = model.gru, self.codec
         self.hidden_size = model.hidden_size
-        self.gates_in = _FoldedNet(nn.Sequential(_linear(gru.weight_ih_l0, gru.bias_ih_l0)), codec)  # inputs -> 3 hidden_size
+        self.gates_in = _FoldedNet(nn.Sequential(_linear(gru.weight_ih_l0, gru.bias_ih_l0)), codec, dt=self.dt)  # inputs -> 3 hidden_size
         self.w_hh_t, self.b_hh = gru.weight_hh_l0.detach().T.contiguous(), gru.bias_hh_l0.detach().clone()
-        self.head = _FoldedNet(model.head, codec, extra=self.hidden_size, scale=codec.target_std, shift=codec.target_mean)
+        self.head = _FoldedNet(model.head, codec, extra=self.hidden_size, scale=codec.target_std, shift=codec.target_mean, dt=self.dt)
 
     def _cell(self, inputs: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         size = self.hidden_size
@@ -253,35 +257,38 @@ def _linear(weight: torch.Tensor, bias: torch.Tensor) -> nn.Linear:
     return layer
 
 
-def fused_rollout(model: TransitionModel) -> FusedRollout | None:
-    """The fused planning rollout of ``model``, or None where its configuration has none (plan with ``model.rollout``).
+def fused_rollout(model: TransitionModel, dt: float | None = None) -> FusedRollout | None:
+    """The fused planning rollout of ``model`` at the step ``dt`` [s] (default: the model's own), or None where
+    its configuration has none (plan with ``model.rollout``).
 
     Covered: every MLP; the NODE with the zero-order-hold, mechanical-prior field, one step of classic RK4
-    or the 3/8 rule per control period and wrapped outputs (the defaults); every GRU.
-    Only on the CPU, where its point (fewer operations) holds.
+    or the 3/8 rule per step and wrapped outputs (the defaults); every GRU. A dt-input model's dt column
+    folds into its first layer. Only on the CPU, where its point (fewer operations) holds.
     """
+    model.check_dt(dt)
+    span = model.dt if dt is None else float(dt)
     if model.codec.feat_mean.device.type != "cpu":
         return None
     if isinstance(model, MLPModel):
-        return FusedMLP(model)
+        return FusedMLP(model, span)
     if isinstance(model, NODEModel):
         field = getattr(model, "field", None)
         ok = (
             model.action == "zoh" and getattr(field, "mechanical_prior", False) and model.method in _TABLEAUX
-            and model.step_size in (None, model.dt) and model.codec.wrap_outputs
+            and model.step_size in (None, span) and model.codec.wrap_outputs
         )
-        return FusedNODE(model) if ok else None
+        return FusedNODE(model, span) if ok else None
     if isinstance(model, GRUModel):
-        return FusedGRU(model)
+        return FusedGRU(model, span)
     return None
 
 
-def true_step(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """One exact Acrobot-v1 step of (K, 4) float64 states under (K,) actions, in NumPy (see ``true_rollout``)."""
-    return torch.from_numpy(acrobot.step(states.detach().cpu().numpy().astype(np.float64), actions.detach().cpu().numpy()))
+def true_step(states: torch.Tensor, actions: torch.Tensor, dt: float = acrobot.DT) -> torch.Tensor:
+    """One exact Acrobot-v1 step (of ``dt`` [s]) of (K, 4) float64 states under (K,) actions, in NumPy (see ``true_rollout``)."""
+    return torch.from_numpy(acrobot.step(states.detach().cpu().numpy().astype(np.float64), actions.detach().cpu().numpy(), dt))
 
 
-def true_rollout(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+def true_rollout(states: torch.Tensor, actions: torch.Tensor, dt: float = acrobot.DT) -> torch.Tensor:
     """The exact Acrobot-v1 dynamics over (N, H) actions from (N, 4) states, in float64 NumPy.
 
     NumPy's cost per operation on a few hundred rows is a fraction of torch's, and ``acrobot.step`` on
@@ -292,7 +299,7 @@ def true_rollout(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     a = actions.detach().cpu().numpy()
     out = np.empty((*a.shape, acrobot.STATE_DIM))
     for t in range(a.shape[1]):
-        s = acrobot.step(s, a[:, t])
+        s = acrobot.step(s, a[:, t], dt)
         out[:, t] = s
     return torch.from_numpy(out)
 

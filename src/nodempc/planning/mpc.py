@@ -44,8 +44,8 @@ class TrueDynamics:
 
     recurrent = False
 
-    def __init__(self, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float64, fused: bool = True) -> None:
-        self.device, self.dtype = torch.device(device), dtype
+    def __init__(self, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float64, fused: bool = True, dt: float = acrobot.DT) -> None:
+        self.device, self.dtype, self.dt = torch.device(device), dtype, dt  # dt [s]: the plant's step (env.unwrapped.dt)
         self._torques = torch.tensor(acrobot.TORQUES, dtype=dtype, device=self.device)
         self.fused = fused and self.device.type == "cpu" and dtype == torch.float64
         # NumPy's cost per operation on a few hundred rows hardly depends on the rows: sharing prefixes pays
@@ -57,15 +57,15 @@ class TrueDynamics:
 
     def step(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> tuple[torch.Tensor, Hidden]:
         if self.fused:
-            return true_step(states, actions), None
-        return acrobot.wrap_and_clip(acrobot.rk4_step(states, self._torques[actions])), None
+            return true_step(states, actions, self.dt), None
+        return acrobot.wrap_and_clip(acrobot.rk4_step(states, self._torques[actions], self.dt)), None
 
     def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor:
         if self.fused:
-            return true_rollout(states, actions)
+            return true_rollout(states, actions, self.dt)
         preds = []
         for t in range(actions.shape[1]):
-            states = acrobot.wrap_and_clip(acrobot.rk4_step(states, self._torques[actions[:, t]]))
+            states = acrobot.wrap_and_clip(acrobot.rk4_step(states, self._torques[actions[:, t]], self.dt))
             preds.append(states)
         return torch.stack(preds, 1)
 
@@ -76,13 +76,16 @@ class ModelDynamics:
     With ``fused`` (the default) it plans through the model's ``FusedRollout`` (planning/fused.py) where
     one exists: the same predictions up to float32 rounding, with a fraction of the operations. The fused
     form copies the weights; ``sync`` (called by the controller before each plan) rebuilds it when the
-    model's parameters have changed in place since, as an optimiser step changes them.
+    model's parameters have changed in place since, as an optimiser step changes them. ``dt`` [s]: the step
+    every prediction spans (default: the model's own); a model that cannot answer there is refused.
     """
 
     dtype = torch.float32
     dense_below = 0  # prefix sharing pays at every batch size
 
-    def __init__(self, model: TransitionModel, fused: bool = True) -> None:
+    def __init__(self, model: TransitionModel, fused: bool = True, dt: float | None = None) -> None:
+        model.check_dt(dt)
+        self.dt = dt
         self.model = model.eval()
         self.recurrent = model.recurrent
         self._use_fused, self._built = fused, False
@@ -104,7 +107,7 @@ class ModelDynamics:
             return
         versions = self._param_versions()
         if not self._built or (versions is not None and versions != self._versions):
-            self.fused, self._versions, self._built = fused_rollout(self.model), versions, True
+            self.fused, self._versions, self._built = fused_rollout(self.model, self.dt), versions, True
 
     def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
         """Hidden states (E, ...) after reading observed (E, L, 4) states and (E, L) actions (None if memoryless).
@@ -122,17 +125,17 @@ class ModelDynamics:
             actions = torch.cat([actions, actions[:1].expand(pad, *actions.shape[1:])])
         if self.fused is not None:
             return self.fused.filter(states, actions)[:n]
-        return self.model.filter(states, actions)[:n]
+        return self.model.filter(states, actions, self.dt)[:n]
 
     def step(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> tuple[torch.Tensor, Hidden]:
         if self.fused is not None:
             return self.fused.step(states, actions, hidden)
-        return self.model.step(states, actions, hidden)
+        return self.model.step(states, actions, hidden, self.dt)
 
     def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor:
         if self.fused is not None:
             return self.fused(states, actions, hidden)
-        return self.model.rollout(states, actions, hidden)
+        return self.model.rollout(states, actions, hidden, self.dt)
 
 
 class MPCController:
