@@ -214,6 +214,7 @@ stages:
       - presets/results
       - presets/ablation.yaml
       - src/nodempc/report.py
+      - src/nodempc/report_continuous.py
       - src/nodempc/results.py
       - src/nodempc/planning
       - src/nodempc/plotting.py

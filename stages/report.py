@@ -8,12 +8,12 @@ from pathlib import Path
 
 import yaml
 
-from nodempc import plotting, tracking
+from nodempc import plotting, report_continuous, tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params
 from nodempc.io import write_text
 from nodempc.report import presets_section, render
-from nodempc.results import read_metrics, read_presets
+from nodempc.results import read_metrics, read_presets, read_study
 
 log = logging.getLogger("nodempc.report")
 
@@ -37,8 +37,12 @@ def main(params: Params, args: argparse.Namespace) -> None:
         if runs:
             runs["default (this run)"] = {"params": params.model_dump(), "horizon": horizon, "mpc": mpc}
             section = presets_section(runs, {n: s["doc"] for n, s in steps.items()}, os.path.relpath(args.presets, out.parent))
-        text = render(params.model_dump(), train, horizon, mpc, figures=os.path.relpath(metrics / "figures", out.parent),
-                      presets=section)
+        figures = os.path.relpath(metrics / "figures", out.parent)
+        study = read_study(args.presets, "irregular")
+        continuous = report_continuous.section(
+            params.model_dump(), read_metrics(metrics / "horizon_dt.json"), read_metrics(metrics / "rates.json"), figures,
+            study, os.path.relpath(Path(args.presets) / "irregular", out.parent))
+        text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section, continuous=continuous)
         write_text(out, text)
         run.log_artifact(out)
         run.log_artifact(out.parent / "figures" / "learning_curves.png", "figures")

@@ -4,6 +4,7 @@ One `dvc repro` per session (``pipeline_repo``, conftest.py); the tests that onl
 it, and each test that runs DVC or a stage again does so in a copy of its own (``repo_copy``).
 """
 
+import copy
 import csv
 import json
 import math
@@ -94,6 +95,41 @@ def test_horizon_outputs(pipeline_repo):
                 assert metrics["seeds"] == p["train"]["common"]["seeds"] and metrics["valid_horizon_std"] >= 0
     for fig in ["error.png", *[f"traj_{s}.png" for s in h["sets"]]]:
         assert (root / "metrics/figures/horizon" / fig).stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_continuous_time_outputs(pipeline_repo):
+    """horizon_dt.json and rates.json keep their contracts; fixed-step models are n/a off 0.2 s; the rates stage at
+    0.2 s reproduces stage mpc's runs."""
+    root, p = pipeline_repo.root, pipeline_repo.params()
+    h = p["horizon"]
+    hdt = _json(root, "metrics/horizon_dt.json")
+    assert set(hdt) == {*p["models"], "plant"}
+    for name, by_set in hdt.items():
+        assert set(by_set) == set(h["sets"])
+        for by_dt in by_set.values():
+            assert set(by_dt) == {f"{dt:g}" for dt in h["dts"]}
+            for dt, metrics in by_dt.items():
+                answers = name in ("node", "plant") or float(dt) == 0.2
+                assert metrics["answers"] is answers, (name, dt)
+                if answers and name != "plant":
+                    assert _within(float(dt), metrics["valid_horizon_s"], h["seconds"]) and metrics["seeds"] == p["train"]["common"]["seeds"]
+                    assert ("valid_horizon_s_held" in metrics) is (float(dt) <= 0.2)
+    for fig in ("error.png", "valid_horizon.png"):
+        assert (root / "metrics/figures/horizon_dt" / fig).stat().st_size > 1000
+    rates, mpc = _json(root, "metrics/rates.json"), _json(root, "metrics/mpc.json")
+    assert list(rates) == [f"{dt:g}" for dt in p["mpc"]["rates"]]
+    for rate, by_name in rates.items():
+        for name, r in by_name.items():
+            assert r["answers"] is (name in ("oracle", "node") or float(rate) == 0.2), (rate, name)
+            if r["answers"]:
+                cap = p["mpc"]["max_steps"] * 0.2
+                assert _within(0, r["success_rate"], 1) and _within(float(rate), r["mean_seconds"], cap + 1e-9)
+                assert r["episodes"] == len(r["per_seed_success_rate"] * p["mpc"]["episodes"])
+                if rate == "0.2":  # the same runs as stage mpc
+                    assert r["success_rate"] == mpc[name]["success_rate"] and r["mean_steps"] == mpc[name]["mean_steps"]
+    report = (root / "report/README.md").read_text()
+    assert "## Continuous time" in report and "../metrics/figures/rates/summary.png" in report
 
 
 @pytest.mark.slow
@@ -194,13 +230,18 @@ def test_interrupted_repro_leaves_no_partial_output_and_recovers(pipeline_repo, 
 
 
 @pytest.mark.slow
-def test_nothing_to_do_then_only_mpc_and_report_rerun(repo_copy):
+def test_nothing_to_do_then_only_the_stages_a_param_feeds_rerun(repo_copy):
     assert "Running stage" not in repo_copy.run(["dvc", "repro"]).stdout
-    params = repo_copy.params()
-    params["mpc"]["episodes"] += 1
-    _write_params(repo_copy, params)
-    status = repo_copy.run(["dvc", "status", "--json"])
-    assert set(json.loads(status.stdout)) == {"mpc", "report"}
+    original = repo_copy.params()
+    for section, key, value, stages in (("mpc", "episodes", original["mpc"]["episodes"] + 1, {"mpc", "rates", "report"}),
+                                        ("mpc", "rates", [0.2], {"rates", "report"}),
+                                        ("horizon", "dts", [0.2], {"horizon_dt", "report"}),
+                                        ("horizon", "report_steps", [1, 20], {"horizon", "report"})):
+        params = copy.deepcopy(original)
+        params[section][key] = value
+        _write_params(repo_copy, params)
+        status = repo_copy.run(["dvc", "status", "--json"])
+        assert set(json.loads(status.stdout)) == stages, (section, key)
 
 
 @pytest.mark.slow

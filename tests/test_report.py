@@ -120,3 +120,39 @@ def test_horizon_wording_and_older_params_render():
     assert "the median over starts of each start's first failing step" in text and "capped at the horizon" in text
     assert "a reference (the exact dynamics from starts perturbed by N(0, e²)), not a floor" in text
     assert "which this evaluation never uses" not in text and "each learned controller plans with its seed-0 model" in text
+
+
+def _continuous():
+    def vh(v, held=True):
+        d = {"answers": True, "valid_horizon_s": v, "valid_horizon_s_std": 0.1, "valid_horizon_s_exact": v - 1}
+        return d | ({"valid_horizon_s_held": v + 0.5} if held else {})
+
+    na = {"answers": False}
+    hdt = {"mlp": {s: {"0.1": na, "0.2": vh(7.0), "0.4": na} for s in ("energy_bounded", "swing_up")},
+           "node": {s: {"0.1": vh(7.6), "0.2": vh(8.0), "0.4": vh(6.0, held=False)} for s in ("energy_bounded", "swing_up")},
+           "plant": {s: {k: {"answers": True, "valid_horizon_s_exact": e} for k, e in (("0.1", 14.0), ("0.2", 6.4), ("0.4", 3.2))}
+                     for s in ("energy_bounded", "swing_up")}}
+    r = {"answers": True, "success_rate": 1.0, "success_rate_ci95": [0.9, 1.0], "mean_seconds": 13.8,
+         "paired_vs_oracle": {"mean_diff_seconds": 0.1, "ci95": [-0.1, 0.3], "tie": True}}
+    rates = {"0.2": {"oracle": r, "mlp": r, "node": r},
+             "0.1": {"oracle": r, "mlp": {"answers": False}, "node": r | {"paired_vs_0.2s": {"mean_diff_seconds": -0.8, "ci95": [-1.0, -0.6], "tie": False}}}}
+    return hdt, rates
+
+
+def test_continuous_section_marks_na_and_states_what_breaks_first():
+    from nodempc import report_continuous
+
+    hdt, rates = _continuous()
+    text = "\n".join(report_continuous.section(Params().model_dump(), hdt, rates, "../metrics/figures"))
+    assert "| mlp | n/a | 7.00 ± 0.10 / 7.50 | n/a |" in text
+    assert "7.60 s at 0.1 s (95%)" in text  # the NODE at 0.1 s against its 8.0 s at 0.2 s
+    assert "What breaks first is the reference" in text  # at 0.4 s the plant leaves the exact flow (3.2 s) before the NODE leaves it (6.0 s)
+    assert "-0.80 s [-1.00, -0.60]" in text and "+0.10 s [-0.10, +0.30] (tie)" in text
+    assert "../metrics/figures/rates/summary.png" in text and "../metrics/figures/horizon_dt/valid_horizon.png" in text
+    assert report_continuous.section(Params().model_dump(), None, rates, "x") == []
+    study = {"params": Params().model_dump() | {"collect": {**Params().collect.model_dump(), "timing": "irregular"}}, "horizon_dt": hdt,
+             "rates": rates, "source": "refs/exps/x/irregular"}
+    text = "\n".join(report_continuous.section(Params().model_dump(), hdt, rates, "f", study, "../presets/results/irregular"))
+    assert "### Irregular samples" in text and "`energy_bounded` at 0.2 s: NODE 8.00 s, best dt-input baseline `mlp` 7.00 s: 1.14x." in text
+    # 0.4 s lies outside the default's training step (two tables), inside the study's 0.05-0.4 s (two more tables)
+    assert text.count("| 0.4 s (outside training) |") == 2 and text.count("| 0.4 s |") == 2

@@ -158,7 +158,8 @@ def step(state: Any, action: Any, dt: Any = DT) -> Any:
     return wrap_and_clip(rk4_step(state, _torque(state, action), dt))
 
 
-EXACT_SUBSTEP = 0.005  # [s] RK4 sub-step of the exact flow: its one-step error is ~1e-11 rad, far below any model's
+EXACT_SUBSTEP = 0.005  # [s] RK4 sub-step of the exact flow: over the state box ~1e-7 rad per 0.2 s step (median; 1e-5 at worst)
+# against 0.5 ms sub-steps, where the plant's one step is ~3e-4 rad off (tests/test_continuous.py)
 
 
 def exact_step(state: Any, action: Any, dt: float = DT, substep: float = EXACT_SUBSTEP) -> Any:

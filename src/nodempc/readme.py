@@ -25,7 +25,7 @@ import yaml
 
 from nodempc import acrobot, timings
 from nodempc.planning import paired_reference
-from nodempc.results import paired_verdict, read_metrics, read_presets
+from nodempc.results import paired_verdict, read_metrics, read_presets, read_study
 
 BEGIN = "<!-- generated:results -->"
 END = "<!-- /generated:results -->"
@@ -44,6 +44,9 @@ class Sources:
     bench: dict[str, Any] | None  # benchmarks/results.json, None when missing
     presets: dict[str, dict[str, Any]]  # {ablation step: {"params", "horizon", "mpc"}}, in ablation order
     docs: dict[str, str]  # {ablation step: its one-line description}
+    horizon_dt: dict[str, Any] | None = None  # metrics/horizon_dt.json, None when missing
+    rates: dict[str, Any] | None = None  # metrics/rates.json, None when missing
+    irregular: dict[str, Any] | None = None  # the exported irregular study (presets/results/irregular)
 
 
 def load_sources(root: Path) -> Sources:
@@ -61,6 +64,9 @@ def load_sources(root: Path) -> Sources:
         bench=json.loads(bench_path.read_text()) if bench_path.is_file() else None,
         presets=read_presets(root / "presets/results", spec),
         docs={name: step.get("doc", "") for name, step in spec.items()},
+        horizon_dt=read_metrics(root / "metrics/horizon_dt.json") if (root / "metrics/horizon_dt.json").is_file() else None,
+        rates=read_metrics(root / "metrics/rates.json") if (root / "metrics/rates.json").is_file() else None,
+        irregular=read_study(root / "presets/results", "irregular"),
     )
 
 
@@ -148,6 +154,33 @@ def latency(bench: Mapping[str, Any] | None) -> list[str]:
             f"the control period is {1000 * acrobot.DT:.0f} ms.", ""]
 
 
+def continuous_time(horizon_dt: Mapping[str, Any] | None, rates: Mapping[str, Any] | None, irregular: Mapping[str, Any] | None) -> list[str]:
+    """Valid horizon [s] of each model at each query step, and control at each rate; nothing without the files."""
+    if not horizon_dt or not rates:
+        return []
+    out = []
+    for label, hdt in (("this run (trained at 0.2 s)", horizon_dt), ("the irregular study (trained over its dt range)",
+                                                                     (irregular or {}).get("horizon_dt"))):
+        if not hdt:
+            continue
+        dts = sorted({k for by_set in hdt.values() for by_dt in by_set.values() for k in by_dt}, key=float)
+        rows = [[f"`{m}`", *[_g(by_set.get(s, {}).get(d, {}).get("valid_horizon_s"), ".2f") if by_set.get(s, {}).get(d, {}).get("answers")
+                             and "valid_horizon_s" in by_set.get(s, {}).get(d, {}) else "n/a" for s in ("energy_bounded", "swing_up") for d in dts]]
+                for m, by_set in hdt.items() if m != "plant"]
+        out += [f"Valid horizon [s] at each query step, {label}, random actions every step"
+                " ([`metrics/horizon_dt.json`](metrics/horizon_dt.json) or the study's export; n/a: the model does not answer there):", "",
+                *_table(["model", *[f"`{s}` {d} s" for s in ("energy_bounded", "swing_up") for d in dts]], rows), ""]
+    keys = list(rates)
+    names = list(dict.fromkeys(n for by in rates.values() for n in by))
+
+    def cell(d: Mapping[str, Any] | None) -> str:
+        return f"{d['success_rate']:.0%}, {d['mean_seconds']:.2f} s" if d and d.get("answers") else "n/a"
+
+    out += ["Swing-up at each control step ([`metrics/rates.json`](metrics/rates.json); success, mean seconds to the line):", "",
+            *_table(["controller", *[f"{k} s" for k in keys]], [[f"`{n}`", *[cell(rates[k].get(n)) for k in keys]] for n in names]), ""]
+    return out
+
+
 def ablation(presets: Mapping[str, Mapping[str, Any]], docs: Mapping[str, str]) -> list[str]:
     """One row per exported ablation step: its change, valid horizons and MPC success."""
     if not presets:
@@ -189,6 +222,7 @@ def render_block(src: Sources) -> str:
         "",
         *swing_up(src.mpc),
         "",
+        *continuous_time(src.horizon_dt, src.rates, src.irregular),
         *latency(src.bench),
         "Wall time of the last run of each stage ([`metrics/timings/`](metrics/timings/README.md); it excludes the interpreter's"
         " start-up):",

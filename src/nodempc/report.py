@@ -337,6 +337,7 @@ def render(
     figures: str,
     report_figures: str = "figures",
     presets: list[str] | None = None,
+    continuous: list[str] | None = None,
 ) -> str:
     """Render the report as Markdown.
 
@@ -348,6 +349,7 @@ def render(
         figures: path of metrics/figures relative to the report.
         report_figures: path of the report's own figures relative to the report.
         presets: lines of ``presets_section``, placed before the findings.
+        continuous: lines of ``report_continuous.section``, placed after the swing-up section.
     """
     fig = lambda name: os.path.join(figures, name)  # noqa: E731
     c, t = params["collect"], params["train"]["common"]
@@ -406,6 +408,7 @@ def render(
         "",
         " ".join(_img(fig(f"mpc/{n}.gif"), f"{n} swing-up") for n in mpc if params["mpc"]["gif"] and "@" not in n),
         "",
+        *(continuous or []),
         *(presets or []),
         "## Findings",
         "",

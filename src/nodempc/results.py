@@ -55,6 +55,17 @@ def read_presets(results: str | Path, names: Iterable[str]) -> dict[str, dict[st
     return runs
 
 
+def read_study(results: str | Path, name: str) -> dict[str, Any] | None:
+    """An exported stand-alone study (presets/studies.yaml): {"params", "horizon_dt", "rates", "source"}, or None if not exported."""
+    d = Path(results) / name
+    if not (d / "metrics" / "horizon_dt.json").is_file():
+        return None
+    rates = d / "metrics" / "rates.json"
+    return {"params": yaml.safe_load((d / "params.yaml").read_text()), "horizon_dt": read_metrics(d / "metrics/horizon_dt.json"),
+            "rates": read_metrics(rates) if rates.is_file() else None,
+            "source": (d / "SOURCE").read_text().strip() if (d / "SOURCE").is_file() else "unknown"}
+
+
 def describe_planner(p: PlannerParams) -> str:
     """One phrase with every setting of a planner, e.g. "random shooting, 4 samples x 5 iterations of 50-step sequences, ..."."""
     flags = ["warm-started" if p.warm_start else "no warm start"]

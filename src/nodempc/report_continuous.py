@@ -1,0 +1,219 @@
+"""The report's continuous-time section: prediction at any step (metrics/horizon_dt.json) and control at
+other rates (metrics/rates.json), for this run and for the irregular-samples study beside it."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+TRAIN_DT = 0.2  # [s] Acrobot-v1's step, at which fixed-step models are trained
+PLANT = "plant"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def _dts(horizon_dt: Mapping[str, Any]) -> list[str]:
+    keys = {k for by_set in horizon_dt.values() for by_dt in by_set.values() for k in by_dt}
+    return sorted(keys, key=float)
+
+
+def _vh(d: Mapping[str, Any] | None, key: str = "valid_horizon_s") -> str:
+    """A valid-horizon cell: "n/a" where the model does not answer, mean ± sd over seeds otherwise."""
+    if not d or not d.get("answers"):
+        return "n/a"
+    if key not in d:
+        return "-"
+    std = d.get(f"{key}_std")
+    return f"{d[key]:.2f} ± {std:.2f}" if std else f"{d[key]:.2f}"
+
+
+def horizon_tables(horizon_dt: Mapping[str, Mapping[str, Mapping[str, Any]]], train_range: tuple[float, float] | None) -> list[str]:
+    """One table per set: valid horizon [s] of each model at each query step (random actions every step /
+    the 0.2 s signal held), and the plant against the exact flow."""
+    dts = _dts(horizon_dt)
+    sets = list(next(iter(horizon_dt.values())))
+
+    def head(dt: str) -> str:
+        inside = train_range is None and float(dt) == TRAIN_DT or train_range is not None and train_range[0] <= float(dt) <= train_range[1]
+        return f"{dt} s" + ("" if inside else " (outside training)")
+
+    out = []
+    for set_name in sets:
+        rows = []
+        for m, by_set in horizon_dt.items():
+            by_dt = by_set[set_name]
+            if m == PLANT:
+                rows.append(["plant vs exact flow", *[f"{_vh(by_dt.get(d), 'valid_horizon_s_exact')} / {_vh(by_dt.get(d), 'valid_horizon_s_exact_held')}"
+                                                      for d in dts]])
+                continue
+            rows.append([m, *[f"{_vh(by_dt.get(d))} / {_vh(by_dt.get(d), 'valid_horizon_s_held')}" if (by_dt.get(d) or {}).get("answers")
+                              else "n/a" for d in dts]])
+        out += [f"Set `{set_name}`, valid horizon [s] (random action every step / the 0.2 s signal held; mean ± sd over model seeds):", "",
+                _table(["model", *[head(d) for d in dts]], rows), ""]
+    return out
+
+
+def _rate_cell(d: Mapping[str, Any] | None) -> str:
+    if not d or not d.get("answers"):
+        return "n/a"
+    lo, hi = d["success_rate_ci95"]
+    return f"{d['success_rate']:.0%} [{lo:.0%}, {hi:.0%}], {d['mean_seconds']:.2f} s"
+
+
+def _paired(d: Mapping[str, Any] | None, key: str) -> str:
+    if not d or key not in d:
+        return "-"
+    p = d[key]
+    lo, hi = p["ci95"]
+    return f"{p['mean_diff_seconds']:+.2f} s [{lo:+.2f}, {hi:+.2f}]" + (" (tie)" if p["tie"] else "")
+
+
+def rates_table(rates: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[str]:
+    """Success [95% Wilson] and mean seconds to the line of each controller at each rate, with the paired differences."""
+    keys = list(rates)
+    names = list(dict.fromkeys(n for by in rates.values() for n in by))
+    first = keys[0]
+    rows = []
+    for n in names:
+        row = [n, *[_rate_cell(rates[k].get(n)) for k in keys]]
+        row += [_paired(rates[k].get(n), "paired_vs_oracle") for k in keys]
+        row += [_paired(rates[k].get(n), f"paired_vs_{first}s") for k in keys[1:]]
+        rows.append(row)
+    header = ["controller", *[f"{k} s: success, mean time" for k in keys], *[f"{k} s: vs oracle at {k} s" for k in keys],
+              *[f"{k} s: vs itself at {first} s" for k in keys[1:]]]
+    return [_table(header, rows), ""]
+
+
+def _get(horizon_dt: Mapping[str, Any], m: str, set_name: str, dt: float, key: str = "valid_horizon_s") -> float | None:
+    d = horizon_dt.get(m, {}).get(set_name, {}).get(f"{dt:g}", {})
+    return d.get(key) if d.get("answers") else None
+
+
+def transfer_findings(horizon_dt: Mapping[str, Any], model: str = "node") -> list[str]:
+    """The fixed-step NODE at other steps against its own valid horizon at 0.2 s, per set (the issue's 90% test)."""
+    out = []
+    for set_name in ("energy_bounded", "swing_up"):
+        for key, label in (("valid_horizon_s", "random actions every step"), ("valid_horizon_s_held", "the 0.2 s signal held")):
+            base = _get(horizon_dt, model, set_name, TRAIN_DT, key)
+            if not base:
+                continue
+            parts = []
+            for dt in (0.1, 0.05):
+                v = _get(horizon_dt, model, set_name, dt, key)
+                if v is not None:
+                    parts.append(f"{v:.2f} s at {dt:g} s ({v / base:.0%})")
+            if parts:
+                out.append(f"- `{set_name}`, {label}: {base:.2f} s at 0.2 s; " + ", ".join(parts) + ".")
+    return out
+
+
+def breaks_first(horizon_dt: Mapping[str, Any], model: str = "node") -> list[str]:
+    """What fails first as the step grows: the plant's one RK4 step against the exact flow, or the model against the plant."""
+    out = []
+    steps = sorted(float(d) for d in _dts(horizon_dt))
+    for set_name in ("energy_bounded", "swing_up"):
+        for dt in (d for d in steps if d > TRAIN_DT):
+            plant = _get(horizon_dt, PLANT, set_name, dt, "valid_horizon_s_exact")
+            vs_plant, vs_exact = _get(horizon_dt, model, set_name, dt), _get(horizon_dt, model, set_name, dt, "valid_horizon_s_exact")
+            plant_02 = _get(horizon_dt, PLANT, set_name, TRAIN_DT, "valid_horizon_s_exact")
+            if None in (plant, vs_plant, vs_exact, plant_02):
+                continue
+            first = ("the reference: the plant's own RK4 step leaves the exact flow sooner than the model leaves the plant"
+                     if plant < vs_plant else "the model: it leaves the plant at that step sooner than the plant leaves the exact flow")
+            out.append(f"- `{set_name}` at {dt:g} s: the plant (one RK4 step of {dt:g} s) tracks the exact flow for {plant:.2f} s "
+                       f"({plant_02:.2f} s at 0.2 s); the `{model}` tracks that plant for {vs_plant:.2f} s and the exact flow for "
+                       f"{vs_exact:.2f} s. What breaks first is {first}.")
+    return out
+
+
+def irregular_findings(horizon_dt: Mapping[str, Any], train_range: Sequence[float]) -> list[str]:
+    """The irregular study's NODE against the best dt-input baseline at each query step (the issue's >= and >= 2x tests)."""
+    out = []
+    for set_name in ("energy_bounded", "swing_up"):
+        for dt in (float(d) for d in _dts(horizon_dt)):
+            node = _get(horizon_dt, "node", set_name, dt)
+            base = {m: _get(horizon_dt, m, set_name, dt) for m in horizon_dt if m not in ("node", PLANT)}
+            base = {m: v for m, v in base.items() if v is not None}
+            if node is None or not base:
+                continue
+            best = max(base, key=lambda m: base[m])
+            outside = not train_range[0] <= dt <= train_range[1]
+            ratio = node / base[best] if base[best] else float("inf")
+            out.append(f"- `{set_name}` at {dt:g} s{' (outside training)' if outside else ''}: NODE {node:.2f} s, best dt-input "
+                       f"baseline `{best}` {base[best]:.2f} s: {ratio:.2f}x.")
+    return out
+
+
+def section(params: Mapping[str, Any], horizon_dt: Mapping[str, Any] | None, rates: Mapping[str, Any] | None, figures: str,
+            study: Mapping[str, Any] | None = None, study_root: str | None = None) -> list[str]:
+    """The continuous-time section; empty without this run's horizon_dt and rates metrics.
+
+    Args:
+        study: the exported irregular study, {"params", "horizon_dt", "rates", "source"} (optional).
+        study_root: its folder relative to the report.
+    """
+    if not horizon_dt or not rates:
+        return []
+    h = params["horizon"]
+    out = [
+        "## Continuous time: one NODE queried at any step, controlling at a rate it never saw",
+        "",
+        f"Every model that can answer at a step dt predicts over the same {h['seconds']:g} s (stage `horizon_dt`): the NODE "
+        "integrates its field over dt (one classic-RK4 step of dt, as the plant); a model trained at the fixed 0.2 s step answers "
+        "only there (n/a elsewhere, never composed of 0.2 s steps); one with a dt input (the irregular study) takes dt as an input. "
+        "The reference at each dt is Gymnasium's Acrobot-v1 with `env.unwrapped.dt = dt` (one RK4 step of dt); the row "
+        "*plant vs exact flow* scores that plant against the exact flow (5 ms RK4 sub-steps), the physics it approximates. "
+        "Starts as in the horizon stage (the swing-up set: along true-dynamics swing-ups); a recurrent model reads a history at "
+        f"the query's step first. Valid horizon: median over starts of the time to the first error above {h['threshold']} rad.",
+        "",
+        *horizon_tables(horizon_dt, None),
+        f"![valid horizon against the query step]({os.path.join(figures, 'horizon_dt/valid_horizon.png')})",
+        "",
+        f"![error against time at each step]({os.path.join(figures, 'horizon_dt/error.png')})",
+        "",
+        "The NODE trained at 0.2 s, queried at finer steps, against its own valid horizon at 0.2 s:",
+        "",
+        *transfer_findings(horizon_dt),
+        "",
+        "When the step grows:",
+        "",
+        *(breaks_first(horizon_dt) or ["- (no query step above 0.2 s in `horizon.dts`)"]),
+        "",
+        "### Control at other rates",
+        "",
+        f"Stage `rates`: at each step of `mpc.rates` the oracle and every model that answers there plan and act on Acrobot-v1 "
+        f"with its dt set, on the same {params['mpc']['episodes']} episode seeds as stage `mpc`, every model seed. The planning "
+        f"horizon stays {params['mpc']['planner']['horizon'] * TRAIN_DT:g} s and the cap {params['mpc']['max_steps'] * TRAIN_DT:g} s "
+        "(so 0.1 s plans 30 steps ahead within 1,000 steps); the cost weighs each predicted state by dt / 0.2 s, so it counts "
+        "seconds. Time to the line in seconds (never reached: the cap); paired differences over episode seeds, each "
+        "controller's model seeds averaged first.",
+        "",
+        *rates_table(rates),
+        f"![control at each rate]({os.path.join(figures, 'rates/summary.png')})",
+        "",
+    ]
+    if study:
+        sp = study["params"]
+        lo, hi = sp["collect"]["dt_range"]
+        out += [
+            "### Irregular samples (study `irregular`)",
+            "",
+            f"`presets/studies.yaml`: the same {sp['collect']['samples']} transitions, each with its own step uniform over "
+            f"[{lo:g}, {hi:g}] s (the data's `dt` column); the NODE integrates each sample over its dt (rescaled time), the MLP and "
+            f"GRU take dt as an input. Source: `{study.get('source', 'unknown')}`.",
+            "",
+            *horizon_tables(study["horizon_dt"], (lo, hi)),
+            "The NODE against the best dt-input baseline:",
+            "",
+            *irregular_findings(study["horizon_dt"], (lo, hi)),
+            "",
+        ]
+        if study.get("rates"):
+            out += ["Control at each rate with the irregular-data models:", "", *rates_table(study["rates"])]
+        if study_root:
+            out += [f"![irregular: valid horizon against the query step]({study_root}/metrics/figures/horizon_dt/valid_horizon.png)", ""]
+    return out
