@@ -7,7 +7,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := 1
 
-.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme
+.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn
 
 venv: $(STAMP)
 
@@ -35,6 +35,24 @@ as-reported: venv
 ablation: venv
 	$(RUN) python -m nodempc.presets ablation 2
 	$(RUN) dvc repro
+
+# Continuous time: irregular samples (presets/studies.yaml), queued and exported; the report shows it.
+irregular: venv
+	$(RUN) python -m nodempc.presets queue irregular
+	$(RUN) dvc queue start -j 1
+	$(RUN) dvc queue logs --follow irregular > /dev/null
+	$(RUN) python -m nodempc.presets export irregular
+	$(RUN) dvc repro
+
+# The data-size study: the pipeline at 100 ... 50,000 random transitions (mixture and reset-only), queued two at a
+# time, exported to presets/results/ with the summary presets/results/datasize.json; the report shows it.
+datasize: venv
+	$(RUN) python -m nodempc.datasize run 2
+	$(RUN) dvc repro
+
+# The model-free peer: SB3 DQN with the RL Zoo's Acrobot-v1 hyperparameters -> benchmarks/dqn.json (~8 min per seed).
+dqn: venv
+	$(RUN) python benchmarks/dqn.py
 
 bench: venv
 	$(RUN) python benchmarks/latency.py

@@ -215,6 +215,7 @@ stages:
       - presets/ablation.yaml
       - src/nodempc/report.py
       - src/nodempc/report_continuous.py
+      - src/nodempc/report_data.py
       - src/nodempc/results.py
       - src/nodempc/planning
       - src/nodempc/plotting.py

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import yaml
 
-from nodempc import plotting, report_continuous, tracking
+from nodempc import plotting, report_continuous, report_data, tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params
 from nodempc.io import write_text
@@ -42,7 +42,10 @@ def main(params: Params, args: argparse.Namespace) -> None:
         continuous = report_continuous.section(
             params.model_dump(), read_metrics(metrics / "horizon_dt.json"), read_metrics(metrics / "rates.json"), figures,
             study, os.path.relpath(Path(args.presets) / "irregular", out.parent))
-        text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section, continuous=continuous)
+        datasize = Path(args.presets) / "datasize.json"
+        data = report_data.section(read_metrics(datasize) if datasize.is_file() else None, None,
+                                   os.path.relpath(args.presets, out.parent))
+        text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section, continuous=[*continuous, *data])
         write_text(out, text)
         run.log_artifact(out)
         run.log_artifact(out.parent / "figures" / "learning_curves.png", "figures")

@@ -147,6 +147,10 @@ def test_continuous_section_marks_na_and_states_what_breaks_first():
     assert "| mlp | n/a | 7.00 ± 0.10 / 7.50 | n/a |" in text
     assert "7.60 s at 0.1 s (95%)" in text  # the NODE at 0.1 s against its 8.0 s at 0.2 s
     assert "What breaks first is the reference" in text  # at 0.4 s the plant leaves the exact flow (3.2 s) before the NODE leaves it (6.0 s)
+    capped = copy.deepcopy(hdt)
+    for m in ("node", "plant"):
+        capped[m]["swing_up"]["0.4"].update(valid_horizon_s=20.0, valid_horizon_s_exact=20.0)
+    assert "What breaks first is neither within the 20 s span" in "\n".join(report_continuous.breaks_first(capped, 20.0))
     assert "-0.80 s [-1.00, -0.60]" in text and "+0.10 s [-0.10, +0.30] (tie)" in text
     assert "../metrics/figures/rates/summary.png" in text and "../metrics/figures/horizon_dt/valid_horizon.png" in text
     assert report_continuous.section(Params().model_dump(), None, rates, "x") == []

@@ -111,8 +111,9 @@ def transfer_findings(horizon_dt: Mapping[str, Any], model: str = "node") -> lis
     return out
 
 
-def breaks_first(horizon_dt: Mapping[str, Any], model: str = "node") -> list[str]:
-    """What fails first as the step grows: the plant's one RK4 step against the exact flow, or the model against the plant."""
+def breaks_first(horizon_dt: Mapping[str, Any], seconds: float, model: str = "node") -> list[str]:
+    """What fails first as the step grows: the plant's one RK4 step against the exact flow, or the model against the plant
+    (neither, where both last the whole span of ``seconds``)."""
     out = []
     steps = sorted(float(d) for d in _dts(horizon_dt))
     for set_name in ("energy_bounded", "swing_up"):
@@ -122,8 +123,14 @@ def breaks_first(horizon_dt: Mapping[str, Any], model: str = "node") -> list[str
             plant_02 = _get(horizon_dt, PLANT, set_name, TRAIN_DT, "valid_horizon_s_exact")
             if None in (plant, vs_plant, vs_exact, plant_02):
                 continue
-            first = ("the reference: the plant's own RK4 step leaves the exact flow sooner than the model leaves the plant"
-                     if plant < vs_plant else "the model: it leaves the plant at that step sooner than the plant leaves the exact flow")
+            if min(plant, vs_plant) >= seconds - 1e-9:
+                first = f"neither within the {seconds:g} s span"
+            elif plant < vs_plant:
+                first = "the reference: the plant's own RK4 step leaves the exact flow sooner than the model leaves the plant"
+            elif vs_plant < plant:
+                first = "the model: it leaves the plant at that step sooner than the plant leaves the exact flow"
+            else:
+                first = "both at once"
             out.append(f"- `{set_name}` at {dt:g} s: the plant (one RK4 step of {dt:g} s) tracks the exact flow for {plant:.2f} s "
                        f"({plant_02:.2f} s at 0.2 s); the `{model}` tracks that plant for {vs_plant:.2f} s and the exact flow for "
                        f"{vs_exact:.2f} s. What breaks first is {first}.")
@@ -181,7 +188,7 @@ def section(params: Mapping[str, Any], horizon_dt: Mapping[str, Any] | None, rat
         "",
         "When the step grows:",
         "",
-        *(breaks_first(horizon_dt) or ["- (no query step above 0.2 s in `horizon.dts`)"]),
+        *(breaks_first(horizon_dt, h["seconds"]) or ["- (no query step above 0.2 s in `horizon.dts`)"]),
         "",
         "### Control at other rates",
         "",

@@ -1,0 +1,204 @@
+"""The data-size study: the whole pipeline at dataset sizes from 100 to 50,000 random transitions, as DVC experiments.
+
+Each (start distribution, size) is one experiment ``datasize-<start>-<size>`` of this commit, queued and run
+two at a time by DVC's queue (never inside the default ``dvc repro``), then exported like the ablation
+(``presets/results/datasize-<start>-<size>/``). ``rows`` flattens the exports into one row per
+(start, size, model, seed): the pipeline's own horizon and MPC metrics of each model seed.
+
+    python -m nodempc.datasize list                 # the experiments and their overrides
+    python -m nodempc.datasize run [JOBS]           # queue every one, run JOBS at once (default 2), export each
+    python -m nodempc.datasize export               # export those that finished; write presets/results/datasize.json
+
+Budget rules (the same for every model, as in the default):
+
+* episode length: min(100, max(10, samples // 20)), so that even 100 transitions give 10 episodes to split
+  (8 train, 2 test; the GRU's 8-step windows still fit);
+* iterations: min(10,000, max(2,000, 2 x samples)), validation every iterations / 20: the default's budget
+  at 5,000 transitions and above, and 2,000 (the probe's setting at 500) below 1,000; the validation
+  episodes pick the checkpoint, so extra iterations on little data cannot overfit the chosen model;
+* the evaluation is the default's (20 MPC episodes with each of the 3 model seeds, the horizon sets) with the
+  extra cost, the continuous-time queries and the rates stage trimmed to the plant's 0.2 s.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from nodempc import presets
+
+SIZES = (100, 200, 500, 1000, 2000, 5000, 50000)
+STARTS = ("mixture", "reset")  # the default mixture of reset and energy-bounded starts; Gymnasium's reset only
+RESULTS = Path("presets/results")
+SUMMARY = RESULTS / "datasize.json"
+COMMON = {  # the evaluation, trimmed to what the study reads
+    "mpc.extra_costs": [],
+    "mpc.controllers": ["oracle", "gru", "mlp", "node", "random"],
+    "mpc.rates": [],
+    "horizon.dts": [0.2],
+}
+
+
+def episode_length(samples: int) -> int:
+    return min(100, max(10, samples // 20))
+
+
+def iterations(samples: int) -> int:
+    return min(10_000, max(2_000, 2 * samples))
+
+
+def name(start: str, samples: int) -> str:
+    return f"datasize-{start}-{samples}"
+
+
+def overrides(start: str, samples: int) -> dict[str, Any]:
+    """The -S overrides of one experiment (on the defaults)."""
+    its = iterations(samples)
+    out = {
+        "collect.samples": samples,
+        "collect.episode_length": episode_length(samples),
+        "collect.start": start,
+        "train.common.iterations": its,
+        "train.common.eval_every": its // 20,
+        **COMMON,
+    }
+    return out
+
+
+def experiments() -> dict[str, dict[str, Any]]:
+    return {name(s, n): overrides(s, n) for s in STARTS for n in SIZES}
+
+
+def rows(results: Path = RESULTS) -> list[dict[str, Any]]:
+    """One row per (start, size, model, seed) of the exported experiments: the valid horizons and MPC result of that seed."""
+    out = []
+    for exp, sets in experiments().items():
+        d = results / exp / "metrics"
+        if not (d / "mpc.json").is_file():
+            continue
+        mpc, horizon = json.loads((d / "mpc.json").read_text()), json.loads((d / "horizon.json").read_text())
+        oracle = mpc["oracle"]
+        for model in ("gru", "mlp", "node"):
+            if model not in mpc:
+                continue
+            train = json.loads((d / "train" / f"{model}.json").read_text())
+            for k, seed in enumerate(mpc[model]["per_seed"]):
+                out.append({
+                    "experiment": exp, "start": sets["collect.start"], "transitions": sets["collect.samples"], "model": model,
+                    "seed": seed["seed"], "success_rate": seed["success_rate"], "mean_steps": seed["mean_steps"],
+                    "episodes": seed["episodes"], "oracle_mean_steps": oracle["mean_steps"],
+                    "test_mse": train["test_mse_per_seed"][k],
+                    # horizon.json holds seed means: the per-seed horizons are not in it, so every seed row carries the mean
+                    **{f"valid_horizon_{s}": horizon[model][s]["valid_horizon"] for s in horizon[model]},
+                    **{f"valid_horizon_{s}_std": horizon[model][s].get("valid_horizon_std", 0.0) for s in horizon[model]},
+                })
+    return out
+
+
+def smallest(rows_: list[dict[str, Any]], start: str, model: str) -> dict[str, int | None]:
+    """The smallest dataset at which every seed of ``model`` swings up 100%, and at which its mean steps (over seeds)
+    are within 10% of the oracle's; None where no size reaches it."""
+    sizes = sorted({r["transitions"] for r in rows_ if r["start"] == start and r["model"] == model})
+    full, near = None, None
+    for n in sizes:
+        mine = [r for r in rows_ if r["start"] == start and r["model"] == model and r["transitions"] == n]
+        if full is None and all(r["success_rate"] == 1.0 for r in mine):
+            full = n
+        steps = sum(r["mean_steps"] for r in mine) / len(mine)
+        if near is None and steps <= 1.1 * mine[0]["oracle_mean_steps"]:
+            near = n
+    return {"all_seeds_100pct": full, "steps_within_10pct": near}
+
+
+def write_summary(results: Path = RESULTS) -> Path:
+    """presets/results/datasize.json ({"rows": [...], "smallest": {start: {model: ...}}}) and its figure."""
+    table = rows(results)
+    summary = {"rows": table, "smallest": {s: {m: smallest(table, s, m) for m in ("gru", "mlp", "node")} for s in STARTS},
+               "rules": {"episode_length": "min(100, max(10, samples // 20))", "iterations": "min(10000, max(2000, 2 * samples))"}}
+    SUMMARY.write_text(json.dumps(summary, indent=1) + "\n")
+    if table:
+        figure(table, results / "datasize.png")
+    return SUMMARY
+
+
+def figure(table: list[dict[str, Any]], path: Path) -> None:
+    """Energy-bounded and swing-up valid horizon and MPC success against transitions (log x), a line per model,
+    its band over seeds (success: min to max of the seeds; horizon: mean +- sd), one row of panels per start."""
+    import numpy as np
+
+    from nodempc.plotting import _color, _save, plt
+
+    panels = (("valid_horizon_energy_bounded", "valid horizon, energy_bounded [steps]"),
+              ("valid_horizon_swing_up", "valid horizon, swing_up [steps]"), ("success_rate", "MPC success"))
+    starts = [s for s in STARTS if any(r["start"] == s for r in table)]
+    fig, axes = plt.subplots(len(starts), 3, figsize=(12, 3.2 * len(starts)), squeeze=False)
+    for row, start in zip(axes, starts, strict=True):
+        for ax, (key, label) in zip(row, panels, strict=True):
+            for model in ("gru", "mlp", "node"):
+                mine = [r for r in table if r["start"] == start and r["model"] == model]
+                sizes = sorted({r["transitions"] for r in mine})
+                if not sizes:
+                    continue
+                vals = [[r[key] for r in mine if r["transitions"] == n] for n in sizes]
+                mean = np.array([np.mean(v) for v in vals])
+                if key == "success_rate":
+                    lo, hi = np.array([min(v) for v in vals]), np.array([max(v) for v in vals])
+                else:
+                    sd = np.array([next(r for r in mine if r["transitions"] == n).get(f"{key}_std", 0.0) for n in sizes])
+                    lo, hi = mean - sd, mean + sd
+                ax.plot(sizes, mean, "o-", ms=3, color=_color(model), label=model)
+                ax.fill_between(sizes, lo, hi, color=_color(model), alpha=0.2)
+            ax.set(xscale="log", xlabel="random transitions", ylabel=label, title=f"{start} data")
+        row[2].set_ylim(-0.02, 1.05)
+        row[0].legend(fontsize=7)
+    _save(fig, path)
+
+
+def run(jobs: int = 2, poll: float = 30.0) -> None:
+    """Queue every experiment of this commit, run ``jobs`` at once, export each that succeeded, write the summary."""
+    exps = experiments()
+    names = list(exps)
+    subprocess.run(["dvc", "exp", "remove", *names], capture_output=True, check=False)
+    subprocess.run(["dvc", "queue", "remove", "--success", "--failed"], capture_output=True, check=False)
+    for n in names:
+        subprocess.run(["dvc", "exp", "run", "--queue", "-n", n, *presets.set_flags(exps[n])], check=True)
+    subprocess.run(["dvc", "queue", "start", "-j", str(jobs)], check=True)
+    tic = time.monotonic()
+    while True:
+        states = presets.queue_states(names)
+        if not any(states.get(n) in ("Queued", "Running") for n in names):
+            break
+        if sum(states.get(n) == "Running" for n in names) < jobs and any(states.get(n) == "Queued" for n in names):
+            subprocess.run(["dvc", "queue", "start", "-j", str(jobs)], capture_output=True, check=False)  # see presets.ablation
+        print(f"{(time.monotonic() - tic) / 60:5.1f} min: " + ", ".join(f"{n.removeprefix('datasize-')} {states.get(n, '?')}" for n in names),
+              flush=True)
+        time.sleep(poll)
+    export_all()
+
+
+def export_all() -> None:
+    done = presets.queue_states(list(experiments()))
+    for n in experiments():
+        if done.get(n) == "Success":
+            print(f"{n}: exported to {presets.export(n)}")
+    print(f"wrote {write_summary()}")
+
+
+def main(argv: list[str]) -> None:
+    if argv[:1] == ["list"]:
+        for n, sets in experiments().items():
+            print(n, " ".join(presets.set_flags(sets)))
+    elif argv[:1] == ["run"]:
+        run(int(argv[1]) if len(argv) > 1 else 2)
+    elif argv[:1] == ["export"]:
+        export_all()
+    else:
+        raise SystemExit(__doc__)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

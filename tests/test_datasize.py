@@ -1,0 +1,38 @@
+"""The data-size study's experiments, budget rules and summary, and its report section."""
+
+import yaml
+
+from nodempc import datasize, report_data
+from nodempc.config import parse_params
+from nodempc.presets import apply
+
+
+def test_every_experiment_gives_valid_params_with_enough_episodes_to_split():
+    base = yaml.safe_load(open("params.yaml").read())
+    for name, sets in datasize.experiments().items():
+        p = parse_params(apply(base, sets), name)
+        episodes = p.collect.samples // p.collect.episode_length
+        assert episodes >= 10 and p.collect.episode_length >= p.train.gru.window + 2, name  # a GRU window fits an episode
+        assert p.train.common.iterations % p.train.common.eval_every == 0 and p.mpc.rates == [] and p.mpc.extra_costs == []
+    assert datasize.iterations(100) == 2000 and datasize.iterations(2000) == 4000 and datasize.iterations(50000) == 10000
+    assert len(datasize.experiments()) == len(datasize.SIZES) * len(datasize.STARTS)
+
+
+def _row(n, model, seed, success, steps):
+    return {"start": "mixture", "transitions": n, "model": model, "seed": seed, "success_rate": success, "mean_steps": steps,
+            "oracle_mean_steps": 66.0, "valid_horizon_energy_bounded": 10.0, "valid_horizon_swing_up": 20.0}
+
+
+def test_smallest_sizes_need_every_seed():
+    rows = [_row(100, "node", 0, 1.0, 90.0), _row(100, "node", 1, 0.9, 95.0),  # one seed short of 100%
+            _row(500, "node", 0, 1.0, 75.0), _row(500, "node", 1, 1.0, 74.0),  # 74.5 steps: 12.9% above the oracle
+            _row(1000, "node", 0, 1.0, 70.0), _row(1000, "node", 1, 1.0, 71.0)]
+    assert datasize.smallest(rows, "mixture", "node") == {"all_seeds_100pct": 500, "steps_within_10pct": 1000}
+    assert datasize.smallest(rows, "mixture", "mlp") == {"all_seeds_100pct": None, "steps_within_10pct": None}
+    summary = {"rows": rows, "smallest": {"mixture": {"node": datasize.smallest(rows, "mixture", "node")}},
+               "rules": {"episode_length": "e", "iterations": "i"}}
+    text = "\n".join(report_data.section(summary, None, "../presets/results"))
+    assert "| 100 | 66 st | - | - | 95% (90%-100%), 92 st, vh 10/20 |" in text
+    assert "node 500 / 1,000" in text and "gru none of the sizes / none of the sizes" in text
+    assert "../presets/results/datasize.png" in text
+    assert report_data.section(None, None, "x") == []
