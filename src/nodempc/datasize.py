@@ -18,6 +18,9 @@ Budget rules (the same for every model, as in the default):
   episodes pick the checkpoint, so extra iterations on little data cannot overfit the chosen model;
 * the evaluation is the default's (20 MPC episodes with each of the 3 model seeds, the horizon sets) with the
   extra cost, the continuous-time queries and the rates stage trimmed to the plant's 0.2 s.
+
+The 50,000 mixture transitions are the default run (``metrics/``: the same data, budget and protocol); 50,000
+reset-only transitions are not run (about 25 minutes of the study's time on 2 cores).
 """
 
 from __future__ import annotations
@@ -31,8 +34,9 @@ from typing import Any
 
 from nodempc import presets
 
-SIZES = (100, 200, 500, 1000, 2000, 5000, 50000)
+SIZES = (100, 200, 500, 1000, 2000, 5000)  # run as experiments; 50,000 mixture transitions are the default run itself
 STARTS = ("mixture", "reset")  # the default mixture of reset and energy-bounded starts; Gymnasium's reset only
+DEFAULT = ("mixture", 50000, Path("metrics"))  # the default pipeline: the same data, budget and evaluation protocol
 RESULTS = Path("presets/results")
 SUMMARY = RESULTS / "datasize.json"
 COMMON = {  # the evaluation, trimmed to what the study reads
@@ -40,6 +44,9 @@ COMMON = {  # the evaluation, trimmed to what the study reads
     "mpc.controllers": ["oracle", "gru", "mlp", "node", "random"],
     "mpc.rates": [],
     "horizon.dts": [0.2],
+    # Two experiments at once on 2 cores: one process and one torch thread each (the results do not depend on it).
+    "train.common.workers": 1,
+    "mpc.threads": 1,
 }
 
 
@@ -73,11 +80,14 @@ def experiments() -> dict[str, dict[str, Any]]:
     return {name(s, n): overrides(s, n) for s in STARTS for n in SIZES}
 
 
-def rows(results: Path = RESULTS) -> list[dict[str, Any]]:
-    """One row per (start, size, model, seed) of the exported experiments: the valid horizons and MPC result of that seed."""
+def rows(results: Path = RESULTS, default: tuple[str, int, Path] | None = DEFAULT) -> list[dict[str, Any]]:
+    """One row per (start, size, model, seed) of the exported experiments (and of the default run, ``default``):
+    the valid horizons and MPC result of that seed."""
     out = []
-    for exp, sets in experiments().items():
-        d = results / exp / "metrics"
+    found = {exp: (sets["collect.start"], sets["collect.samples"], results / exp / "metrics") for exp, sets in experiments().items()}
+    if default is not None:
+        found["default"] = default
+    for exp, (start, samples, d) in found.items():
         if not (d / "mpc.json").is_file():
             continue
         mpc, horizon = json.loads((d / "mpc.json").read_text()), json.loads((d / "horizon.json").read_text())
@@ -88,7 +98,7 @@ def rows(results: Path = RESULTS) -> list[dict[str, Any]]:
             train = json.loads((d / "train" / f"{model}.json").read_text())
             for k, seed in enumerate(mpc[model]["per_seed"]):
                 out.append({
-                    "experiment": exp, "start": sets["collect.start"], "transitions": sets["collect.samples"], "model": model,
+                    "experiment": exp, "start": start, "transitions": samples, "model": model,
                     "seed": seed["seed"], "success_rate": seed["success_rate"], "mean_steps": seed["mean_steps"],
                     "episodes": seed["episodes"], "oracle_mean_steps": oracle["mean_steps"],
                     "test_mse": train["test_mse_per_seed"][k],
