@@ -52,13 +52,13 @@ def main(params: Params, args: argparse.Namespace) -> None:
     with tracking.stage_run("horizon_dt", params.model_dump()) as run:
         run.log_params(flatten({"seed": params.seed, "models": params.models,
                                 "horizon": {k: getattr(h, k) for k in ("dts", "seconds", "threshold", "starts", "sets", "swing_up_episodes", "left_box")}}))
-        for set_name, (starts, signal) in pre_starts(params, history).items():
-            curves[set_name] = {}
+        for i, (set_name, (starts, signal)) in enumerate(pre_starts(params, history).items()):
             for m in results:
                 results[m][set_name] = {}
+            curves[set_name] = {}
             for dt in h.dts:
                 key = f"{dt:g}"
-                queries = continuous.make_queries(set_name, starts, signal, dt, h.seconds, history, params.seed + 2_000_003)
+                queries = continuous.make_queries(set_name, starts, signal, dt, h.seconds, history, params.seed + 2_000_003 + i)
                 plant: dict[str, float] = {"answers": True}
                 for q in queries:
                     plant.update(continuous.signal_keys(continuous.plant_metrics(q, h.threshold, REPORT_SECONDS), q.signal))

@@ -15,7 +15,7 @@ from nodempc.features import Codec
 from nodempc.fit import CodecConfig, fit_seeds
 from nodempc.models import build_model
 from nodempc.planning import RandomController, make_controller
-from nodempc.planning.costs import make_cost
+from nodempc.planning.costs import alive_mask, height_gap, make_cost
 from nodempc.planning.fused import fused_rollout
 from nodempc.training import TrainConfig, load_checkpoint
 
@@ -168,11 +168,27 @@ def test_dt_input_follows_the_data_and_fixed_step_checkpoints_keep_their_keys(tm
 def test_costs_count_seconds_and_the_horizon_stays_in_seconds():
     p = parse_params({}).mpc
     states = torch.as_tensor(_states(6 * 30).reshape(6, 30, 4))
-    for kind in ("hybrid", "height", "tip_energy"):
+    for kind in ("hybrid", "height", "energy", "tip_energy", "report"):
         torch.testing.assert_close(make_cost(kind, dt=0.1)(states), 0.5 * make_cost(kind)(states))
+    # time: only the running part (steps alive) halves; the final tie-break 0.5 alive(T) gap(T) keeps its weight
+    tie_break = 0.5 * alive_mask(states)[:, -1] * height_gap(states[:, -1])
+    torch.testing.assert_close(make_cost("time", dt=0.1)(states), 0.5 * make_cost("time")(states) + 0.5 * tie_break)
     ctrl = make_controller("oracle", p.planner, p.cost, dt=0.1)
     assert ctrl.horizon == 30 and ctrl.dynamics.dt == 0.1
     assert make_controller("oracle", p.planner, p.cost).horizon == 15
+
+
+class _Hold:
+    """Always torque 0: the Acrobot stays near rest and never reaches the line."""
+
+    def reset(self, seeds):
+        pass
+
+    def observe(self, states, actions, idx=None):
+        pass
+
+    def act(self, states, idx=None):
+        return np.ones(len(states), dtype=np.int64)
 
 
 def test_episodes_at_another_rate_run_gymnasium_at_that_step_with_the_cap_in_steps():
@@ -180,6 +196,9 @@ def test_episodes_at_another_rate_run_gymnasium_at_that_step_with_the_cap_in_ste
     for e in episodes:
         assert e.steps == 40 and e.dt == 0.1 and e.seconds == pytest.approx(4.0)
         np.testing.assert_allclose(acrobot.step(e.states[:-1], e.actions, 0.1), e.states[1:], atol=1e-10)
+    # 100 s at 0.1 s is 1,000 steps: the cap replaces Acrobot-v1's 500-step TimeLimit
+    (long,) = run_episodes(_Hold(), [5], max_steps=1000, dt=0.1)
+    assert long.steps == 1000 and not long.terminated and long.seconds == pytest.approx(100.0)
 
 
 def test_queries_hold_the_signal_and_score_in_seconds():
@@ -197,4 +216,23 @@ def test_queries_hold_the_signal_and_score_in_seconds():
     node = _model("node")
     pred = continuous.predict_at(node, held)
     assert pred.shape == held.states.shape and np.all(pred[:, 0] == held.states[:, 0])
-    assert 0 < continuous.query_metrics(pred, held, 1e-6, [])["valid_horizon_s"] <= 1.0
+    with torch.inference_mode():  # the query's step, from the query's starts: the model's own rollout at 0.05 s
+        own = node.rollout(torch.as_tensor(held.states[:, 0], dtype=torch.float32), torch.as_tensor(held.actions), dt=0.05)
+    np.testing.assert_allclose(pred[:, 1:], own.double().numpy(), atol=2e-5)
+    assert continuous.query_metrics(pred, held, 1e-9, [])["valid_horizon_s"] == pytest.approx(0.05)  # fails at its first step
+
+
+def test_rows_with_own_steps_and_a_step_size_do_not_depend_on_their_batch():
+    torch.manual_seed(0)
+    codec = Codec()
+    table = collect(500, 50, "mixture", MIX, 20.0, seed=0)
+    s, _, _ = to_windows(table, 1)
+    codec.fit(s[:, 0], s[:, 1])
+    node = build_model("node", codec, hidden=[16], step_size=0.1).double()
+    x, a = torch.as_tensor(_states(6), dtype=torch.float64), torch.randint(0, 3, (6,))
+    dts = torch.tensor([0.05, 0.4, 0.1, 0.25, 0.05, 0.4], dtype=torch.float64)
+    with torch.no_grad():
+        batch = node.integrate_rows(x, a, dts)
+        alone = torch.cat([node.integrate_rows(x[i : i + 1], a[i : i + 1], dts[i : i + 1]) for i in range(6)])
+    torch.testing.assert_close(batch, alone, atol=0, rtol=0)
+    assert node._substeps(dts).tolist() == [1, 4, 1, 3, 1, 4]

@@ -112,7 +112,8 @@ def predict_at(model: TransitionModel, query: Query) -> np.ndarray:
 
 
 def query_metrics(pred: np.ndarray, query: Query, threshold: float, report_seconds: Sequence[float]) -> dict[str, float]:
-    """Medians over starts: valid horizon [s] against the plant and against the exact flow; angle error at ``report_seconds``."""
+    """Medians over starts: valid horizon [s] against the plant and against the exact flow; angle error at ``report_seconds``
+    (those that are a whole number of steps). A valid horizon is a whole number of steps: its resolution is one dt."""
     if not np.isfinite(pred).all():
         raise FloatingPointError("rollout produced NaN or infinite states")
     err, err_exact = angle_error(pred, query.states), angle_error(pred, query.exact)
@@ -120,10 +121,8 @@ def query_metrics(pred: np.ndarray, query: Query, threshold: float, report_secon
         "valid_horizon_s": float(np.median(valid_horizon(err, threshold))) * query.dt,
         "valid_horizon_s_exact": float(np.median(valid_horizon(err_exact, threshold))) * query.dt,
     }
-    for sec in report_seconds:
-        k = round(sec / query.dt)
-        if 1 <= k < err.shape[1]:
-            out[f"angle_err_{sec:g}s"] = float(np.median(err[:, k]))
+    for sec, k in _report_steps(report_seconds, query):
+        out[f"angle_err_{sec:g}s"] = float(np.median(err[:, k]))
     out["state_rmse_1"] = float(np.sqrt(np.mean(_state_diff(pred[:, 1], query.states[:, 1]) ** 2)))
     return out
 
@@ -132,11 +131,17 @@ def plant_metrics(query: Query, threshold: float, report_seconds: Sequence[float
     """The plant at the query's step scored against the exact flow: ``valid_horizon_s_exact`` and the angle errors."""
     err = angle_error(query.states, query.exact)
     out = {"valid_horizon_s_exact": float(np.median(valid_horizon(err, threshold))) * query.dt}
-    for sec in report_seconds:
-        k = round(sec / query.dt)
-        if 1 <= k < err.shape[1]:
-            out[f"angle_err_{sec:g}s_exact"] = float(np.median(err[:, k]))
+    for sec, k in _report_steps(report_seconds, query):
+        out[f"angle_err_{sec:g}s_exact"] = float(np.median(err[:, k]))
     return out
+
+
+def _report_steps(report_seconds: Sequence[float], query: Query) -> list[tuple[float, int]]:
+    """(seconds, step) of each report time that is a whole number of the query's steps within its span."""
+    from nodempc.config import whole_steps
+
+    return [(sec, round(sec / query.dt)) for sec in report_seconds
+            if whole_steps(sec, query.dt) and round(sec / query.dt) < query.states.shape[1]]
 
 
 def _state_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:

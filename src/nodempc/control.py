@@ -188,6 +188,8 @@ def closed_loop_true(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run ``controller`` on the exact batched dynamics for ``steps`` from (E, 4) starts, ignoring termination.
 
+    The plant steps by ``dt``; the controller must plan at the same step (``make_controller(..., dt=)``).
+
     Returns (states (E, steps + 1, 4), actions (E, steps)): the states swing-ups visit, and beyond.
     Episode k samples with seed ``seeds[k]``, planned together.
     """

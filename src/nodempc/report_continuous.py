@@ -155,6 +155,20 @@ def irregular_findings(horizon_dt: Mapping[str, Any], train_range: Sequence[floa
     return out
 
 
+def _scheme(node: Mapping[str, Any]) -> str:
+    names = {"rk4_classic": "classic RK4, the plant's scheme", "rk4": "torchdiffeq's rk4, the 3/8 rule"}
+    method = names.get(node["method"], node["method"])
+    if node.get("step_size"):
+        return f"{method}, sub-steps of at most {node['step_size']:g} s"
+    return f"one step of {method} over dt" + (", as the plant" if node["method"] == "rk4_classic" else "")
+
+
+def _steps_per_rate(mpc: Mapping[str, Any]) -> str:
+    """ "at 0.1 s: 30 planned steps within 1,000" for each rate of ``mpc``."""
+    h, cap = mpc["planner"]["horizon"] * TRAIN_DT, mpc["max_steps"] * TRAIN_DT
+    return "; ".join(f"at {r:g} s: {round(h / r)} planned steps within {round(cap / r):,}" for r in mpc["rates"])
+
+
 def section(params: Mapping[str, Any], horizon_dt: Mapping[str, Any] | None, rates: Mapping[str, Any] | None, figures: str,
             study: Mapping[str, Any] | None = None, study_root: str | None = None) -> list[str]:
     """The continuous-time section; empty without this run's horizon_dt and rates metrics.
@@ -170,12 +184,13 @@ def section(params: Mapping[str, Any], horizon_dt: Mapping[str, Any] | None, rat
         "## Continuous time: one NODE queried at any step, controlling at a rate it never saw",
         "",
         f"Every model that can answer at a step dt predicts over the same {h['seconds']:g} s (stage `horizon_dt`): the NODE "
-        "integrates its field over dt (one classic-RK4 step of dt, as the plant); a model trained at the fixed 0.2 s step answers "
+        f"integrates its field over dt ({_scheme(params['train']['node'])}); a model trained at the fixed 0.2 s step answers "
         "only there (n/a elsewhere, never composed of 0.2 s steps); one with a dt input (the irregular study) takes dt as an input. "
         "The reference at each dt is Gymnasium's Acrobot-v1 with `env.unwrapped.dt = dt` (one RK4 step of dt); the row "
         "*plant vs exact flow* scores that plant against the exact flow (5 ms RK4 sub-steps), the physics it approximates. "
         "Starts as in the horizon stage (the swing-up set: along true-dynamics swing-ups); a recurrent model reads a history at "
-        f"the query's step first. Valid horizon: median over starts of the time to the first error above {h['threshold']} rad.",
+        f"the query's step first. Valid horizon: median over starts of the time to the first error above {h['threshold']} rad "
+        "(a whole number of steps: its resolution is one dt).",
         "",
         *horizon_tables(horizon_dt, None),
         f"![valid horizon against the query step]({os.path.join(figures, 'horizon_dt/valid_horizon.png')})",
@@ -195,7 +210,7 @@ def section(params: Mapping[str, Any], horizon_dt: Mapping[str, Any] | None, rat
         f"Stage `rates`: at each step of `mpc.rates` the oracle and every model that answers there plan and act on Acrobot-v1 "
         f"with its dt set, on the same {params['mpc']['episodes']} episode seeds as stage `mpc`, every model seed. The planning "
         f"horizon stays {params['mpc']['planner']['horizon'] * TRAIN_DT:g} s and the cap {params['mpc']['max_steps'] * TRAIN_DT:g} s "
-        "(so 0.1 s plans 30 steps ahead within 1,000 steps); the cost weighs each predicted state by dt / 0.2 s, so it counts "
+        f"({_steps_per_rate(params['mpc'])}); the cost weighs each predicted state by dt / 0.2 s, so it counts "
         "seconds. Time to the line in seconds (never reached: the cap); paired differences over episode seeds, each "
         "controller's model seeds averaged first.",
         "",

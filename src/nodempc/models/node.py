@@ -144,18 +144,40 @@ class NODEModel(TransitionModel):
         else:
             self.field = ActionStateField(codec, hidden, activation, dt)
 
-    def _options(self, span: float, longest: float | None = None) -> dict:
-        """odeint's arguments over a span; under rescaled time (span 1) ``longest`` is the longest row's step [s],
-        so that no row's sub-step exceeds ``step_size``."""
+    def _options(self, span: float, substeps: int | None = None) -> dict:
+        """odeint's arguments over a span [s]; under rescaled time (span 1) a fixed-step solver takes ``substeps``
+        equal steps (each row's own dt / substeps)."""
         if self.method in FIXED_STEP_METHODS:
-            sub = span if self.step_size is None else min(span, self.step_size * span / (longest or span))
-            return {"method": self.method, "options": {"step_size": sub}}
+            if substeps is not None:
+                return {"method": self.method, "options": {"step_size": 1.0 / substeps}}
+            return {"method": self.method, "options": {"step_size": span if self.step_size is None else min(span, self.step_size)}}
         return {"method": self.method, "rtol": self.rtol, "atol": self.atol}
 
+    def _substeps(self, dts: torch.Tensor) -> torch.Tensor:
+        """(B,) sub-steps of each row's step under ``step_size`` (1 without it): as many as odeint takes over [0, dt]
+        alone, here of equal length dt / n (odeint's grid ends with a shorter one)."""
+        if self.step_size is None or self.method not in FIXED_STEP_METHODS:
+            return torch.ones(dts.shape, dtype=torch.long, device=dts.device)
+        return torch.ceil(dts.double() / self.step_size - 1e-9).clamp_min(1).long()
+
     def integrate_rows(self, states: torch.Tensor, actions: torch.Tensor, dts: torch.Tensor) -> torch.Tensor:
-        """The end states (B, 4) after each row's own step ``dts`` (B,) [s] under constant ``actions`` (B,), not wrapped."""
+        """The end states (B, 4) after each row's own step ``dts`` (B,) [s] under constant ``actions`` (B,), not wrapped.
+
+        One odeint call over rescaled time per number of sub-steps, so that a row's result never depends on
+        the other rows of its batch (with ``step_size`` set, a 0.05 s row takes one sub-step beside a 0.4 s one).
+        """
+        n_sub = self._substeps(dts)
+        if bool((n_sub == n_sub[0]).all()):
+            return self._integrate_rescaled(states, actions, dts, int(n_sub[0]))
+        out = torch.empty_like(states)
+        for n in torch.unique(n_sub).tolist():
+            rows = n_sub == n
+            out[rows] = self._integrate_rescaled(states[rows], actions[rows], dts[rows], n)
+        return out
+
+    def _integrate_rescaled(self, states: torch.Tensor, actions: torch.Tensor, dts: torch.Tensor, substeps: int) -> torch.Tensor:
         times = torch.tensor([0.0, 1.0], dtype=states.dtype, device=states.device)
-        options = self._options(1.0, float(dts.max()))
+        options = self._options(1.0, substeps)
         if self.action == "zoh":
             self.field.actions = actions
             try:

@@ -49,7 +49,8 @@ def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0,
     """Build a cost (M, H, 4) -> (M,), over predicted states every ``dt`` [s].
 
     Every cost counts time in units of Acrobot-v1's 0.2 s step: each predicted state weighs dt / 0.2, so
-    a plan at another rate pays the same for the same motion (at 0.2 s the weight is exactly 1).
+    a plan at another rate pays the same for the same motion (at 0.2 s the weight is exactly 1); the
+    ``time`` cost's final-state tie-break is not a running cost and keeps its weight.
 
     * ``height``: summed height gap while alive.
     * ``energy``: summed energy gap while alive.
