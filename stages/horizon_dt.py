@@ -51,7 +51,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
     curves: dict[str, dict[str, dict[str, np.ndarray]]] = {}  # set -> "<model>@<dt>" -> (2, P)
     with tracking.stage_run("horizon_dt", params.model_dump()) as run:
         run.log_params(flatten({"seed": params.seed, "models": params.models,
-                                "horizon": {k: getattr(h, k) for k in ("dts", "seconds", "threshold", "starts", "sets", "swing_up_episodes", "left_box")}}))
+                                "horizon": h.model_dump(exclude={"steps", "report_steps"})}))
         for i, (set_name, (starts, signal)) in enumerate(pre_starts(params, history).items()):
             for m in results:
                 results[m][set_name] = {}

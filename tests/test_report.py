@@ -134,8 +134,8 @@ def _continuous():
                      for s in ("energy_bounded", "swing_up")}}
     r = {"answers": True, "success_rate": 1.0, "success_rate_ci95": [0.9, 1.0], "mean_seconds": 13.8,
          "paired_vs_oracle": {"mean_diff_seconds": 0.1, "ci95": [-0.1, 0.3], "tie": True}}
-    rates = {"0.2": {"oracle": r, "mlp": r, "node": r},
-             "0.1": {"oracle": r, "mlp": {"answers": False}, "node": r | {"paired_vs_0.2s": {"mean_diff_seconds": -0.8, "ci95": [-1.0, -0.6], "tie": False}}}}
+    faster = {"paired_vs_0.2s": {"mean_diff_seconds": -0.8, "ci95": [-1.0, -0.6], "tie": False}}
+    rates = {"0.2": {"oracle": r, "mlp": r, "node": r}, "0.1": {"oracle": r, "mlp": {"answers": False}, "node": r | faster}}
     return hdt, rates
 
 

@@ -88,7 +88,7 @@ def rows(results: Path = RESULTS, default: tuple[str, int, Path] | None = DEFAUL
     if default is not None:
         found["default"] = default
     for exp, (start, samples, d) in found.items():
-        if not (d / "mpc.json").is_file():
+        if not ((d / "mpc.json").is_file() and (d / "horizon.json").is_file()):
             continue
         mpc, horizon = json.loads((d / "mpc.json").read_text()), json.loads((d / "horizon.json").read_text())
         oracle = mpc["oracle"]
@@ -127,7 +127,8 @@ def smallest(rows_: list[dict[str, Any]], start: str, model: str) -> dict[str, i
 def write_summary(results: Path = RESULTS) -> Path:
     """presets/results/datasize.json ({"rows": [...], "smallest": {start: {model: ...}}}) and its figure."""
     table = rows(results)
-    summary = {"rows": table, "smallest": {s: {m: smallest(table, s, m) for m in ("gru", "mlp", "node")} for s in STARTS},
+    starts = [s for s in STARTS if any(r["start"] == s for r in table)]
+    summary = {"rows": table, "smallest": {s: {m: smallest(table, s, m) for m in ("gru", "mlp", "node")} for s in starts},
                "rules": {"episode_length": "min(100, max(10, samples // 20))", "iterations": "min(10000, max(2000, 2 * samples))"}}
     SUMMARY.write_text(json.dumps(summary, indent=1) + "\n")
     if table:
@@ -143,9 +144,11 @@ def figure(table: list[dict[str, Any]], path: Path) -> None:
     from nodempc.plotting import _color, _save, plt
 
     panels = (("valid_horizon_energy_bounded", "valid horizon, energy_bounded [steps]"),
-              ("valid_horizon_swing_up", "valid horizon, swing_up [steps]"), ("success_rate", "MPC success"))
+              ("valid_horizon_swing_up", "valid horizon, swing_up [steps]"), ("success_rate", "MPC success"),
+              ("steps_vs_oracle", "MPC mean steps / the oracle's"))
+    table = [{**r, "steps_vs_oracle": r["mean_steps"] / r["oracle_mean_steps"]} for r in table]
     starts = [s for s in STARTS if any(r["start"] == s for r in table)]
-    fig, axes = plt.subplots(len(starts), 3, figsize=(12, 3.2 * len(starts)), squeeze=False)
+    fig, axes = plt.subplots(len(starts), len(panels), figsize=(16, 3.2 * len(starts)), squeeze=False)
     for row, start in zip(axes, starts, strict=True):
         for ax, (key, label) in zip(row, panels, strict=True):
             for model in ("gru", "mlp", "node"):
@@ -155,7 +158,7 @@ def figure(table: list[dict[str, Any]], path: Path) -> None:
                     continue
                 vals = [[r[key] for r in mine if r["transitions"] == n] for n in sizes]
                 mean = np.array([np.mean(v) for v in vals])
-                if key == "success_rate":
+                if key in ("success_rate", "steps_vs_oracle"):
                     lo, hi = np.array([min(v) for v in vals]), np.array([max(v) for v in vals])
                 else:
                     sd = np.array([next(r for r in mine if r["transitions"] == n).get(f"{key}_std", 0.0) for n in sizes])
@@ -164,7 +167,10 @@ def figure(table: list[dict[str, Any]], path: Path) -> None:
                 ax.fill_between(sizes, lo, hi, color=_color(model), alpha=0.2)
             ax.set(xscale="log", xlabel="random transitions", ylabel=label, title=f"{start} data")
         row[2].set_ylim(-0.02, 1.05)
+        row[3].axhline(1.1, color="red", lw=0.8, ls="--", label="oracle + 10%")
+        row[3].set_yscale("log")
         row[0].legend(fontsize=7)
+        row[3].legend(fontsize=7)
     _save(fig, path)
 
 

@@ -26,7 +26,6 @@ import yaml
 
 from nodempc.config import Params, parse_params
 
-
 STUDIES = Path("presets/studies.yaml")  # stand-alone experiments (not cumulative)
 
 

@@ -47,6 +47,8 @@ class Sources:
     horizon_dt: dict[str, Any] | None = None  # metrics/horizon_dt.json, None when missing
     rates: dict[str, Any] | None = None  # metrics/rates.json, None when missing
     irregular: dict[str, Any] | None = None  # the exported irregular study (presets/results/irregular)
+    datasize: dict[str, Any] | None = None  # presets/results/datasize.json, None when missing
+    dqn: dict[str, Any] | None = None  # benchmarks/dqn.json, None when missing
 
 
 def load_sources(root: Path) -> Sources:
@@ -67,6 +69,8 @@ def load_sources(root: Path) -> Sources:
         horizon_dt=read_metrics(root / "metrics/horizon_dt.json") if (root / "metrics/horizon_dt.json").is_file() else None,
         rates=read_metrics(root / "metrics/rates.json") if (root / "metrics/rates.json").is_file() else None,
         irregular=read_study(root / "presets/results", "irregular"),
+        datasize=read_metrics(root / "presets/results/datasize.json") if (root / "presets/results/datasize.json").is_file() else None,
+        dqn=read_metrics(root / "benchmarks/dqn.json") if (root / "benchmarks/dqn.json").is_file() else None,
     )
 
 
@@ -181,6 +185,35 @@ def continuous_time(horizon_dt: Mapping[str, Any] | None, rates: Mapping[str, An
     return out
 
 
+def data_efficiency(datasize: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None) -> list[str]:
+    """The data-size study's success by size and model, and DQN's learning curve; nothing without the files."""
+    out = []
+    if datasize and datasize.get("rows"):
+        rows = datasize["rows"]
+        for start in sorted({r["start"] for r in rows}):
+            sizes = sorted({r["transitions"] for r in rows if r["start"] == start})
+
+            def cell(n: int, m: str, start: str = start) -> str:
+                mine = [r for r in rows if r["start"] == start and r["transitions"] == n and r["model"] == m]
+                if not mine:
+                    return "-"
+                return f"{sum(r['success_rate'] for r in mine) / len(mine):.0%}, {sum(r['mean_steps'] for r in mine) / len(mine):.0f}"
+
+            oracle = {n: next(r["oracle_mean_steps"] for r in rows if r["start"] == start and r["transitions"] == n) for n in sizes}
+            out += [f"Data-size study, `{start}` random data ([`presets/results/datasize.json`](presets/results/datasize.json); MPC"
+                    " success and mean steps over 3 model seeds x 20 episodes; the oracle's steps for scale):", "",
+                    *_table(["transitions", "oracle steps", "gru", "mlp", "node"],
+                            [[f"{n:,}", f"{oracle[n]:.0f}", *[cell(n, m) for m in ("gru", "mlp", "node")]] for n in sizes]), ""]
+    if dqn and "dqn" in dqn:
+        d = dqn["dqn"]
+        first, last = d["transitions_to_95"], d["rounds"][-1]
+        reached = f"first >= 95% success at {first:,} env transitions" if first else "never >= 95% success"
+        out += [f"DQN (Stable-Baselines3, the RL Zoo's hyperparameters, {len(d['per_seed'])} agent seeds; [`benchmarks/dqn.json`]"
+                f"(benchmarks/dqn.json)), greedy on the MPC evaluation's episode seeds: {reached}; after {last['transitions']:,}:"
+                f" {last['success_rate']:.0%} success, mean return {last['mean_return']:.1f}.", ""]
+    return out
+
+
 def ablation(presets: Mapping[str, Mapping[str, Any]], docs: Mapping[str, str]) -> list[str]:
     """One row per exported ablation step: its change, valid horizons and MPC success."""
     if not presets:
@@ -223,6 +256,7 @@ def render_block(src: Sources) -> str:
         *swing_up(src.mpc),
         "",
         *continuous_time(src.horizon_dt, src.rates, src.irregular),
+        *data_efficiency(src.datasize, src.dqn),
         *latency(src.bench),
         "Wall time of the last run of each stage ([`metrics/timings/`](metrics/timings/README.md); it excludes the interpreter's"
         " start-up):",

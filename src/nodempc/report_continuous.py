@@ -47,7 +47,8 @@ def horizon_tables(horizon_dt: Mapping[str, Mapping[str, Mapping[str, Any]]], tr
         for m, by_set in horizon_dt.items():
             by_dt = by_set[set_name]
             if m == PLANT:
-                rows.append(["plant vs exact flow", *[f"{_vh(by_dt.get(d), 'valid_horizon_s_exact')} / {_vh(by_dt.get(d), 'valid_horizon_s_exact_held')}"
+                rows.append(["plant vs exact flow", *[f"{_vh(by_dt.get(d), 'valid_horizon_s_exact')} / "
+                                                      f"{_vh(by_dt.get(d), 'valid_horizon_s_exact_held')}"
                                                       for d in dts]])
                 continue
             rows.append([m, *[f"{_vh(by_dt.get(d))} / {_vh(by_dt.get(d), 'valid_horizon_s_held')}" if (by_dt.get(d) or {}).get("answers")

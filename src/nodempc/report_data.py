@@ -22,7 +22,8 @@ def _cell(rows: Sequence[Mapping[str, Any]]) -> str:
     sr = [r["success_rate"] for r in rows]
     steps = sum(r["mean_steps"] for r in rows) / len(rows)
     spread = f" ({min(sr):.0%}-{max(sr):.0%})" if min(sr) != max(sr) else ""
-    return f"{sum(sr) / len(sr):.0%}{spread}, {steps:.0f} st, vh {rows[0]['valid_horizon_energy_bounded']:.0f}/{rows[0]['valid_horizon_swing_up']:.0f}"
+    vh = f"{rows[0]['valid_horizon_energy_bounded']:.0f}/{rows[0]['valid_horizon_swing_up']:.0f}"
+    return f"{sum(sr) / len(sr):.0%}{spread}, {steps:.0f} st, vh {vh}"
 
 
 def datasize_section(summary: Mapping[str, Any] | None, figure: str | None) -> list[str]:
