@@ -6,7 +6,7 @@ two at a time by DVC's queue (never inside the default ``dvc repro``), then expo
 (start, size, model, seed): the pipeline's own horizon and MPC metrics of each model seed.
 
     python -m nodempc.datasize list                 # the experiments and their overrides
-    python -m nodempc.datasize run [JOBS]           # queue every one, run JOBS at once (default 2), export each
+    python -m nodempc.datasize run [JOBS] [START...]   # queue every one (of these starts), run JOBS at once (default 2), export each
     python -m nodempc.datasize export               # export those that finished; write presets/results/datasize.json
 
 Budget rules (the same for every model, as in the default):
@@ -76,8 +76,8 @@ def overrides(start: str, samples: int) -> dict[str, Any]:
     return out
 
 
-def experiments() -> dict[str, dict[str, Any]]:
-    return {name(s, n): overrides(s, n) for s in STARTS for n in SIZES}
+def experiments(starts: tuple[str, ...] = STARTS) -> dict[str, dict[str, Any]]:
+    return {name(s, n): overrides(s, n) for s in starts for n in SIZES}
 
 
 def rows(results: Path = RESULTS, default: tuple[str, int, Path] | None = DEFAULT) -> list[dict[str, Any]]:
@@ -174,9 +174,9 @@ def figure(table: list[dict[str, Any]], path: Path) -> None:
     _save(fig, path)
 
 
-def run(jobs: int = 2, poll: float = 30.0) -> None:
-    """Queue every experiment of this commit, run ``jobs`` at once, export each that succeeded, write the summary."""
-    exps = experiments()
+def run(jobs: int = 2, starts: tuple[str, ...] = STARTS, poll: float = 30.0) -> None:
+    """Queue every experiment of ``starts`` on this commit, run ``jobs`` at once, export each that succeeded, write the summary."""
+    exps = experiments(starts)
     names = list(exps)
     subprocess.run(["dvc", "exp", "remove", *names], capture_output=True, check=False)
     subprocess.run(["dvc", "queue", "remove", "--success", "--failed"], capture_output=True, check=False)
@@ -208,8 +208,8 @@ def main(argv: list[str]) -> None:
     if argv[:1] == ["list"]:
         for n, sets in experiments().items():
             print(n, " ".join(presets.set_flags(sets)))
-    elif argv[:1] == ["run"]:
-        run(int(argv[1]) if len(argv) > 1 else 2)
+    elif argv[:1] == ["run"]:  # run [JOBS] [START...]
+        run(int(argv[1]) if len(argv) > 1 else 2, tuple(argv[2:]) or STARTS)
     elif argv[:1] == ["export"]:
         export_all()
     else:
