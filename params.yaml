@@ -103,6 +103,7 @@ mpc:
   gif: true
   rates: [0.2, 0.1]          # [s] stage rates: plan and act at each step on Acrobot-v1 with its dt set; the planning
                              # horizon (planner.horizon x 0.2 s) and the cap (max_steps x 0.2 s) stay in seconds
+                             # ([]: stage rates runs nothing and writes {}, as the data-size study sets it)
 
 report:
   title: "nodempc: learned-dynamics MPC on Acrobot-v1"

@@ -109,6 +109,20 @@ def rows(results: Path = RESULTS, default: tuple[str, int, Path] | None = DEFAUL
     return out
 
 
+def vs_oracle(results: Path = RESULTS, default: tuple[str, int, Path] | None = DEFAULT) -> dict[str, dict[str, dict[str, Any]]]:
+    """{start: {size: {model: paired_vs_oracle}}}: each model's mean steps minus the oracle's over the same episode
+    seeds (its seeds averaged first), with the 95% t interval, from each experiment's mpc.json."""
+    found = {exp: (sets["collect.start"], sets["collect.samples"], results / exp / "metrics") for exp, sets in experiments().items()}
+    if default is not None:
+        found["default"] = default
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for start, samples, d in found.values():
+        if (d / "mpc.json").is_file():
+            mpc = json.loads((d / "mpc.json").read_text())
+            out.setdefault(start, {})[str(samples)] = {m: mpc[m]["paired_vs_oracle"] for m in ("gru", "mlp", "node") if "paired_vs_oracle" in mpc.get(m, {})}
+    return {s: dict(sorted(v.items(), key=lambda kv: int(kv[0]))) for s, v in out.items()}
+
+
 def smallest(rows_: list[dict[str, Any]], start: str, model: str) -> dict[str, int | None]:
     """The smallest dataset at which every seed of ``model`` swings up 100%, and at which its mean steps (over seeds)
     are within 10% of the oracle's; None where no size reaches it."""
@@ -129,6 +143,7 @@ def write_summary(results: Path = RESULTS) -> Path:
     table = rows(results)
     starts = [s for s in STARTS if any(r["start"] == s for r in table)]
     summary = {"rows": table, "smallest": {s: {m: smallest(table, s, m) for m in ("gru", "mlp", "node")} for s in starts},
+               "vs_oracle": vs_oracle(results),
                "rules": {"episode_length": "min(100, max(10, samples // 20))", "iterations": "min(10000, max(2000, 2 * samples))"}}
     SUMMARY.write_text(json.dumps(summary, indent=1) + "\n")
     if table:

@@ -48,6 +48,11 @@ def datasize_section(summary: Mapping[str, Any] | None, figure: str | None) -> l
             oracle = mine[0]["oracle_mean_steps"]
             rows.append([str(n), f"{oracle:.0f} st", *[_cell([r for r in mine if r["model"] == m]) for m in MODELS]])
         out += [f"`{start}` random data:", "", _table(["transitions", "oracle", *MODELS], rows), ""]
+        paired = summary.get("vs_oracle", {}).get(start, {})
+        if paired:
+            out += ["Mean steps against the oracle's, paired over the same episode seeds (each model's seeds averaged first; 95% t "
+                    "interval): the interval-based answer to which model needs fewer transitions for near-oracle control.", "",
+                    _table(["transitions", *MODELS], [[f"{int(n):,}", *[_diff(by.get(m)) for m in MODELS]] for n, by in paired.items()]), ""]
         small = summary["smallest"].get(start, {})
         out += ["Smallest dataset at which every seed swings up in all 20 episodes / mean steps within 10% of the oracle's: "
                 + "; ".join(f"{m} {_n(small.get(m, {}).get('all_seeds_100pct'))} / {_n(small.get(m, {}).get('steps_within_10pct'))}"
@@ -55,6 +60,13 @@ def datasize_section(summary: Mapping[str, Any] | None, figure: str | None) -> l
     if figure:
         out += [f"![data-size study]({figure})", ""]
     return out
+
+
+def _diff(p: Mapping[str, Any] | None) -> str:
+    if not p:
+        return "-"
+    lo, hi = p["ci95"]
+    return f"{p['mean_diff_steps']:+.1f} [{lo:+.1f}, {hi:+.1f}]"
 
 
 def _n(x: int | None) -> str:
