@@ -11,7 +11,7 @@ from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
 from nodempc.control import closed_loop_true
 from nodempc.data import sample_starts
-from nodempc.evaluation import check_in_box
+from nodempc.evaluation import aggregate_seeds, check_in_box
 from nodempc.io import write_json
 from nodempc.planning import make_controller
 from nodempc.training import CheckpointError, load_checkpoint
@@ -82,7 +82,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
                                 raise FloatingPointError(f"{label}: {err}") from None
                             if q.signal == "random":
                                 per_curve.append(continuous.error_curve(pred, q.states, dt))
-                        entry.update(continuous.signal_keys(continuous.aggregate(per_seed), q.signal))
+                        entry.update(continuous.signal_keys(aggregate_seeds(per_seed), q.signal))
                         if per_curve:
                             curves[set_name][f"{m}@{key}"] = np.mean(per_curve, 0)
                     results[m][set_name][key] = {"answers": True, **entry}

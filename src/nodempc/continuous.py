@@ -158,17 +158,6 @@ def error_curve(pred: np.ndarray, true: np.ndarray, dt: float) -> np.ndarray:
     return np.stack([idx * dt, err[idx]])
 
 
-def aggregate(per_seed: Sequence[Mapping[str, float]]) -> dict[str, float]:
-    """Mean over model seeds of each metric, with ``<metric>_std`` (as ``evaluation.aggregate_seeds``)."""
-    out: dict[str, float] = {}
-    for key in per_seed[0]:
-        vals = np.array([m[key] for m in per_seed])
-        out[key] = float(vals.mean())
-        out[f"{key}_std"] = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
-    out["seeds"] = len(per_seed)
-    return out
-
-
 def signal_keys(metrics: Mapping[str, float], signal: str) -> dict[str, float]:
     """A signal's metrics under the names of horizon_dt.json: the ``random`` signal's as they are, others suffixed."""
     return dict(metrics) if signal == "random" else {f"{k}_{signal}": v for k, v in metrics.items()}

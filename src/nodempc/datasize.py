@@ -119,7 +119,8 @@ def vs_oracle(results: Path = RESULTS, default: tuple[str, int, Path] | None = D
     for start, samples, d in found.values():
         if (d / "mpc.json").is_file():
             mpc = json.loads((d / "mpc.json").read_text())
-            out.setdefault(start, {})[str(samples)] = {m: mpc[m]["paired_vs_oracle"] for m in ("gru", "mlp", "node") if "paired_vs_oracle" in mpc.get(m, {})}
+            paired = {m: mpc[m]["paired_vs_oracle"] for m in ("gru", "mlp", "node") if "paired_vs_oracle" in mpc.get(m, {})}
+            out.setdefault(start, {})[str(samples)] = paired
     return {s: dict(sorted(v.items(), key=lambda kv: int(kv[0]))) for s, v in out.items()}
 
 

@@ -162,7 +162,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             with tracking.stage_run("mbrl", params.model_dump(), run_name=f"mbrl@{name} seed {seed}", tags={"nodempc.model": name}) as run:
                 run.log_params({f"loop.{k}": v for k, v in asdict(cfg).items()})
 
-                def log(r: dict[str, Any], run: Any = run) -> None:
+                def log(r: dict[str, Any], run: Any = run, name: str = name, seed: int = seed) -> None:
                     run.log_metrics({f"mbrl/{k}": v for k, v in r.items() if k != "round"}, step=r["round"])
                     print(f"{name} seed {seed} round {r['round']}: {r['transitions']} transitions, success {r['success_rate']:.0%}, "
                           f"return {r['mean_return']:.1f}", flush=True)
