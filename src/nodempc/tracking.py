@@ -200,6 +200,22 @@ class StageRun:
         for k, v in tags.items():
             _retry(self.client.set_tag, self.run_id, k, v)
 
+    @contextlib.contextmanager
+    def child(self, run_name: str, tags: dict[str, str] | None = None) -> Iterator[StageRun]:
+        """A run nested under this one (e.g. one round of a loop), with this run's tags; ends FINISHED or FAILED."""
+        parent = _retry(self.client.get_run, self.run_id)
+        inherited = {k: v for k, v in parent.data.tags.items() if k.startswith("nodempc.")}
+        run = _retry(self.client.create_run, parent.info.experiment_id, run_name=run_name,
+                     tags={**inherited, "mlflow.parentRunId": self.run_id, **(tags or {})})
+        live = StageRun(self.client, run.info.run_id)
+        status = RunStatus.to_string(RunStatus.FAILED)
+        try:
+            yield live
+            status = RunStatus.to_string(RunStatus.FINISHED)
+        finally:
+            live.flush()
+            _retry(self.client.set_terminated, live.run_id, status)
+
 
 @contextlib.contextmanager
 def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, tags: dict[str, str] | None = None) -> Iterator[StageRun]:

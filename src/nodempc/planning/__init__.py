@@ -10,7 +10,7 @@ from nodempc import acrobot
 from nodempc.config import CostParams, PlannerParams, steps_in
 from nodempc.models import TransitionModel
 from nodempc.planning.costs import COSTS, make_cost
-from nodempc.planning.mpc import ModelDynamics, MPCController, RandomController, TrueDynamics
+from nodempc.planning.mpc import EnsembleDynamics, ModelDynamics, MPCController, RandomController, TrueDynamics
 from nodempc.planning.optimizers import CEM, RandomShooting
 
 # The report's MPC (its Algorithm 1 as its code ran it): random shooting, 4 candidates x 5 iterations over
@@ -47,12 +47,13 @@ def make_controller(
     kind: str,
     planner: PlannerParams,
     cost: CostParams,
-    model: TransitionModel | None = None,
+    model: TransitionModel | Sequence[TransitionModel] | None = None,
     seed: int = 0,
     device: torch.device | str = "cpu",
     fused: bool = True,
     share_prefixes: bool | None = None,
     dt: float | None = None,
+    disagreement: float = 0.0,
 ) -> MPCController | RandomController:
     """Build a controller: ``random``, ``oracle`` (true dynamics), ``oracle_report`` (true dynamics under the
     report's planner and cost, whatever ``planner`` and ``cost`` say) or a learned ``model``'s MPC.
@@ -62,7 +63,10 @@ def make_controller(
 
     ``dt`` [s] (default: Acrobot-v1's 0.2 s) is the step the controller plans and acts at: the plant's
     step for the oracle, the prediction step for a model (refused where it cannot answer). The planning
-    horizon stays in seconds (``planner.horizon`` counts 0.2 s steps) and the cost counts time in seconds."""
+    horizon stays in seconds (``planner.horizon`` counts 0.2 s steps) and the cost counts time in seconds.
+
+    ``model`` may be a sequence of memoryless models: an ensemble (``EnsembleDynamics``), whose plans are scored by
+    the members' mean cost plus ``disagreement`` times their spread."""
     if kind == "random":
         return RandomController(seed)
     if kind == "oracle_report":
@@ -70,6 +74,8 @@ def make_controller(
     step = acrobot.DT if dt is None else float(dt)
     if kind == "oracle":
         dynamics = TrueDynamics(device, fused=fused, dt=step)
+    elif isinstance(model, Sequence):
+        dynamics = EnsembleDynamics([m.to(device) for m in model], fused=fused, dt=dt, disagreement=disagreement)
     elif model is not None:
         dynamics = ModelDynamics(model.to(device), fused=fused, dt=dt)
     else:
@@ -78,7 +84,7 @@ def make_controller(
         opt = CEM(planner.samples, planner.iterations, planner.elite_fraction, planner.smoothing, planner.prob_floor)
     else:
         opt = RandomShooting(planner.samples, planner.iterations)
-    context = model.context if model is not None else 0
+    context = model.context if isinstance(model, TransitionModel) else 0
     return MPCController(
         dynamics, make_cost(cost.kind, cost.height_weight, cost.energy_weight, step), opt, steps_in(planner.horizon * acrobot.DT, step),
         warm_start=planner.warm_start, keep_best=planner.keep_best, context=context, stale_best=planner.stale_best, seed=seed, device=device,
@@ -87,6 +93,6 @@ def make_controller(
 
 
 __all__ = [
-    "CEM", "COSTS", "REPORT_COST", "REPORT_PLANNER", "MPCController", "ModelDynamics", "RandomController", "RandomShooting",
+    "CEM", "COSTS", "REPORT_COST", "REPORT_PLANNER", "EnsembleDynamics", "MPCController", "ModelDynamics", "RandomController", "RandomShooting",
     "TrueDynamics", "controller_variants", "make_controller", "make_cost", "paired_reference",
 ]

@@ -138,6 +138,37 @@ class ModelDynamics:
         return self.model.rollout(states, actions, hidden, self.dt)
 
 
+class EnsembleDynamics:
+    """K memoryless models planned together (PETS' trajectory sampling, one particle per member): each
+    candidate sequence is rolled out by every member from the same start, its cost is the members' mean
+    cost plus ``disagreement`` times their standard deviation (a penalty on plans the members dispute)."""
+
+    dtype = torch.float32
+    recurrent = False
+
+    def __init__(self, models: Sequence[TransitionModel], fused: bool = True, dt: float | None = None, disagreement: float = 0.0) -> None:
+        if not models:
+            raise ValueError("an ensemble needs at least one member")
+        if any(m.recurrent for m in models):
+            raise ValueError("ensembles of recurrent models are not supported: each member would need its own context")
+        if disagreement < 0:
+            raise ValueError(f"disagreement must be >= 0, got {disagreement}")
+        self.members = [ModelDynamics(m, fused, dt) for m in models]
+        self.disagreement = float(disagreement)
+
+    def sync(self) -> None:
+        for m in self.members:
+            m.sync()
+
+    def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
+        return None
+
+    def step(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> tuple[torch.Tensor, Hidden]:
+        raise TypeError("an ensemble is planned through its members (MPCController reads .members)")
+
+    rollout = step
+
+
 class MPCController:
     """Plan over ``horizon`` steps with a sampling optimiser, execute each episode's first action, replan.
 
@@ -225,16 +256,24 @@ class MPCController:
         x0 = torch.as_tensor(np.asarray(states), dtype=self.dynamics.dtype, device=self.device)  # (n, 4)
         hidden = self._hidden(rows)
 
-        def objective(seqs: torch.Tensor) -> torch.Tensor:
+        def costs(dynamics: Dynamics, seqs: torch.Tensor) -> torch.Tensor:
             n, m, h = seqs.shape
             # (on an accelerator the tree's per-step nonzero() would sync with the host: plan densely there)
-            if self.share_prefixes and self.device.type == "cpu" and n * m >= getattr(self.dynamics, "dense_below", 0):
-                preds = prefix_tree_rollout(self.dynamics.step, x0, seqs, hidden, min_rows=MIN_ROWS).reshape(n * m, h, -1)
+            if self.share_prefixes and self.device.type == "cpu" and n * m >= getattr(dynamics, "dense_below", 0):
+                preds = prefix_tree_rollout(dynamics.step, x0, seqs, hidden, min_rows=MIN_ROWS).reshape(n * m, h, -1)
             else:
                 starts = x0[:, None].expand(n, m, 4).reshape(n * m, 4)
                 hid = None if hidden is None else hidden[:, None].expand(n, m, *hidden.shape[1:]).reshape(n * m, *hidden.shape[1:])
-                preds = self.dynamics.rollout(starts, seqs.reshape(n * m, h), hid)
+                preds = dynamics.rollout(starts, seqs.reshape(n * m, h), hid)
             return self.cost(preds).to(torch.float64).reshape(n, m)
+
+        def objective(seqs: torch.Tensor) -> torch.Tensor:
+            members = getattr(self.dynamics, "members", None)
+            if members is None:
+                return costs(self.dynamics, seqs)
+            per_member = torch.stack([costs(d, seqs) for d in members])  # (K, n, m)
+            spread = per_member.std(0) if len(members) > 1 else torch.zeros_like(per_member[0])
+            return per_member.mean(0) + self.dynamics.disagreement * spread
 
         probs = self.probs[r]
         probs = torch.cat([probs[:, 1:], self._uniform(len(rows), 1)], 1) if self.warm_start else self._uniform(len(rows), self.horizon)
