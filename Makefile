@@ -7,7 +7,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := 1
 
-.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn
+.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl
 
 venv: $(STAMP)
 
@@ -53,6 +53,14 @@ datasize: venv
 # The model-free peer: SB3 DQN with the RL Zoo's Acrobot-v1 hyperparameters -> benchmarks/dqn.json (~8 min per seed).
 dqn: venv
 	$(RUN) python benchmarks/dqn.py
+
+# The model-based RL loop (NODE, MLP, GRU, 3 seeds), 5-member ensembles over its first rounds, and single models
+# against ensembles on random data alone -> metrics/mbrl.json; the report draws them beside benchmarks/dqn.json.
+mbrl: venv
+	$(RUN) python -m nodempc.mbrl
+	$(RUN) python -m nodempc.mbrl --models node mlp --members 5 --rounds 3
+	$(RUN) python -m nodempc.mbrl --models node mlp --members 1 5 --rounds 0 --initial 200 500
+	$(RUN) dvc repro
 
 bench: venv
 	$(RUN) python benchmarks/latency.py

@@ -208,10 +208,12 @@ stages:
 
   report:
     cmd: python stages/report.py --metrics metrics --out report/README.md --presets presets/results
-      --presets-spec presets/ablation.yaml
+      --presets-spec presets/ablation.yaml --mbrl metrics/mbrl.json --dqn benchmarks/dqn.json
     deps:
       - stages/report.py
       - presets/results
+      - metrics/mbrl.json
+      - benchmarks/dqn.json
       - presets/ablation.yaml
       - src/nodempc/report.py
       - src/nodempc/report_continuous.py
@@ -240,4 +242,6 @@ stages:
       - report/README.md:
           cache: false
       - report/figures/learning_curves.png:
+          cache: false
+      - report/figures/mbrl.png:
           cache: false

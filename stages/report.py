@@ -43,12 +43,16 @@ def main(params: Params, args: argparse.Namespace) -> None:
             params.model_dump(), read_metrics(metrics / "horizon_dt.json"), read_metrics(metrics / "rates.json"), figures,
             study, os.path.relpath(Path(args.presets) / "irregular", out.parent))
         datasize = Path(args.presets) / "datasize.json"
-        data = report_data.section(read_metrics(datasize) if datasize.is_file() else None, None,
-                                   os.path.relpath(args.presets, out.parent))
+        mbrl, dqn = read_metrics(args.mbrl), read_metrics(args.dqn)  # committed results of runs outside the pipeline
+        loop_fig = "figures/mbrl.png"
+        plotting.learning_vs_transitions(report_data.loop_curves(mbrl, dqn), out.parent / loop_fig)
+        data = report_data.section(read_metrics(datasize) if datasize.is_file() else None, dqn,
+                                   os.path.relpath(args.presets, out.parent), mbrl, loop_fig)
         text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section, continuous=[*continuous, *data])
         write_text(out, text)
         run.log_artifact(out)
         run.log_artifact(out.parent / "figures" / "learning_curves.png", "figures")
+        run.log_artifact(out.parent / loop_fig, "figures")
         log.info("read %s; wrote %s", metrics, out)
 
 
@@ -58,4 +62,6 @@ if __name__ == "__main__":
     parser.add_argument("--out", default="report/README.md")
     parser.add_argument("--presets", default="presets/results", help="exported preset experiments")
     parser.add_argument("--presets-spec", default="presets/ablation.yaml")
+    parser.add_argument("--mbrl", default="metrics/mbrl.json", help="the model-based RL loop's results (python -m nodempc.mbrl)")
+    parser.add_argument("--dqn", default="benchmarks/dqn.json", help="the model-free peer's (python benchmarks/dqn.py)")
     run_stage("report", main, parser)

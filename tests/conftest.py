@@ -36,7 +36,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 _BASE_ENV = dict(os.environ)
 
 # What a pipeline run needs of the project; copied into a temporary git repo.
-PIPELINE_FILES = ["dvc.yaml", "params.yaml", "stages", "src", "presets", ".dvc/config", ".dvcignore", ".gitignore", "pyproject.toml"]
+PIPELINE_FILES = ["dvc.yaml", "params.yaml", "stages", "src", "presets", ".dvc/config", ".dvcignore", ".gitignore", "pyproject.toml",
+                  "metrics/mbrl.json", "benchmarks/dqn.json"]  # results of runs outside the pipeline that the report reads
 
 
 @pytest.fixture(autouse=True)

@@ -1,12 +1,13 @@
 """The model-based RL loop: only Gymnasium's resets and the agent's actions, data that grows by what it collects."""
 
 import numpy as np
+import torch
 
-from nodempc import acrobot
+from nodempc import acrobot, report_data
 from nodempc.config import CostParams, PlannerParams
 from nodempc.control import run_episodes
 from nodempc.data import to_windows
-from nodempc.mbrl import EpsilonGreedy, LoopConfig, episodes_table, run_loop
+from nodempc.mbrl import EpsilonGreedy, LoopConfig, episodes_table, fit_members, run_loop
 from nodempc.planning import RandomController
 
 
@@ -41,3 +42,35 @@ def test_the_loop_counts_only_the_transitions_it_collects():
     assert first["transitions"] == 40 and 40 < second["transitions"] <= 60  # two random episodes, then one MPC episode
     for r in out["rounds"]:
         assert 0 <= r["success_rate"] <= 1 and 1 <= r["mean_steps"] <= 15 and -15 <= r["mean_return"] <= 0
+
+
+def test_ensemble_members_are_bootstrapped_apart_and_the_loop_plans_with_them():
+    cfg = LoopConfig(model="mlp", members=2, initial_transitions=40, initial_episode_length=20, rounds=1, episodes_per_round=1,
+                     collect_max_steps=20, iterations_first=20, iterations_per_round=10, batch_size=32, eval_episodes=2, eval_max_steps=15)
+    table = episodes_table(run_episodes(RandomController(0), [1, 2, 3], max_steps=20))
+    members, loss = fit_members(None, table, {"hidden": [16]}, cfg, 20, 0)
+    x = torch.zeros(3, 4)
+    a = torch.tensor([0, 1, 2])
+    with torch.no_grad():
+        assert len(members) == 2 and not torch.equal(members[0].step(x, a)[0], members[1].step(x, a)[0]) and loss > 0
+    out = run_loop(cfg, {"hidden": [16]}, PlannerParams(horizon=4, samples=16, iterations=1), CostParams())
+    assert cfg.key == "mlp_x2" and [r["transitions"] for r in out["rounds"]][0] == 40 and out["config"]["members"] == 2
+
+
+def test_the_report_reads_each_seed_at_its_budget_and_its_first_target():
+    def curve(*points):
+        return [{"transitions": n, "success_rate": sr, "mean_return": r, "mean_steps": -r} for n, sr, r in points]
+
+    a = curve((100, 0.5, -300), (450, 1.0, -85), (900, 1.0, -78), (1900, 1.0, -69))
+    b = curve((100, 0.0, -500), (600, 0.9, -90), (1100, 1.0, -79), (2100, 1.0, -70))
+    assert report_data.at_budget(a, 1000)["transitions"] == 900 and report_data.at_budget(b, 99) is None
+    assert report_data.first_reaching(a, 0.95, -80) == 900 and report_data.first_reaching(b, 0.95, -80) == 1100
+    assert report_data.first_reaching(b, 0.95, -69) is None
+    mbrl = {"node": {"per_seed": [{"rounds": a, "config": LoopConfig().__dict__}, {"rounds": b, "config": LoopConfig().__dict__}],
+                     "rounds": a}}
+    dqn = {"dqn": {"per_seed": [{"seed": 0, "rounds": curve((500, 0.0, -500), (1000, 0.1, -480), (2000, 0.2, -450))}],
+                   "rounds": curve((500, 0.0, -500)), "transitions_to_95": None, "protocol": {"eval_seeds": [1000, 1019]}}}
+    text = "\n".join(report_data.mbrl_section(mbrl, dqn, "figures/mbrl.png"))
+    assert "| node | 2 | 50%, -292.5 | 95%, -84.0 | 100%, -74.0 | 900 / 1,100 | 1,900 / 2,100 |" in text  # <=500: a at 450, b at 100
+    assert "| dqn | 1 | 0%, -500.0 | 10%, -480.0 | 20%, -450.0 | never | never |" in text
+    assert list(report_data.loop_curves(mbrl, dqn)) == ["node", "dqn"] and report_data.mbrl_section(None, dqn, None) == []

@@ -277,3 +277,20 @@ def test_every_learned_controller_and_the_oracle_also_plan_with_the_extra_costs(
     runs = controller_variants(["random", "mlp", "oracle"], ["mlp"], CostParams(), ["tip_energy"])
     assert [k for k, _, _ in runs] == ["oracle", "random", "mlp", "oracle@tip_energy", "mlp@tip_energy"]
     assert runs[-1][1] == "mlp" and runs[-1][2].kind == "tip_energy" and runs[0][2].kind == "hybrid"
+
+
+def test_an_ensemble_of_copies_plans_as_its_member_and_disagreement_changes_plans():
+    planner = PlannerParams(horizon=6, samples=37, iterations=2)
+    m, other = _tiny("mlp"), _tiny("mlp")
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    single = run_episodes(make_controller("mlp", planner, CostParams(), m, seed=0), [1000, 1001], max_steps=20)
+    copies = run_episodes(make_controller("mlp", planner, CostParams(), [m, m, m], seed=0, disagreement=5.0), [1000, 1001], max_steps=20)
+    for a, b in zip(single, copies, strict=True):  # the members agree: mean cost = the member's, spread 0
+        np.testing.assert_array_equal(a.actions, b.actions)
+    mixed = [run_episodes(make_controller("mlp", planner, CostParams(), [m, other], seed=0, disagreement=w), [1000], max_steps=20)[0]
+             for w in (0.0, 50.0)]
+    assert not np.array_equal(mixed[0].actions, mixed[1].actions)
+    with pytest.raises(ValueError, match="recurrent"):
+        make_controller("gru", planner, CostParams(), [_tiny("gru")])

@@ -52,3 +52,17 @@ def test_failed_stage_run_ends_failed_and_experiments_group_apart(existing_store
     tags = client.get_run(run_id).data.tags
     assert tags["nodempc.pipeline"].startswith("my-exp-") and tags["nodempc.dvc_experiment"] == "my-exp"
     assert tracking.artifact_root("sqlite:////tmp/x/mlflow.db") == "file:///tmp/x/mlartifacts"
+
+
+def test_child_runs_nest_under_their_run_with_its_tags(existing_store):
+    with tracking.stage_run("loop", {"a": 1}, tags={"nodempc.model": "node"}) as run:
+        for r in range(2):
+            with run.child(f"round {r}", {"nodempc.round": str(r)}) as child:
+                child.log_metrics({"x": float(r)})
+    client = MlflowClient(existing_store)
+    exp = client.get_experiment_by_name(tracking.EXPERIMENT)
+    children = client.search_runs([exp.experiment_id], f"tags.`mlflow.parentRunId` = '{run.run_id}'")
+    assert sorted(c.info.run_name for c in children) == ["round 0", "round 1"]
+    for c in children:
+        assert c.info.status == "FINISHED" and c.data.tags["nodempc.model"] == "node"
+        assert c.data.metrics["x"] == float(c.data.tags["nodempc.round"])

@@ -19,9 +19,10 @@ windows (its own initialisation and batches), warm-started member by member; pla
 sampling over the members (``EnsembleDynamics``: a plan's cost is the members' mean cost, plus
 ``--disagreement`` times their spread). Their key in the output is ``<model>_x<K>``.
 
-    python -m nodempc.mbrl                                  # NODE, MLP, GRU, seed 0, 8 rounds, two at a time
-    python -m nodempc.mbrl --models node --members 5 --rounds 3
-    python -m nodempc.mbrl --models node mlp --rounds 0 --initial 200 500 --members 1 5 --out metrics/mbrl_random.json
+    python -m nodempc.mbrl                     # NODE, MLP, GRU, seeds 0-2, 8 rounds, two loops at a time
+    python -m nodempc.mbrl --models node mlp --members 5 --rounds 3
+    python -m nodempc.mbrl --models node mlp --members 1 5 --rounds 0 --initial 200 500
+    make mbrl                                  # all three, then the report
 
 The output file is updated by key: controllers run now replace their entries, others are kept.
 MLflow: one run per (controller, seed), ``mbrl@<controller> seed <s>``, its rounds as steps of its metrics and
@@ -229,7 +230,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--models", nargs="+", default=["node", "mlp", "gru"], choices=["node", "mlp", "gru"])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--rounds", type=int, default=LoopConfig.rounds)
     parser.add_argument("--members", type=int, nargs="+", default=[1], help="ensemble sizes to run (1: the single model)")
     parser.add_argument("--disagreement", type=float, default=0.0)

@@ -254,3 +254,28 @@ def rates_summary(results: Mapping[str, Mapping[str, Mapping]], path: str | Path
     axes[0].set_ylim(0, 1.05)
     axes[0].legend(title="control step (shade)", fontsize=7)
     _save(fig, path)
+
+
+def learning_vs_transitions(curves: Mapping[str, Sequence[Sequence[Mapping[str, float]]]], path: str | Path) -> None:
+    """Mean return and success of the evaluation episodes against env transitions, log x: one line per controller
+    (mean over its seeds, round by round; band: the seeds' range), e.g. the model-based loops beside DQN."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for name, per_seed in curves.items():
+        n = min(len(s) for s in per_seed)
+        x = np.mean([[r["transitions"] for r in s[:n]] for s in per_seed], 0)
+        style = {"color": COLORS.get(name.split("_x")[0], "black"), "ls": "--" if "_x" in name else "-"}
+        if name == "dqn":
+            style = {"color": "black", "ls": ":"}
+        for ax, key in zip(axes, ("mean_return", "success_rate"), strict=True):
+            y = np.array([[r[key] for r in s[:n]] for s in per_seed])
+            ax.plot(x, y.mean(0), marker="o", ms=3, label=name, **style)
+            if len(per_seed) > 1:
+                ax.fill_between(x, y.min(0), y.max(0), color=style["color"], alpha=0.12, lw=0)
+    for level in (-80, -100):
+        axes[0].axhline(level, color="gray", lw=0.6, ls="--")
+    axes[0].set(xscale="log", xlabel="env transitions (all the agent has seen)", ylabel="mean return (evaluation episodes)",
+                title="Return against env transitions", ylim=(-510, -50))
+    axes[1].set(xscale="log", xlabel="env transitions (all the agent has seen)", ylabel="success rate", title="Swing-up success",
+                ylim=(-0.03, 1.03))
+    axes[0].legend(fontsize=8)
+    _save(fig, path)

@@ -1,5 +1,5 @@
-"""The report's data-efficiency section: the data-size study (presets/results/datasize.json) and the model-free
-peer (benchmarks/dqn.json), each shown only once it has been run."""
+"""The report's data-efficiency section: the data-size study (presets/results/datasize.json), the model-based RL
+loop (metrics/mbrl.json) and the model-free peer (benchmarks/dqn.json), each shown only once it has been run."""
 
 from __future__ import annotations
 
@@ -93,6 +93,80 @@ def dqn_section(dqn: Mapping[str, Any] | None) -> list[str]:
     ]
 
 
-def section(summary: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, results_rel: str) -> list[str]:
+BUDGETS = (500, 1000, 2000)  # env transitions at which the loop's targets are read
+
+
+def at_budget(rounds: Sequence[Mapping[str, Any]], budget: int) -> Mapping[str, Any] | None:
+    """The last evaluation of one seed's curve taken with at most ``budget`` env transitions (None if none)."""
+    within = [r for r in rounds if r["transitions"] <= budget]
+    return within[-1] if within else None
+
+
+def first_reaching(rounds: Sequence[Mapping[str, Any]], success: float, ret: float) -> int | None:
+    """Env transitions of the first evaluation with success >= ``success`` and mean return >= ``ret``."""
+    return next((int(r["transitions"]) for r in rounds if r["success_rate"] >= success and r["mean_return"] >= ret), None)
+
+
+def _budget_cell(per_seed: Sequence[Sequence[Mapping[str, Any]]], budget: int) -> str:
+    got = [at_budget(rs, budget) for rs in per_seed]
+    if any(g is None for g in got):
+        return "-"
+    sr = sum(g["success_rate"] for g in got) / len(got)
+    ret = sum(g["mean_return"] for g in got) / len(got)
+    return f"{sr:.0%}, {ret:.1f}"
+
+
+def _firsts(per_seed: Sequence[Sequence[Mapping[str, Any]]], success: float, ret: float) -> str:
+    hits = [first_reaching(rs, success, ret) for rs in per_seed]
+    return " / ".join("never" if h is None else f"{h:,}" for h in hits)
+
+
+def loop_curves(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None) -> dict[str, list[list[Mapping[str, Any]]]]:
+    """Each controller's per-seed curves: the loops' rounds (random-data-only entries, ``<key>@<n>``, left out) and DQN's."""
+    curves = {k: [s["rounds"] for s in v["per_seed"]] for k, v in sorted((mbrl or {}).items()) if "@" not in k}
+    if dqn and "dqn" in dqn:
+        curves["dqn"] = [s["rounds"] for s in dqn["dqn"]["per_seed"]]
+    return curves
+
+
+def mbrl_section(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, figure: str | None) -> list[str]:
+    if not mbrl:
+        return []
+    curves = loop_curves(mbrl, dqn)
+    any_cfg = next(v["per_seed"][0]["config"] for k, v in mbrl.items() if "@" not in k)
+    rows = [[k, str(len(c)), *[_budget_cell(c, b) for b in BUDGETS], _firsts(c, 0.95, -80), _firsts(c, 0.95, -70)] for k, c in curves.items()]
+    out = [
+        "## The model-based RL loop beside DQN",
+        "",
+        "`python -m nodempc.mbrl` ([`metrics/mbrl.json`](../metrics/mbrl.json)): each loop gets only what an agent on Acrobot-v1 gets, "
+        f"episodes from Gymnasium's reset and its own actions. It starts from {any_cfg['initial_transitions']} random transitions "
+        f"(episodes of {any_cfg['initial_episode_length']} steps); each round trains on everything so far (warm-started), is evaluated "
+        f"with MPC on the {any_cfg['eval_episodes']} episode seeds from {any_cfg['eval_seed']} (the mpc stage's and DQN's, never used to "
+        f"collect), then collects {any_cfg['episodes_per_round']} MPC episodes of at most {any_cfg['collect_max_steps']} steps with "
+        f"epsilon = {any_cfg['epsilon']} random actions. `<model>_x<K>`: an ensemble of K bootstrapped members, planned with "
+        "trajectory sampling over them. DQN: `benchmarks/dqn.py`, evaluated the same way at its checkpoints.",
+        "",
+        "Cells: success and mean return at the last evaluation within the budget of env transitions (mean over seeds; `-`: a seed "
+        "has no evaluation that early); then, per seed, the env transitions of its first evaluation with >= 95% success and mean "
+        "return >= -80 (the target: <= 1,000), and with >= -70 (target: <= 2,000).",
+        "",
+        _table(["controller", "seeds", *[f"<= {b:,}" for b in BUDGETS], ">= 95% and >= -80 at", ">= 95% and >= -70 at"], rows),
+        "",
+    ]
+    if figure:
+        out += [f"![return and success against env transitions]({figure})", ""]
+    random_only = {k: v for k, v in mbrl.items() if "@" in k}
+    if random_only:
+        cells = [[k.partition("@")[2], k.partition("@")[0], str(len(v["per_seed"])),
+                  f"{v['rounds'][0]['success_rate']:.0%}", f"{v['rounds'][0]['mean_return']:.1f}", f"{v['rounds'][0]['mean_steps']:.0f}"]
+                 for k, v in sorted(random_only.items(), key=lambda kv: (int(kv[0].partition("@")[2]), kv[0]))]
+        out += ["Random data alone (the loop's round 0 at other sizes, `--rounds 0 --initial N`): the ensemble against the single "
+                "model on the same reset-only random transitions, mean over seeds.", "",
+                _table(["random transitions", "controller", "seeds", "success", "mean return", "mean steps"], cells), ""]
+    return out
+
+
+def section(summary: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, results_rel: str,
+            mbrl: Mapping[str, Any] | None = None, loop_figure: str | None = None) -> list[str]:
     fig = os.path.join(results_rel, "datasize.png") if summary and summary.get("rows") else None
-    return [*datasize_section(summary, fig), *dqn_section(dqn)]
+    return [*datasize_section(summary, fig), *mbrl_section(mbrl, dqn, loop_figure), *dqn_section(dqn)]
