@@ -1,9 +1,23 @@
 # nodempc pipeline. Each stage: a thin script in stages/ over the library in src/nodempc/.
 # A stage lists the params it reads, so changing one reruns that stage and what depends on it only.
 stages:
-  collect:
-    cmd: python stages/collect.py --out data/raw/transitions.parquet --metrics metrics/collect.json
+  # The root of the graph: DVC deletes a stage's outputs before running it, so params.yaml is checked here
+  # first; its output is persistent and constant, so a valid change reruns only the stages it affects.
+  validate:
+    cmd: python3 stages/validate.py --out data/validated
     deps:
+      - stages/validate.py
+      - stages/_env.py
+      - src/nodempc/config.py
+      - params.yaml
+    outs:
+      - data/validated:
+          persist: true
+
+  collect:
+    cmd: python3 stages/collect.py --out data/raw/transitions.parquet --metrics metrics/collect.json
+    deps:
+      - data/validated
       - stages/collect.py
       - src/nodempc/acrobot.py
       - src/nodempc/data.py
@@ -17,7 +31,7 @@ stages:
           cache: false
 
   split:
-    cmd: python stages/split.py --input data/raw/transitions.parquet --train data/split/train.parquet
+    cmd: python3 stages/split.py --input data/raw/transitions.parquet --train data/split/train.parquet
       --test data/split/test.parquet --metrics metrics/split.json
     deps:
       - stages/split.py
@@ -36,7 +50,7 @@ stages:
   train:
     foreach: ${models}
     do:
-      cmd: python stages/train.py --model ${item} --out data/models/${item}
+      cmd: python3 stages/train.py --model ${item} --out data/models/${item}
         --metrics metrics/train/${item}.json --curve metrics/train/${item}_loss.csv
       deps:
         - stages/train.py
@@ -71,7 +85,7 @@ stages:
             title: ${item} validation loss
 
   horizon:
-    cmd: python stages/horizon.py --models data/models --metrics metrics/horizon.json --figures metrics/figures/horizon
+    cmd: python3 stages/horizon.py --models data/models --metrics metrics/horizon.json --figures metrics/figures/horizon
     deps:
       - stages/horizon.py
       - src/nodempc/acrobot.py
@@ -105,7 +119,7 @@ stages:
           cache: false
 
   horizon_dt:
-    cmd: python stages/horizon_dt.py --models data/models --metrics metrics/horizon_dt.json --figures metrics/figures/horizon_dt
+    cmd: python3 stages/horizon_dt.py --models data/models --metrics metrics/horizon_dt.json --figures metrics/figures/horizon_dt
     deps:
       - stages/horizon_dt.py
       - src/nodempc/acrobot.py
@@ -140,7 +154,7 @@ stages:
           cache: false
 
   mpc:
-    cmd: python stages/mpc.py --models data/models --metrics metrics/mpc.json --figures metrics/figures/mpc
+    cmd: python3 stages/mpc.py --models data/models --metrics metrics/mpc.json --figures metrics/figures/mpc
     deps:
       - stages/mpc.py
       - src/nodempc/acrobot.py
@@ -174,7 +188,7 @@ stages:
           cache: false
 
   rates:
-    cmd: python stages/rates.py --models data/models --metrics metrics/rates.json --figures metrics/figures/rates
+    cmd: python3 stages/rates.py --models data/models --metrics metrics/rates.json --figures metrics/figures/rates
     deps:
       - stages/rates.py
       - src/nodempc/acrobot.py
@@ -207,7 +221,7 @@ stages:
           cache: false
 
   report:
-    cmd: python stages/report.py --metrics metrics --out report/README.md --presets presets/results
+    cmd: python3 stages/report.py --metrics metrics --out report/README.md --presets presets/results
       --presets-spec presets/ablation.yaml --mbrl metrics/mbrl.json --dqn benchmarks/dqn.json
     deps:
       - stages/report.py

@@ -1,8 +1,11 @@
-# nodempc pipeline parameters. Every stage validates this whole file first (see src/nodempc/config.py):
-# an unknown key, a wrong type or an out-of-range value stops the run with one line naming it.
+# nodempc pipeline parameters. Stage validate checks this whole file before any other stage (src/nodempc/config.py):
+# an unknown key, a wrong type or an out-of-range value stops the run with one line naming it, outputs untouched.
+# Written in the form `dvc exp run -S` writes back (block lists, empty = null), so setting one key changes one line.
 seed: 0                      # shared seed: data, split, model init and batches (train uses seed, seed+1, ...)
-models: [gru, mlp, node]     # transition models to train (stages train@<model>), evaluate and control with
-
+models:                      # transition models to train (stages train@<model>), evaluate and control with
+- gru
+- mlp
+- node
 collect:
   samples: 50000             # transitions, as the report
   episode_length: 100        # [steps] per random-action trajectory
@@ -10,8 +13,9 @@ collect:
   mixture: {reset: 0.5, energy_bounded: 0.5}   # fractions of episodes per start distribution (sum to 1)
   max_energy: 20.0           # [J] energy_bounded starts lie below this; upright rest is 19.6 J
   timing: fixed              # fixed: every step Acrobot-v1's 0.2 s | irregular: each transition its own step (column dt)
-  dt_range: [0.05, 0.4]      # [s] irregular steps are uniform over [low, high]
-
+  dt_range:                  # [s] irregular steps are uniform over [low, high]
+  - 0.05
+  - 0.4
 split:
   test_fraction: 0.2         # of the episodes, held out
 
@@ -36,45 +40,69 @@ train:
     action_input: onehot     # onehot | index
     wrap_outputs: true       # wrap angles and clip velocities after each prediction
   mlp:
-    hidden: [192, 192, 192]    # 3x192: within 1.4x of 3x256 in one-step error at half its planning cost
+    hidden:                    # 3x192: within 1.4x of 3x256 in one-step error at half its planning cost
+    - 192
+    - 192
+    - 192
     activation: silu
-    optimizer: null          # per-model overrides of train.common's optimizer and lr (null: shared)
-    lr: null
+    optimizer:               # per-model overrides of train.common's optimizer and lr (empty = null: shared)
+    lr:
   node:
-    hidden: [128, 128]
+    hidden:
+    - 128
+    - 128
     activation: silu
     method: rk4_classic      # classic RK4, the plant's own scheme; or a torchdiffeq solver: rk4 (its 3/8 rule), euler, dopri5, ...
-    step_size: null          # [s] fixed-step solvers; null = one step of dt
+    step_size:               # [s] fixed-step solvers; empty (null) = one step of dt
     rtol: 1.0e-7             # adaptive solvers only
     atol: 1.0e-9
     mechanical_prior: true   # d(angle)/dt = velocity; learn only the accelerations
     action: zoh              # zoh (action held over the step) | state (the report's 5th ODE state)
     wrap_end: true           # target next: wrap the ODE's end angles before comparing (false: the report's code)
-    optimizer: null
-    lr: null
+    optimizer:
+    lr:
   gru:
     hidden_size: 128
-    head: [128]
+    head:
+    - 128
     activation: silu
     window: 8                # [steps] training windows of 8 transitions from a zero hidden state. Before each plan
                              # (MPC) and each open-loop prediction (horizon) the GRU reads the 7 = window - 1
                              # observed (state, action) pairs before the current state, then predicts from it
-    optimizer: null
-    lr: null
+    optimizer:
+    lr:
 
 horizon:
   steps: 100                 # [steps] open-loop prediction length
   threshold: 0.5             # [rad] angle error that ends the valid horizon
   starts: 100                # starts per random-start set (reset, energy_bounded)
-  sets: [reset, energy_bounded, swing_up]
+  sets:
+  - reset
+  - energy_bounded
+  - swing_up
   swing_up_episodes: 8       # true-dynamics MPC swing-ups from reset; starts at steps 0, 5, 10, 15 of each
-  report_steps: [1, 10, 25, 50, 100]
+  report_steps:
+  - 1
+  - 10
+  - 25
+  - 50
+  - 100
   left_box: error            # a rollout leaving the state box stops the stage (error) or is only measured (report)
-  dts: [0.05, 0.1, 0.2, 0.4] # [s] stage horizon_dt: each model that can answer at a step predicts over horizon.seconds
+  dts:                       # [s] stage horizon_dt: each model that can answer at a step predicts over horizon.seconds
+  - 0.05
+  - 0.1
+  - 0.2
+  - 0.4
   seconds: 20.0              # [s] its span (a whole number of steps of every dt)
 
 mpc:
-  controllers: [oracle, gru, mlp, node, oracle_report, random]   # oracle_report: true dynamics, the report's planner
+  controllers:                                                   # oracle_report: true dynamics, the report's planner
+  - oracle
+  - gru
+  - mlp
+  - node
+  - oracle_report
+  - random
   episodes: 20
   seed: 1000                 # episode i resets Acrobot-v1 with seed + i (every controller and model seed: paired)
   tuning_seed: 5000          # planner settings are tuned on episodes tuning_seed + i (benchmarks/latency.py), never these
@@ -98,12 +126,15 @@ mpc:
     kind: hybrid             # height | energy | hybrid | tip_energy | time | report (hybrid's energy uses the true masses)
     height_weight: 1.0
     energy_weight: 1.0
-  extra_costs: [tip_energy]  # learned controllers and the oracle also plan with these (keys <name>@<cost> in mpc.json):
+  extra_costs:               # learned controllers and the oracle also plan with these (keys <name>@<cost> in mpc.json):
                              # tip_energy needs no masses or inertias, only link lengths and velocities
+  - tip_energy
   gif: true
-  rates: [0.2, 0.1]          # [s] stage rates: plan and act at each step on Acrobot-v1 with its dt set; the planning
+  rates:                     # [s] stage rates: plan and act at each step on Acrobot-v1 with its dt set; the planning
                              # horizon (planner.horizon x 0.2 s) and the cap (max_steps x 0.2 s) stay in seconds
                              # ([]: stage rates runs nothing and writes {}, as the data-size study sets it)
 
+  - 0.2
+  - 0.1
 report:
-  title: "nodempc: learned-dynamics MPC on Acrobot-v1"
+  title: 'nodempc: learned-dynamics MPC on Acrobot-v1'

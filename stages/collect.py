@@ -1,5 +1,8 @@
 """Stage collect: random-action transitions of Acrobot-v1 to Parquet."""
 
+import _env  # noqa: F401
+
+# isort: split
 import argparse
 import logging
 import time
@@ -23,6 +26,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
                         timing=p.timing, dt_range=tuple(p.dt_range))
         seconds = time.perf_counter() - tic
         write_table(table, args.out)
+        run.log_datasets({args.out: "written"})
         starts = Counter(table["start"].to_pylist())
         metrics = {"rows": table.num_rows, "episodes": len(set(table["episode"].to_pylist()))}
         metrics.update({f"rows_{k}": v for k, v in sorted(starts.items())})

@@ -1,5 +1,8 @@
 """Stage horizon: open-loop prediction of every model over the horizon from held-out starts."""
 
+import _env  # noqa: F401
+
+# isort: split
 import argparse
 import logging
 from pathlib import Path

@@ -1,5 +1,8 @@
 """Stage horizon_dt: open-loop prediction at every step of horizon.dts, over the same seconds, by every model that answers there."""
 
+import _env  # noqa: F401
+
+# isort: split
 import argparse
 import logging
 from pathlib import Path

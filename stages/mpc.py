@@ -1,5 +1,8 @@
 """Stage mpc: closed-loop swing-up on Gymnasium's Acrobot-v1 with every controller, every model seed, paired episodes."""
 
+import _env  # noqa: F401
+
+# isort: split
 import argparse
 import logging
 import time

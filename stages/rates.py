@@ -7,6 +7,9 @@ with itself at the first rate, episode by episode (paired). At Acrobot-v1's own 
 stage mpc's and give its numbers (tests/test_pipeline.py).
 """
 
+import _env  # noqa: F401
+
+# isort: split
 import argparse
 import logging
 import time

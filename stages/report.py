@@ -1,5 +1,8 @@
 """Stage report: report/README.md with every table and figure of the pipeline."""
 
+import _env  # noqa: F401
+
+# isort: split
 import argparse
 import csv
 import logging

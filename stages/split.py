@@ -1,5 +1,8 @@
 """Stage split: train/test split of the transitions by episode."""
 
+import _env  # noqa: F401
+
+# isort: split
 import argparse
 import logging
 
@@ -19,6 +22,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
         run.log_params(flatten({"seed": params.seed, "split": params.split.model_dump()}))
         write_table(train, args.train)
         write_table(test, args.test)
+        run.log_datasets({args.input: "read", args.train: "written", args.test: "written"})
         metrics = {"train_rows": train.num_rows, "test_rows": test.num_rows}
         write_json(args.metrics, metrics)
         run.log_metrics({f"split/{k}": v for k, v in metrics.items()})

@@ -1,12 +1,16 @@
 """Stage train@<model>: train one transition model with several seeds on the split data."""
 
+import _env  # noqa: F401
+
+# isort: split
 import argparse
 import logging
+import os
 import shutil
 from dataclasses import asdict
 from pathlib import Path
 
-from nodempc import timings, tracking
+from nodempc import registry, timings, tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, ParamsError, flatten
 from nodempc.data import read_table
@@ -37,6 +41,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
     with tracking.stage_run("train", params.model_dump(), run_name=f"train@{name}", tags={"nodempc.model": name}) as run:
         run.log_params(flatten({"model": name, "seed": params.seed, "train": {"common": common.model_dump(), name: arch}, "effective": asdict(cfg)}))
         run.set_tags({"nodempc.device": str(device)})
+        run.log_datasets({args.train: "training", args.test: "evaluation"})
         try:
             results = fit_seeds(
                 name, arch, codec, cfg, train_table, test_table, common.val_fraction, seeds, tmp_dir, device, gru_window, common.workers
@@ -64,6 +69,10 @@ def main(params: Params, args: argparse.Namespace) -> None:
             run.log_artifact(path)
         for r in results:
             run.log_artifact(Path(args.out) / r.path.name, "model")
+        tags = {"nodempc.pipeline": tracking.pipeline_key(params.model_dump()), "nodempc.dvc_experiment": os.environ.get("DVC_EXP_NAME", ""),
+                "nodempc.run_id": run.run_id}
+        registry.log_and_register(run.run_id, name, [Path(args.out) / r.path.name for r in results], [r.seed for r in results],
+                                  [r.result.best_val_loss for r in results], tags)
         log.info("read %s, %s; wrote %s and %s", args.train, args.test, args.out, args.metrics)
 
 

@@ -1,6 +1,7 @@
 """params.yaml validation: every bad value fails with one line naming the key."""
 
 import copy
+import shutil
 from pathlib import Path
 
 import pytest
@@ -126,3 +127,16 @@ def test_preset_variant_command():
     name, cmd = presets.run_command(steps, "as-reported", ["--name", "as-reported-80-20", "split.test_fraction=0.2"])
     assert name == "as-reported-80-20" and cmd[:6] == ["dvc", "exp", "run", "--temp", "-n", "as-reported-80-20"]
     assert "split.test_fraction=0.2" in cmd and "split.test_fraction=0.5" not in cmd and "train.node.method=\"dopri5\"" in cmd
+
+
+@pytest.mark.parametrize("override", ["seed=1", "mpc.episodes=3", "train.common.lr=0.01", "train.node.step_size=0.05", "report.title=x"])
+def test_dvc_exp_run_set_changes_one_line_of_params_yaml(tmp_path, override):
+    from dvc.utils.hydra import apply_overrides  # what `dvc exp run -S` calls on params.yaml
+
+    copy = tmp_path / "params.yaml"
+    shutil.copy(ROOT / "params.yaml", copy)
+    apply_overrides(str(copy), [override])
+    before, after = (ROOT / "params.yaml").read_text().splitlines(), copy.read_text().splitlines()
+    assert len(before) == len(after)
+    changed = [(a, b) for a, b in zip(before, after, strict=True) if a != b]
+    assert len(changed) == 1 and changed[0][1].split("#")[0].rstrip().endswith(override.split("=")[1]), changed

@@ -6,6 +6,7 @@ it, and each test that runs DVC or a stage again does so in a copy of its own (`
 
 import copy
 import csv
+import hashlib
 import json
 import math
 import os
@@ -25,7 +26,8 @@ from nodempc.models import macs_per_step
 from nodempc.training import load_checkpoint
 
 MODELS = ("gru", "mlp", "node")
-STAGES = {"collect", "split", "train@gru", "train@mlp", "train@node", "horizon", "horizon_dt", "mpc", "rates", "report"}
+STAGES = {"validate", "collect", "split", "train@gru", "train@mlp", "train@node", "horizon", "horizon_dt", "mpc", "rates", "report"}
+LOGGED = STAGES - {"validate"}  # the stages that log an MLflow run
 
 
 def _json(root: Path, path: str) -> dict:
@@ -169,7 +171,7 @@ def test_mlflow_store_holds_the_runs(pipeline_repo):
     parents = [r for r in runs if r.data.tags.get("nodempc.role") == "pipeline"]
     assert len(parents) == 1 and parents[0].info.status == "FINISHED"
     stage_runs = [r for r in runs if r.data.tags.get("nodempc.role") != "pipeline"]
-    assert sorted(r.info.run_name for r in stage_runs) == sorted(STAGES)  # one run per stage, no more
+    assert sorted(r.info.run_name for r in stage_runs) == sorted(LOGGED)  # one run per stage, no more
     for run in stage_runs:
         assert run.info.status == "FINISHED", run.info.run_name
         assert run.data.tags["mlflow.parentRunId"] == parents[0].info.run_id
@@ -186,6 +188,31 @@ def test_mlflow_store_holds_the_runs(pipeline_repo):
     mpc_art = {a.path for a in client.list_artifacts(by_name["mpc"].info.run_id, "figures")}
     assert {"figures/tip_height.png", "figures/oracle.gif"} <= mpc_art
     assert by_name["mpc"].data.metrics["mpc/oracle/episodes"] == p["mpc"]["episodes"]
+    # The UI opens on the training runs; the parent run spans its stages; datasets are the Parquet files, by digest.
+    exp = client.get_experiment_by_name("nodempc")
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
+    parent = client.get_run(parents[0].info.run_id)
+    assert parent.info.start_time <= min(r.info.start_time for r in stage_runs)
+    assert parent.info.end_time >= max(r.info.end_time for r in stage_runs)
+    root = pipeline_repo.root
+    md5 = {f: hashlib.md5((root / f).read_bytes()).hexdigest() for f in ("data/raw/transitions.parquet", "data/split/train.parquet",
+                                                                          "data/split/test.parquet")}
+    def inputs(run):  # {dataset name: (digest, context)}
+        got = client.get_run(run.info.run_id).inputs.dataset_inputs
+        return {d.dataset.name: (d.dataset.digest, {t.key: t.value for t in d.tags}["mlflow.data.context"]) for d in got}
+    assert inputs(by_name["collect"]) == {"data/raw/transitions.parquet": (md5["data/raw/transitions.parquet"], "written")}
+    assert inputs(by_name["split"]) == {"data/raw/transitions.parquet": (md5["data/raw/transitions.parquet"], "read"),
+                                        "data/split/train.parquet": (md5["data/split/train.parquet"], "written"),
+                                        "data/split/test.parquet": (md5["data/split/test.parquet"], "written")}
+    assert inputs(by_name["train@node"]) == {"data/split/train.parquet": (md5["data/split/train.parquet"], "training"),
+                                             "data/split/test.parquet": (md5["data/split/test.parquet"], "evaluation")}
+    # Every seed model is a registered version; the champion is the best validation seed of the workspace run.
+    for m in MODELS:
+        versions = client.search_model_versions(f"name = 'nodempc-{m}'")
+        assert sorted(int(v.tags["nodempc.seed"]) for v in versions) == [p["seed"] + k for k in range(common["seeds"])]
+        assert {v.tags["nodempc.pipeline"] for v in versions} == {parents[0].data.tags["nodempc.pipeline"]}
+        best = min(versions, key=lambda v: float(v.tags["nodempc.val_loss"]))
+        assert client.get_model_version_by_alias(f"nodempc-{m}", "champion").version == best.version
 
 
 def _partial_files(root: Path) -> list[Path]:
@@ -298,3 +325,74 @@ def test_force_rerun_reproduces_every_output(pipeline_repo, forced_rerun):
     assert (repo.root / timings).read_bytes() != (pipeline_repo.root / timings).read_bytes()  # ... and was timed again,
     assert (repo.root / "dvc.lock").read_bytes() == (pipeline_repo.root / "dvc.lock").read_bytes()  # yet every output hash is the same
     assert "up to date" in repo.run(["dvc", "status"]).stdout
+
+
+CHAMPION_CHECK = """
+import sys, numpy as np, mlflow, torch
+from nodempc import registry
+from nodempc.training import load_checkpoint
+from mlflow.tracking import MlflowClient
+name, models = sys.argv[1], sys.argv[2]
+version = MlflowClient().get_model_version_by_alias(f"nodempc-{name}", "champion")
+seed = int(version.tags["nodempc.seed"])
+loaded = mlflow.pyfunc.load_model(f"models:/nodempc-{name}@champion")
+ckpt, _ = load_checkpoint(f"{models}/{name}/seed{seed}.pt")
+frame = registry.example(ckpt.recurrent, ckpt.context)
+got = loaded.predict(frame)
+s = torch.tensor(frame[["th1", "th2", "dth1", "dth2"]].to_numpy(), dtype=torch.float32)
+a = torch.tensor(frame["action"].to_numpy())
+hidden = None
+if ckpt.recurrent:
+    hidden = ckpt.filter(torch.tensor(np.stack([np.array(x) for x in frame["context_states"]]), dtype=torch.float32),
+                         torch.tensor(np.stack([np.array(x) for x in frame["context_actions"]])))
+with torch.no_grad():
+    want = ckpt.step(s, a, hidden)[0].double().numpy()
+assert list(got.columns) == ["next_th1", "next_th2", "next_dth1", "next_dth2"], got.columns
+assert np.array_equal(got.to_numpy(), want), (got, want)
+for bad in (frame.drop(columns=["action"]), frame.assign(action=[0, 7])):
+    try:
+        loaded.predict(bad)
+    except Exception as err:
+        print("refused:", type(err).__name__, str(err).splitlines()[0][:200])
+    else:
+        raise AssertionError("a wrong frame was accepted")
+print("ok", name, seed)
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", MODELS)
+def test_the_champion_loads_by_name_in_a_fresh_process_and_predicts_as_its_checkpoint(pipeline_repo, name):
+    out = pipeline_repo.run([sys.executable, "-c", CHAMPION_CHECK, name, str(pipeline_repo.root / "data/models")])
+    assert f"ok {name}" in out.stdout and out.stdout.count("refused:") == 2
+    assert "action must be an integer" in out.stdout and "missing" in out.stdout.lower(), out.stdout
+
+
+def _snapshot(root: Path) -> dict[str, bytes]:
+    return {str(f.relative_to(root)): f.read_bytes() for d in ("data", "metrics", "report") for f in sorted((root / d).rglob("*")) if f.is_file()}
+
+
+@pytest.mark.slow
+def test_bad_params_through_plain_dvc_keep_every_output(repo_copy):
+    """DVC deletes a stage's outputs before running it: stage validate, first, keeps them all."""
+    before, original = _snapshot(repo_copy.root), (repo_copy.root / "params.yaml").read_bytes()
+    params = repo_copy.params()
+    params["mpc"]["episodes"] = -1
+    _write_params(repo_copy, params)
+    out = repo_copy.run(["dvc", "repro"], check=False)
+    assert out.returncode != 0 and "mpc.episodes" in out.stdout + out.stderr
+    assert _snapshot(repo_copy.root) == before
+    (repo_copy.root / "params.yaml").write_bytes(original)
+    out = repo_copy.run(["dvc", "exp", "run", "-S", "+mpc.episodez=3"], check=False)  # a new key, refused by validate
+    assert out.returncode != 0 and "episodez" in out.stdout + out.stderr
+    assert _snapshot(repo_copy.root) == before
+    (repo_copy.root / "params.yaml").write_bytes(original)
+    # A Python without the project's dependencies (a shell where the venv is not active): one line saying how to run it.
+    params["mpc"]["episodes"] = 3
+    _write_params(repo_copy, params)
+    env = {**repo_copy.env, "PATH": "/usr/bin:/bin"}
+    dvc = str(Path(sys.executable).parent / "dvc")
+    out = subprocess.run([dvc, "repro"], cwd=repo_copy.root, env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode != 0 and _snapshot(repo_copy.root) == before
+    text = out.stdout + out.stderr
+    assert "lacks" in text and ". .venv/bin/activate" in text and "Traceback" not in text, text[-2000:]

@@ -36,6 +36,12 @@ log = logging.getLogger(__name__)
 EXPERIMENT = "nodempc"
 PIPELINE_TAG = "nodempc.pipeline"
 STAGE_TAG = "nodempc.stage"
+# The experiment's kind: without it MLflow's UI guesses and may open on its GenAI (traces) onboarding page.
+EXPERIMENT_TAGS = {
+    "mlflow.experimentKind": "custom_model_development",
+    "mlflow.note.content": "nodempc: one parent run per pipeline execution (`pipeline <key>`, tag nodempc.pipeline), its stage "
+    "runs nested beneath; runs of a DVC experiment carry nodempc.dvc_experiment. Registered models: nodempc-<model>.",
+}
 _BATCH = 1000  # MLflow's limit of metrics per log_batch call
 _RETRIES = 8  # sqlite allows one writer at a time: concurrent queue workers retry a locked database
 
@@ -151,22 +157,50 @@ def _store_lock(uri: str) -> Iterator[None]:
 
 def _experiment_id(client: MlflowClient) -> str:
     exp = client.get_experiment_by_name(EXPERIMENT)
-    if exp is not None:
-        return exp.experiment_id
-    artifacts = artifact_root(client.tracking_uri)
-    try:
-        return client.create_experiment(EXPERIMENT, artifact_location=artifacts)
-    except mlflow.exceptions.MlflowException:  # created meanwhile by a concurrent worker
-        return client.get_experiment_by_name(EXPERIMENT).experiment_id
+    if exp is None:
+        artifacts = artifact_root(client.tracking_uri)
+        try:
+            client.create_experiment(EXPERIMENT, artifact_location=artifacts, tags=EXPERIMENT_TAGS)
+        except mlflow.exceptions.MlflowException:  # created meanwhile by a concurrent worker
+            pass
+        exp = client.get_experiment_by_name(EXPERIMENT)
+    for k, v in EXPERIMENT_TAGS.items():  # (stores made before the tags existed get them too)
+        if exp.tags.get(k) != v:
+            client.set_experiment_tag(exp.experiment_id, k, v)
+    return exp.experiment_id
 
 
 def _parent_run(client: MlflowClient, experiment_id: str, key: str, tags: dict[str, str]) -> str:
     found = client.search_runs([experiment_id], f"tags.`{PIPELINE_TAG}` = '{key}' and tags.`nodempc.role` = 'pipeline'", max_results=1)
     if found:
         return found[0].info.run_id
-    run = client.create_run(experiment_id, run_name=f"pipeline {key}", tags={**tags, "nodempc.role": "pipeline"})
+    note = (f"One execution of the DVC pipeline (params digest and DVC experiment: {key}). It spans its stage runs, nested "
+            "beneath: each stage run extends its end. A stage DVC skipped (its inputs unchanged) logs no run here; its "
+            "last run is under the pipeline run that ran it (`dvc repro -f -s <stage>` reruns one).")
+    run = client.create_run(experiment_id, run_name=f"pipeline {key}", tags={**tags, "nodempc.role": "pipeline", "mlflow.note.content": note})
     client.set_terminated(run.info.run_id, "FINISHED")
     return run.info.run_id
+
+
+def _extend_parent(client: MlflowClient, parent: str) -> None:
+    """Move the pipeline run's end to now: it spans every stage run logged under it."""
+    client.set_terminated(parent, RunStatus.to_string(RunStatus.FINISHED), end_time=int(time.time() * 1000))
+
+
+def parquet_dataset(path: str | Path, name: str | None = None) -> Any:
+    """An MLflow dataset for a Parquet file: its path as the source, the file's md5 (DVC's digest of it) and its schema."""
+    import pyarrow.parquet as pq
+    from mlflow.data.artifact_dataset_sources import LocalArtifactDatasetSource
+    from mlflow.data.meta_dataset import MetaDataset
+    from mlflow.types import ColSpec, DataType, Schema
+
+    path = Path(path).resolve()
+    digest = hashlib.md5(path.read_bytes()).hexdigest()
+    kinds = {"double": DataType.double, "float": DataType.float, "int64": DataType.long, "int32": DataType.integer, "string": DataType.string,
+             "large_string": DataType.string}
+    schema = Schema([ColSpec(kinds.get(str(f.type), DataType.string), f.name) for f in pq.read_schema(path)])
+    rel = os.path.relpath(path, repo_root()) if path.is_relative_to(repo_root()) else str(path)
+    return MetaDataset(LocalArtifactDatasetSource(str(path)), name=name or rel, digest=digest, schema=schema)
 
 
 class StageRun:
@@ -199,6 +233,15 @@ class StageRun:
     def set_tags(self, tags: dict[str, str]) -> None:
         for k, v in tags.items():
             _retry(self.client.set_tag, self.run_id, k, v)
+
+    def log_datasets(self, paths: dict[str, str | Path]) -> None:
+        """Log Parquet files as the run's dataset inputs: {path: context}, the context ``read``, ``training``,
+        ``evaluation`` or ``written`` (MLflow has dataset inputs only, so a stage's outputs are inputs tagged ``written``)."""
+        from mlflow.entities import DatasetInput, InputTag
+        from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
+
+        inputs = [DatasetInput(parquet_dataset(p)._to_mlflow_entity(), tags=[InputTag(MLFLOW_DATASET_CONTEXT, ctx)]) for p, ctx in paths.items()]
+        _retry(self.client.log_inputs, self.run_id, datasets=inputs)
 
     @contextlib.contextmanager
     def child(self, run_name: str, tags: dict[str, str] | None = None) -> Iterator[StageRun]:
@@ -250,6 +293,7 @@ def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, t
         try:  # never let bookkeeping replace the stage's own error
             live.flush()
             _retry(client.set_terminated, live.run_id, status)
+            _retry(_extend_parent, client, parent)
         except Exception as err:  # noqa: BLE001
             log.warning("could not finish MLflow run %s: %s", live.run_id[:8], err)
         log.info("MLflow run %s (%s) ended %s in %s", run_name or stage, live.run_id[:8], status, tracking_uri())
