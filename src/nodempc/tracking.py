@@ -189,18 +189,23 @@ def _extend_parent(client: MlflowClient, parent: str) -> None:
 
 def parquet_dataset(path: str | Path, name: str | None = None) -> Any:
     """An MLflow dataset for a Parquet file: its path as the source, the file's md5 (DVC's digest of it) and its schema."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
-    from mlflow.data.artifact_dataset_sources import LocalArtifactDatasetSource
+    from mlflow.data.dataset_source_registry import get_registered_sources
     from mlflow.data.meta_dataset import MetaDataset
     from mlflow.types import ColSpec, DataType, Schema
 
     path = Path(path).resolve()
     digest = hashlib.md5(path.read_bytes()).hexdigest()
-    kinds = {"double": DataType.double, "float": DataType.float, "int64": DataType.long, "int32": DataType.integer, "string": DataType.string,
-             "large_string": DataType.string}
-    schema = Schema([ColSpec(kinds.get(str(f.type), DataType.string), f.name) for f in pq.read_schema(path)])
+    def kind(t: Any) -> DataType:
+        if pa.types.is_integer(t):
+            return DataType.long if t.bit_width == 64 else DataType.integer
+        return DataType.double if pa.types.is_float64(t) else DataType.float if pa.types.is_floating(t) else DataType.string
+
+    schema = Schema([ColSpec(kind(f.type), f.name) for f in pq.read_schema(path)])
     rel = os.path.relpath(path, repo_root()) if path.is_relative_to(repo_root()) else str(path)
-    return MetaDataset(LocalArtifactDatasetSource(str(path)), name=name or rel, digest=digest, schema=schema)
+    local = next(c for c in get_registered_sources() if c.__name__ == "LocalArtifactDatasetSource")  # (MLflow makes the class at import)
+    return MetaDataset(local(str(path)), name=name or rel, digest=digest, schema=schema)
 
 
 class StageRun:
