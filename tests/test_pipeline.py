@@ -268,7 +268,7 @@ def test_nothing_to_do_then_only_the_stages_a_param_feeds_rerun(repo_copy):
         params[section][key] = value
         _write_params(repo_copy, params)
         status = repo_copy.run(["dvc", "status", "--json"])
-        assert set(json.loads(status.stdout)) == stages, (section, key)
+        assert set(json.loads(status.stdout)) == stages | {"validate"}, (section, key)  # validate reads all of params.yaml
 
 
 @pytest.mark.slow
@@ -353,7 +353,7 @@ for bad in (frame.drop(columns=["action"]), frame.assign(action=[0, 7])):
     try:
         loaded.predict(bad)
     except Exception as err:
-        print("refused:", type(err).__name__, str(err).splitlines()[0][:200])
+        print("refused:", type(err).__name__, " ".join(str(err).split())[-300:])
     else:
         raise AssertionError("a wrong frame was accepted")
 print("ok", name, seed)
@@ -365,7 +365,7 @@ print("ok", name, seed)
 def test_the_champion_loads_by_name_in_a_fresh_process_and_predicts_as_its_checkpoint(pipeline_repo, name):
     out = pipeline_repo.run([sys.executable, "-c", CHAMPION_CHECK, name, str(pipeline_repo.root / "data/models")])
     assert f"ok {name}" in out.stdout and out.stdout.count("refused:") == 2
-    assert "action must be an integer" in out.stdout and "missing" in out.stdout.lower(), out.stdout
+    assert "action must be an integer" in out.stdout and "missing inputs ['action']" in out.stdout, out.stdout
 
 
 def _snapshot(root: Path) -> dict[str, bytes]:
