@@ -21,7 +21,6 @@ $(STAMP): requirements.lock pyproject.toml
 RUN := PATH=$(CURDIR)/$(BIN):$$PATH
 
 repro: venv
-	$(RUN) python -m nodempc.config params.yaml
 	$(RUN) dvc repro
 
 # The report's own setup as a DVC experiment (presets/ablation.yaml, step as-reported), exported to
@@ -59,7 +58,7 @@ dqn: venv
 mbrl: venv
 	$(RUN) python -m nodempc.mbrl
 	$(RUN) python -m nodempc.mbrl --models node mlp --members 5 --rounds 3
-	$(RUN) python -m nodempc.mbrl --models node mlp --members 1 5 --rounds 0 --initial 200 500
+	$(RUN) python -m nodempc.mbrl --models node mlp --members 1 5 --rounds 0 --initial 500
 	$(RUN) dvc repro
 
 bench: venv

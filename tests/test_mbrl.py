@@ -54,7 +54,8 @@ def test_ensemble_members_are_bootstrapped_apart_and_the_loop_plans_with_them():
     with torch.no_grad():
         assert len(members) == 2 and not torch.equal(members[0].step(x, a)[0], members[1].step(x, a)[0]) and loss > 0
     out = run_loop(cfg, {"hidden": [16]}, PlannerParams(horizon=4, samples=16, iterations=1), CostParams())
-    assert cfg.key == "mlp_x2" and [r["transitions"] for r in out["rounds"]][0] == 40 and out["config"]["members"] == 2
+    assert LoopConfig(model="node", rounds=0, initial_transitions=500).entry == "node@500" and LoopConfig(model="gru").entry == "gru"
+    assert cfg.key == "mlp_x2" and cfg.entry == "mlp_x2" and [r["transitions"] for r in out["rounds"]][0] == 40 and out["config"]["members"] == 2
 
 
 def test_the_report_reads_each_seed_at_its_budget_and_its_first_target():

@@ -21,10 +21,11 @@ sampling over the members (``EnsembleDynamics``: a plan's cost is the members' m
 
     python -m nodempc.mbrl                     # NODE, MLP, GRU, seeds 0-2, 8 rounds, two loops at a time
     python -m nodempc.mbrl --models node mlp --members 5 --rounds 3
-    python -m nodempc.mbrl --models node mlp --members 1 5 --rounds 0 --initial 200 500
+    python -m nodempc.mbrl --models node mlp --members 1 5 --rounds 0 --initial 500   # random data alone: keys <controller>@500
     make mbrl                                  # all three, then the report
 
-The output file is updated by key: controllers run now replace their entries, others are kept.
+The output file is updated by key: controllers run now replace their entries, others are kept. With
+``--rounds 0`` (random data alone, no loop) a controller's key is ``<controller>@<initial transitions>``.
 MLflow: one run per (controller, seed), ``mbrl@<controller> seed <s>``, its rounds as steps of its metrics and
 as child runs ``round <r>`` (the round's transitions, evaluation and training loss).
 """
@@ -80,6 +81,11 @@ class LoopConfig:
     def key(self) -> str:
         """The controller's name in ``mbrl.json``: the model, or ``<model>_x<K>`` for an ensemble."""
         return self.model if self.members == 1 else f"{self.model}_x{self.members}"
+
+    @property
+    def entry(self) -> str:
+        """Its entry in ``mbrl.json``: the key, or ``<key>@<initial transitions>`` for random data alone (no rounds)."""
+        return f"{self.key}@{self.initial_transitions}" if self.rounds == 0 else self.key
 
 
 class EpsilonGreedy:
@@ -263,8 +269,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     out: dict[str, Any] = json.loads(out_path.read_text()) if out_path.exists() else {}
     groups: dict[str, list[dict[str, Any]]] = {}
     for (cfg, _, _), res in zip(jobs, results, strict=True):
-        key = cfg.key if len(args.initial) == 1 else f"{cfg.key}@{cfg.initial_transitions}"
-        groups.setdefault(key, []).append(res)
+        groups.setdefault(cfg.entry, []).append(res)
     for key, per_seed in groups.items():
         out[key] = summarize_seeds(per_seed)
     out_path.parent.mkdir(parents=True, exist_ok=True)

@@ -49,6 +49,7 @@ class Sources:
     irregular: dict[str, Any] | None = None  # the exported irregular study (presets/results/irregular)
     datasize: dict[str, Any] | None = None  # presets/results/datasize.json, None when missing
     dqn: dict[str, Any] | None = None  # benchmarks/dqn.json, None when missing
+    mbrl: dict[str, Any] | None = None  # metrics/mbrl.json, None when missing
 
 
 def load_sources(root: Path) -> Sources:
@@ -71,6 +72,7 @@ def load_sources(root: Path) -> Sources:
         irregular=read_study(root / "presets/results", "irregular"),
         datasize=read_metrics(root / "presets/results/datasize.json") if (root / "presets/results/datasize.json").is_file() else None,
         dqn=read_metrics(root / "benchmarks/dqn.json") if (root / "benchmarks/dqn.json").is_file() else None,
+        mbrl=read_metrics(root / "metrics/mbrl.json") if (root / "metrics/mbrl.json").is_file() else None,
     )
 
 
@@ -237,6 +239,21 @@ def ablation(presets: Mapping[str, Mapping[str, Any]], docs: Mapping[str, str]) 
                      "MPC episodes (its params.yaml)", f"MPC success ({' / '.join(ABLATION_CONTROLLERS)})"], rows), ""]
 
 
+def model_based_loop(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None) -> list[str]:
+    """The loop beside DQN at the issue's budgets of env transitions (the report's table, from the same helpers)."""
+    if not mbrl:
+        return []
+    from nodempc import report_data
+
+    curves = report_data.loop_curves(mbrl, dqn)
+    rows = [[k, str(len(c)), *[report_data.budget_cell(c, b) for b in report_data.BUDGETS], report_data.firsts(c, 0.95, -80)]
+            for k, c in curves.items()]
+    return ["Model-based RL loop beside DQN ([`metrics/mbrl.json`](metrics/mbrl.json), [`benchmarks/dqn.json`](benchmarks/dqn.json);"
+            " success and mean return on the 20 evaluation episodes at the last evaluation within each budget of env transitions,"
+            " mean over seeds; then each seed's first evaluation with >= 95% success and return >= -80):", "",
+            *_table(["controller", "seeds", *[f"<= {b:,}" for b in report_data.BUDGETS], ">= 95% and >= -80 at"], rows), ""]
+
+
 def render_block(src: Sources) -> str:
     """The whole block, markers included."""
     seeds = max((len(d.get("seeds", [])) for d in src.train.values()), default=0)
@@ -257,6 +274,7 @@ def render_block(src: Sources) -> str:
         "",
         *continuous_time(src.horizon_dt, src.rates, src.irregular),
         *data_efficiency(src.datasize, src.dqn),
+        *model_based_loop(src.mbrl, src.dqn),
         *latency(src.bench),
         "Wall time of the last run of each stage ([`metrics/timings/`](metrics/timings/README.md); it excludes the interpreter's"
         " start-up):",

@@ -107,7 +107,7 @@ def first_reaching(rounds: Sequence[Mapping[str, Any]], success: float, ret: flo
     return next((int(r["transitions"]) for r in rounds if r["success_rate"] >= success and r["mean_return"] >= ret), None)
 
 
-def _budget_cell(per_seed: Sequence[Sequence[Mapping[str, Any]]], budget: int) -> str:
+def budget_cell(per_seed: Sequence[Sequence[Mapping[str, Any]]], budget: int) -> str:
     got = [at_budget(rs, budget) for rs in per_seed]
     if any(g is None for g in got):
         return "-"
@@ -116,7 +116,7 @@ def _budget_cell(per_seed: Sequence[Sequence[Mapping[str, Any]]], budget: int) -
     return f"{sr:.0%}, {ret:.1f}"
 
 
-def _firsts(per_seed: Sequence[Sequence[Mapping[str, Any]]], success: float, ret: float) -> str:
+def firsts(per_seed: Sequence[Sequence[Mapping[str, Any]]], success: float, ret: float) -> str:
     hits = [first_reaching(rs, success, ret) for rs in per_seed]
     return " / ".join("never" if h is None else f"{h:,}" for h in hits)
 
@@ -134,7 +134,7 @@ def mbrl_section(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, 
         return []
     curves = loop_curves(mbrl, dqn)
     any_cfg = next(v["per_seed"][0]["config"] for k, v in mbrl.items() if "@" not in k)
-    rows = [[k, str(len(c)), *[_budget_cell(c, b) for b in BUDGETS], _firsts(c, 0.95, -80), _firsts(c, 0.95, -70)] for k, c in curves.items()]
+    rows = [[k, str(len(c)), *[budget_cell(c, b) for b in BUDGETS], firsts(c, 0.95, -80), firsts(c, 0.95, -70)] for k, c in curves.items()]
     out = [
         "## The model-based RL loop beside DQN",
         "",

@@ -1,0 +1,104 @@
+"""Every command in the README's code blocks, typed as a user types it.
+
+Each ``sh`` block runs as one shell session (``set -e``, so a failing line fails the block) from a PATH
+without the project's venv, in a copy of the tiny pipeline after its `dvc repro` (with the project's
+README, Makefile and lock file, and the venv linked in as `make venv` would leave it). The ``python``
+block runs with the venv's interpreter. The commands that run for an hour or more have stand-ins, named
+in ``STAND_INS`` with the reason: a dry run of their make target (`make -n`: what it would run, and that
+its venv step is satisfied) and the same work on tiny settings or up to its queueing.
+"""
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import ROOT, Repo, copy_repo
+
+README = ROOT / "README.md"
+VENV_BIN = Path(sys.executable).parent
+ON_PATH = "PATH=$PWD/.venv/bin:$PATH"  # what the Makefile's targets do for their commands
+
+STAND_INS = {
+    # the suite itself
+    "make test": "make -n test",
+    # hours: 50,000 box samples and a dopri5 NODE at full size; queued, not run
+    "make as-reported": f"make -n as-reported && {ON_PATH} python -m nodempc.presets queue as-reported",
+    "python -m nodempc.presets run as-reported --name as-reported-80-20 split.test_fraction=0.2":
+        "python -m nodempc.presets queue as-reported --name as-reported-80-20 split.test_fraction=0.2",
+    # 1.5 hours: every ablation step queued and run two at a time
+    "make ablation": "make -n ablation",
+    # 50 minutes: 11 queued experiments; the study's sizes and budgets are listed
+    "make datasize": f"make -n datasize && {ON_PATH} python -m nodempc.datasize list",
+    # 40 minutes: the loop on tiny settings (one MLP seed, round 0)
+    "make mbrl": f"make -n mbrl && {ON_PATH} python -m nodempc.mbrl --models mlp --seeds 0 --rounds 0 --jobs 1 --out metrics/mbrl-tiny.json",
+    # 16 minutes: DQN for 600 env steps (one evaluation)
+    "make dqn": f"make -n dqn && {ON_PATH} python benchmarks/dqn.py --steps 600 --seeds 0 --workers 1 --out benchmarks/dqn-tiny.json",
+}
+
+
+def blocks(kind: str) -> list[str]:
+    return re.findall(rf"^```{kind}\n(.*?)^```", README.read_text(), re.S | re.M)
+
+
+def commands(block: str) -> list[str]:
+    """The commands of an ``sh`` block: each line without its comment; comment-only lines dropped."""
+    out = []
+    for line in block.splitlines():
+        cmd = re.sub(r"\s+#.*$", "", line).strip()
+        if cmd and not cmd.startswith("#"):
+            out.append(cmd)
+    return out
+
+
+def test_the_readme_has_command_blocks_and_every_stand_in_is_still_in_it():
+    cmds = [c for b in blocks("sh") for c in commands(b)]
+    assert "make repro" in cmds and "make test" in cmds and any(c.startswith("dvc exp run -S") for c in cmds)
+    assert set(STAND_INS) <= set(cmds), set(STAND_INS) - set(cmds)
+    assert blocks("python") and not blocks("bash"), "command blocks are sh (tested), others text"
+
+
+@pytest.fixture
+def user_copy(pipeline_repo: Repo, tmp_path: Path) -> tuple[Repo, dict[str, str]]:
+    """A copy of the tiny pipeline as a user's clone after `make repro`, and a shell environment without the venv."""
+    store = Path(pipeline_repo.uri.removeprefix("sqlite:///"))
+    repo = copy_repo(pipeline_repo, tmp_path, store)
+    shutil.copy(store, repo.root / "mlflow.db")  # the project's default store: <repo>/mlflow.db
+    for name in ("README.md", "Makefile", "requirements.lock", "requirements.in", "benchmarks"):
+        src = ROOT / name
+        if src.is_dir():
+            shutil.copytree(src, repo.root / name, dirs_exist_ok=True, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            shutil.copy(src, repo.root / name)
+    (repo.root / ".venv").symlink_to(VENV_BIN.parent)
+    stamp = VENV_BIN.parent / ".installed"
+    if stamp.exists():  # `make venv` finds the venv up to date, as after an install
+        old = stamp.stat().st_mtime - 10
+        for name in ("requirements.lock", "pyproject.toml"):
+            os.utime(repo.root / name, (old, old))
+    env = {k: v for k, v in repo.env.items() if k not in ("MLFLOW_TRACKING_URI", "VIRTUAL_ENV", "PYTHONPATH")}
+    env["PATH"] = "/usr/local/bin:/usr/bin:/bin"
+    assert shutil.which("dvc", path=env["PATH"]) is None and shutil.which("mlflow", path=env["PATH"]) is None
+    return repo, env
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_every_readme_command_works_as_typed(user_copy):
+    repo, env = user_copy
+    ran = []
+    for block in blocks("sh"):
+        script = "\n".join(["set -e", *(STAND_INS.get(c, c) for c in commands(block))])
+        out = subprocess.run(["bash", "-c", script], cwd=repo.root, env=env, capture_output=True, text=True, timeout=900)
+        assert out.returncode == 0, f"README block failed:\n{script}\n--- stdout\n{out.stdout[-3000:]}\n--- stderr\n{out.stderr[-3000:]}"
+        ran += commands(block)
+    assert "dvc exp run -S mpc.episodes=3" in ran
+    exps = subprocess.run([str(VENV_BIN / "dvc"), "exp", "list", "--name-only"], cwd=repo.root, env=env, capture_output=True, text=True)
+    assert exps.returncode == 0 and len(exps.stdout.split()) == 2, exps  # the two experiments of the params block
+    for block in blocks("python"):
+        out = subprocess.run([str(VENV_BIN / "python"), "-c", block], cwd=repo.root, env=env, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, f"README python block failed:\n{out.stderr[-3000:]}"
+        assert out.stdout.count("next_th1") == 2
