@@ -75,8 +75,9 @@ test: venv
 lint: venv
 	$(BIN)/ruff check src stages tests benchmarks
 
+UI_PORT ?= 5000
 ui: venv
-	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow ui --host 127.0.0.1 --port 5000 --workers 1 \
+	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow ui --host 127.0.0.1 --port $(UI_PORT) --workers 1 \
 		--backend-store-uri sqlite:///$(CURDIR)/mlflow.db --default-artifact-root $(CURDIR)/mlartifacts
 
 # Re-resolve the full pinned set from requirements.in (run after changing a direct pin).

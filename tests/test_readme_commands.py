@@ -8,11 +8,15 @@ in ``STAND_INS`` with the reason: a dry run of their make target (`make -n`: wha
 its venv step is satisfied) and the same work on tiny settings or up to its queueing.
 """
 
+import json
 import os
 import re
 import shutil
+import socket
 import subprocess
 import sys
+import time
+import urllib.request
 from pathlib import Path
 
 import pytest
@@ -102,3 +106,49 @@ def test_every_readme_command_works_as_typed(user_copy):
         out = subprocess.run([str(VENV_BIN / "python"), "-c", block], cwd=repo.root, env=env, capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, f"README python block failed:\n{out.stderr[-3000:]}"
         assert out.stdout.count("next_th1") == 2
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_make_ui_serves_the_pipeline_runs_and_the_registered_models(user_copy):
+    """`make ui` (the README's), a real MLflow server on the copy's store: what its pages read, through its REST API."""
+    repo, env = user_copy
+    port = _free_port()
+    server = subprocess.Popen(["make", "ui", f"UI_PORT={port}"], cwd=repo.root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              start_new_session=True)
+    base = f"http://127.0.0.1:{port}/api/2.0/mlflow"
+
+    def get(path: str, body: dict | None = None) -> dict:
+        req = urllib.request.Request(base + path, data=None if body is None else json.dumps(body).encode(),
+                                     headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=10) as r:
+            return json.loads(r.read())
+
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                exp = get("/experiments/get-by-name?experiment_name=nodempc")["experiment"]
+                break
+            except OSError:
+                assert server.poll() is None and time.monotonic() < deadline, "mlflow ui did not start"
+                time.sleep(1)
+        tags = {t["key"]: t["value"] for t in exp.get("tags", [])}
+        assert tags["mlflow.experimentKind"] == "custom_model_development"  # the UI opens on the training runs
+        runs = get("/runs/search", {"experiment_ids": [exp["experiment_id"]], "max_results": 200})["runs"]
+        parents = [r for r in runs if any(t["key"] == "nodempc.role" and t["value"] == "pipeline" for t in r["data"]["tags"])]
+        children = [r for r in runs if any(t["key"] == "mlflow.parentRunId" for t in r["data"]["tags"])]
+        assert len(parents) == 1 and len(children) >= 9
+        assert any(r["inputs"].get("dataset_inputs") for r in children)  # the Dataset column
+        models = get("/registered-models/search?max_results=10")["registered_models"]
+        assert {m["name"] for m in models} == {"nodempc-gru", "nodempc-mlp", "nodempc-node"}
+        assert all(any(a["alias"] == "champion" for a in m.get("aliases", [])) for m in models)
+    finally:
+        os.killpg(server.pid, 15)
+        server.wait(timeout=30)
