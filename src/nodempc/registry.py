@@ -147,18 +147,25 @@ def log_and_register(run_id: str, model: str, checkpoints: Sequence[Path], seeds
 
     ``champion`` (default: outside a DVC experiment) points the alias at the best validation seed's version.
     """
-    from nodempc.tracking import tracking_uri
-    from nodempc.training import load_checkpoint
+    from nodempc.tracking import store_lock, tracking_uri
 
     uri = tracking_uri()
     mlflow.set_tracking_uri(uri)
     mlflow.set_registry_uri(uri)
-    client = MlflowClient(uri)
+    if champion is None:
+        champion = not os.environ.get("DVC_EXP_NAME")
+    # One registration at a time per store: queued experiments train side by side and would race for version numbers.
+    with store_lock(uri):
+        return _register(MlflowClient(uri), run_id, model, checkpoints, seeds, val_losses, tags, champion)
+
+
+def _register(client: MlflowClient, run_id: str, model: str, checkpoints: Sequence[Path], seeds: Sequence[int], val_losses: Sequence[float],
+              tags: dict[str, str], champion: bool) -> list[str]:
+    from nodempc.training import load_checkpoint
+
     name = registered_name(model)
     if not client.search_registered_models(f"name = '{name}'"):
         client.create_registered_model(name, description=f"nodempc {model} transition models of Acrobot-v1 (one version per trained seed)")
-    if champion is None:
-        champion = not os.environ.get("DVC_EXP_NAME")
     versions = []
     with mlflow.start_run(run_id=run_id):
         for path, seed, loss in zip(checkpoints, seeds, val_losses, strict=True):

@@ -133,8 +133,8 @@ def artifact_root(uri: str) -> str | None:
 
 
 @contextlib.contextmanager
-def _store_lock(uri: str) -> Iterator[None]:
-    """Hold an exclusive lock beside a sqlite store while it may be created or migrated.
+def store_lock(uri: str) -> Iterator[None]:
+    """Hold an exclusive lock beside a sqlite store while it may be created or migrated (or while a model registers).
 
     Two processes opening a new store at once both run MLflow's schema migrations and one fails
     (alembic: "expected to match one row"); queued DVC experiments start exactly like that.
@@ -273,7 +273,7 @@ def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, t
     FAILED on any other exception (which is re-raised).
     """
     uri = tracking_uri()
-    with _store_lock(uri):
+    with store_lock(uri):
         client = MlflowClient(uri)
         experiment_id = _experiment_id(client)  # the first query creates and migrates a new store
     key = pipeline_key(params)
