@@ -7,7 +7,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := 1
 
-.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl
+.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl server push pull
 
 venv: $(STAMP)
 
@@ -79,6 +79,23 @@ UI_PORT ?= 5000
 ui: venv
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow ui --host 127.0.0.1 --port $(UI_PORT) --workers 1 \
 		--backend-store-uri sqlite:///$(CURDIR)/mlflow.db --default-artifact-root $(CURDIR)/mlartifacts
+
+# A shared MLflow tracking server: a database backend, artifacts proxied through the server (--serve-artifacts).
+# Point the stages at it with MLFLOW_TRACKING_URI=http://127.0.0.1:$(SERVER_PORT); for PostgreSQL, e.g.
+# make server SERVER_BACKEND=postgresql://mlflow:secret@127.0.0.1:5432/mlflow
+SERVER_PORT ?= 5050
+SERVER_BACKEND ?= sqlite:///$(CURDIR)/mlflow-server.db
+SERVER_ARTIFACTS ?= $(CURDIR)/mlartifacts-server
+server: venv
+	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow server --host 127.0.0.1 --port $(SERVER_PORT) --workers 2 \
+		--backend-store-uri $(SERVER_BACKEND) --serve-artifacts --artifacts-destination $(SERVER_ARTIFACTS)
+
+# DVC's default remote (.dvc/config: `shared`, a directory beside the repo; `dvc remote modify --local shared url ...`
+# points one clone elsewhere, S3 or SSH URLs included): data, models and the validate stamp, by content hash.
+push: venv
+	$(RUN) dvc push
+pull: venv
+	$(RUN) dvc pull
 
 # Re-resolve the full pinned set from requirements.in (run after changing a direct pin).
 lock:
