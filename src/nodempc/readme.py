@@ -249,8 +249,9 @@ def model_based_loop(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | No
     rows = [[k, str(len(c)), *[report_data.budget_cell(c, b) for b in report_data.BUDGETS], report_data.firsts(c, 0.95, -80)]
             for k, c in curves.items()]
     return ["Model-based RL loop beside DQN ([`metrics/mbrl.json`](metrics/mbrl.json), [`benchmarks/dqn.json`](benchmarks/dqn.json);"
-            " success and mean return on the 20 evaluation episodes at the last evaluation within each budget of env transitions,"
-            " mean over seeds; then each seed's first evaluation with >= 95% success and return >= -80):", "",
+            " success and mean return on the 20 evaluation episodes at the last evaluation within each budget of env transitions"
+            " and the transitions it was taken at, mean over seeds (the ensembles ran 3 rounds); then each seed's first evaluation"
+            " with >= 95% success and return >= -80):", "",
             *_table(["controller", "seeds", *[f"<= {b:,}" for b in report_data.BUDGETS], ">= 95% and >= -80 at"], rows), ""]
 
 

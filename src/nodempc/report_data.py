@@ -113,7 +113,8 @@ def budget_cell(per_seed: Sequence[Sequence[Mapping[str, Any]]], budget: int) ->
         return "-"
     sr = sum(g["success_rate"] for g in got) / len(got)
     ret = sum(g["mean_return"] for g in got) / len(got)
-    return f"{sr:.0%}, {ret:.1f}"
+    at = sum(g["transitions"] for g in got) / len(got)
+    return f"{sr:.0%}, {ret:.1f} (at {at:,.0f})"
 
 
 def firsts(per_seed: Sequence[Sequence[Mapping[str, Any]]], success: float, ret: float) -> str:
@@ -146,8 +147,8 @@ def mbrl_section(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, 
         f"epsilon = {any_cfg['epsilon']} random actions. `<model>_x<K>`: an ensemble of K bootstrapped members, planned with "
         "trajectory sampling over them. DQN: `benchmarks/dqn.py`, evaluated the same way at its checkpoints.",
         "",
-        "Cells: success and mean return at the last evaluation within the budget of env transitions (mean over seeds; `-`: a seed "
-        "has no evaluation that early); then, per seed, the env transitions of its first evaluation with >= 95% success and mean "
+        "Cells: success and mean return at the last evaluation within the budget of env transitions, and the transitions it was "
+        "taken at (mean over seeds; `-`: a seed has no evaluation that early; a loop that stopped earlier shows its last); then, per seed, the env transitions of its first evaluation with >= 95% success and mean "
         "return >= -80 (the target: <= 1,000), and with >= -70 (target: <= 2,000).",
         "",
         _table(["controller", "seeds", *[f"<= {b:,}" for b in BUDGETS], ">= 95% and >= -80 at", ">= 95% and >= -70 at"], rows),
