@@ -72,6 +72,6 @@ def test_the_report_reads_each_seed_at_its_budget_and_its_first_target():
     dqn = {"dqn": {"per_seed": [{"seed": 0, "rounds": curve((500, 0.0, -500), (1000, 0.1, -480), (2000, 0.2, -450))}],
                    "rounds": curve((500, 0.0, -500)), "transitions_to_95": None, "protocol": {"eval_seeds": [1000, 1019]}}}
     text = "\n".join(report_data.mbrl_section(mbrl, dqn, "figures/mbrl.png"))
-    assert "| node | 2 | 50%, -292.5 (at 275) | 95%, -84.0 (at 750) | 100%, -74.0 (at 1,500) | 900 / 1,100 | 1,900 / 2,100 |" in text  # <=500: a at 450, b at 100
+    assert "| node | 2 | 50%, -292.5 (at 275) | 95%, -84.0 (at 750) | 100%, -74.0 (at 1,500) | 900 / 1,100 | 1,900 / 2,100 |" in text
     assert "| dqn | 1 | 0%, -500.0 (at 500) | 10%, -480.0 (at 1,000) | 20%, -450.0 (at 2,000) | never | never |" in text
     assert list(report_data.loop_curves(mbrl, dqn)) == ["node", "dqn"] and report_data.mbrl_section(None, dqn, None) == []

@@ -148,7 +148,8 @@ def mbrl_section(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, 
         "trajectory sampling over them. DQN: `benchmarks/dqn.py`, evaluated the same way at its checkpoints.",
         "",
         "Cells: success and mean return at the last evaluation within the budget of env transitions, and the transitions it was "
-        "taken at (mean over seeds; `-`: a seed has no evaluation that early; a loop that stopped earlier shows its last); then, per seed, the env transitions of its first evaluation with >= 95% success and mean "
+        "taken at (mean over seeds; `-`: a seed has no evaluation that early; a loop that stopped earlier shows its last); "
+        "then, per seed, the env transitions of its first evaluation with >= 95% success and mean "
         "return >= -80 (the target: <= 1,000), and with >= -70 (target: <= 2,000).",
         "",
         _table(["controller", "seeds", *[f"<= {b:,}" for b in BUDGETS], ">= 95% and >= -80 at", ">= 95% and >= -70 at"], rows),
