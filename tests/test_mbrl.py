@@ -75,3 +75,14 @@ def test_the_report_reads_each_seed_at_its_budget_and_its_first_target():
     assert "| node | 2 | 50%, -292.5 (at 275) | 95%, -84.0 (at 750) | 100%, -74.0 (at 1,500) | 900 / 1,100 | 1,900 / 2,100 |" in text
     assert "| dqn | 1 | 0%, -500.0 (at 500) | 10%, -480.0 (at 1,000) | 20%, -450.0 (at 2,000) | never | never |" in text
     assert list(report_data.loop_curves(mbrl, dqn)) == ["node", "dqn"] and report_data.mbrl_section(None, dqn, None) == []
+
+
+def test_an_ensemble_is_compared_with_its_single_model_on_the_same_seeds_and_episodes():
+    def entry(seed_steps):
+        return {"per_seed": [{"config": {"seed": s}, "rounds": [{"episode_steps": steps}]} for s, steps in seed_steps.items()]}
+
+    single = entry({0: [100, 120, 80], 1: [90, 100, 110]})
+    ensemble = entry({1: [80, 90, 100], 0: [90, 110, 70]})  # 10 steps fewer on every (seed, episode), listed in another order
+    p = report_data.ensemble_vs_single(ensemble, single)
+    assert p["mean_diff_steps"] == -10.0 and p["n"] == 3 and not p["tie"]
+    assert report_data.ensemble_vs_single(entry({0: [1, 2, 3]}), entry({1: [1, 2, 3]})) is None  # no common seed

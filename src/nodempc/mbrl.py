@@ -168,7 +168,7 @@ def fit_members(previous: list[TransitionModel] | None, table: pa.Table, arch: d
 def run_loop(cfg: LoopConfig, arch: dict[str, Any], planner: PlannerParams, cost: CostParams,
              on_round: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Run the loop; returns {"rounds": [{"round", "transitions", "success_rate", "mean_return", "mean_steps",
-    "val_loss", "seconds"}], "transitions_to_95", "config"}."""
+    "val_loss", "seconds", "episode_steps" (each evaluation episode's, in seed order)}], "transitions_to_95", "config"}."""
     n_init = math.ceil(cfg.initial_transitions / cfg.initial_episode_length)
     collect_seeds = iter(range(cfg.collect_seed, cfg.collect_seed + 10**6))
     data = run_episodes(RandomController(cfg.seed), [next(collect_seeds) for _ in range(n_init)], cfg.initial_episode_length)
@@ -184,10 +184,11 @@ def run_loop(cfg: LoopConfig, arch: dict[str, Any], planner: PlannerParams, cost
         tic = time.perf_counter()
         iterations = cfg.iterations_first if r == 0 else cfg.iterations_per_round
         models, val_loss = fit_members(models, episodes_table(data), arch, cfg, iterations, cfg.seed + r)
-        ev = summarize(run_episodes(controller(cfg.eval_seed), eval_seeds, cfg.eval_max_steps))
+        episodes = run_episodes(controller(cfg.eval_seed), eval_seeds, cfg.eval_max_steps)
+        ev = summarize(episodes)
         rounds.append({"round": r, "transitions": int(sum(e.steps for e in data)), "success_rate": ev["success_rate"],
                        "mean_return": ev["mean_return"], "mean_steps": ev["mean_steps"], "val_loss": val_loss,
-                       "seconds": time.perf_counter() - tic})
+                       "seconds": time.perf_counter() - tic, "episode_steps": [int(e.steps) for e in episodes]})
         if on_round:
             on_round(rounds[-1])
         if r == cfg.rounds:
@@ -211,7 +212,7 @@ def _job(job: tuple[LoopConfig, dict[str, Any], int]) -> dict[str, Any]:
         run.log_params({f"loop.{k}": v for k, v in asdict(cfg).items()})
 
         def log(r: dict[str, Any]) -> None:
-            metrics = {f"mbrl/{k}": v for k, v in r.items() if k != "round"}
+            metrics = {f"mbrl/{k}": v for k, v in r.items() if k not in ("round", "episode_steps")}
             run.log_metrics(metrics, step=r["round"])
             run.flush()
             with run.child(f"round {r['round']}", {"nodempc.round": str(r["round"])}) as child:

@@ -159,13 +159,37 @@ def mbrl_section(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, 
         out += [f"![return and success against env transitions]({figure})", ""]
     random_only = {k: v for k, v in mbrl.items() if "@" in k}
     if random_only:
-        cells = [[k.partition("@")[2], k.partition("@")[0], str(len(v["per_seed"])),
-                  f"{v['rounds'][0]['success_rate']:.0%}", f"{v['rounds'][0]['mean_return']:.1f}", f"{v['rounds'][0]['mean_steps']:.0f}"]
+        cells = [[k.partition("@")[2], k.partition("@")[0], str(len(v["per_seed"])), f"{v['rounds'][0]['success_rate']:.0%}",
+                  f"{v['rounds'][0]['mean_return']:.1f}", f"{v['rounds'][0]['mean_steps']:.0f}", _vs_single(k, mbrl)]
                  for k, v in sorted(random_only.items(), key=lambda kv: (int(kv[0].partition("@")[2]), kv[0]))]
         out += ["Random data alone (the loop's round 0 at other sizes, `--rounds 0 --initial N`): the ensemble against the single "
-                "model on the same reset-only random transitions, mean over seeds.", "",
-                _table(["random transitions", "controller", "seeds", "success", "mean return", "mean steps"], cells), ""]
+                "model on the same reset-only random transitions (the same seed draws the same data), mean over seeds. Last column: "
+                "the ensemble's steps minus the single model's, paired over the same seeds and episode seeds, 95% t interval.", "",
+                _table(["random transitions", "controller", "seeds", "success", "mean return", "mean steps", "vs single [steps]"], cells), ""]
     return out
+
+
+def ensemble_vs_single(ensemble: Mapping[str, Any], single: Mapping[str, Any]) -> dict[str, Any] | None:
+    """Round 0's steps of an ensemble minus the single model's, paired by seed and episode seed (None without episodes)."""
+    from nodempc.stats import paired_difference
+
+    by_seed = {s["config"]["seed"]: s["rounds"][0].get("episode_steps") for s in single["per_seed"]}
+    pairs = [(s["rounds"][0].get("episode_steps"), by_seed.get(s["config"]["seed"])) for s in ensemble["per_seed"]]
+    if not pairs or any(a is None or b is None or len(a) != len(b) for a, b in pairs):
+        return None
+    import numpy as np
+
+    diffs = np.array([np.subtract(a, b) for a, b in pairs], dtype=np.float64)  # (seeds, episodes)
+    return paired_difference(diffs, np.zeros(diffs.shape[1]))
+
+
+def _vs_single(key: str, mbrl: Mapping[str, Any]) -> str:
+    name, _, n = key.partition("@")
+    if "_x" not in name:
+        return ""
+    single = mbrl.get(f"{name.split('_x')[0]}@{n}")
+    p = ensemble_vs_single(mbrl[key], single) if single else None
+    return _diff(p) + (" (tie)" if p and p["tie"] else "") if p else "-"
 
 
 def section(summary: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, results_rel: str,
