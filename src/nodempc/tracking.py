@@ -17,6 +17,7 @@ import hashlib
 import json
 import logging
 import os
+import signal
 import socket
 import subprocess
 import time
@@ -46,11 +47,32 @@ _BATCH = 1000  # MLflow's limit of metrics per log_batch call
 _RETRIES = 8  # sqlite allows one writer at a time: concurrent queue workers retry a locked database
 
 
+@contextlib.contextmanager
+def _uninterrupted() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM back (main thread) while a store write runs; they arrive as soon as it has finished.
+
+    A KeyboardInterrupt raised inside a sqlite write leaves its transaction open, holding the database's write lock,
+    and the stage's own closing writes (ending its run KILLED) then wait on that lock until they give up.
+    """
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def _retry(fn: Any, *args: Any, **kwargs: Any) -> Any:
-    """Call an MLflow client method, retrying with backoff while the sqlite store is locked."""
+    """Call an MLflow client method, retrying with backoff while the sqlite store is locked (each call uninterrupted)."""
     for attempt in range(_RETRIES):
         try:
-            return fn(*args, **kwargs)
+            with _uninterrupted():
+                return fn(*args, **kwargs)
         except mlflow.exceptions.MlflowException as err:
             if "locked" not in str(err).lower() or attempt == _RETRIES - 1:
                 raise
@@ -298,7 +320,8 @@ def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, t
         try:  # never let bookkeeping replace the stage's own error
             live.flush()
             _retry(client.set_terminated, live.run_id, status)
-            _retry(_extend_parent, client, parent)
+            if status != RunStatus.to_string(RunStatus.KILLED):
+                _retry(_extend_parent, client, parent)
         except Exception as err:  # noqa: BLE001
             log.warning("could not finish MLflow run %s: %s", live.run_id[:8], err)
         log.info("MLflow run %s (%s) ended %s in %s", run_name or stage, live.run_id[:8], status, tracking_uri())
