@@ -32,11 +32,16 @@ def workdir(tmp_path):
     return tmp_path
 
 
+def default_sigint() -> None:
+    """In the child before exec: SIGINT to its default, as in a terminal (a shell's background job inherits it ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_training(workdir: Path, env: dict) -> tuple[subprocess.Popen, str]:
     """Start stages/train.py and wait until training is under way; returns the process and its log so far."""
     cmd = [sys.executable, str(ROOT / "stages/train.py"), "--model", "mlp", "--train", "train.parquet", "--test", "test.parquet",
            "--out", "models/mlp", "--metrics", "mlp.json", "--curve", "mlp_loss.csv"]
-    proc = subprocess.Popen(cmd, cwd=workdir, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(cmd, cwd=workdir, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=default_sigint)
     deadline, head = time.time() + 120, ""
     for line in proc.stdout:
         head += line

@@ -21,6 +21,7 @@ import torch
 import yaml
 from conftest import Repo
 from mlflow.tracking import MlflowClient
+from test_interrupts import default_sigint
 
 from nodempc.models import macs_per_step
 from nodempc.training import load_checkpoint
@@ -235,7 +236,7 @@ def test_interrupted_repro_leaves_no_partial_output_and_recovers(pipeline_repo, 
     log = tmp_path / "repro.log"
     with log.open("w") as f:  # Ctrl-C in a terminal: SIGINT to dvc, the stage and its worker processes
         proc = subprocess.Popen(["dvc", "repro", "-s", "train@mlp"], cwd=root, env=repo_copy.env, stdout=f, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+                                start_new_session=True, preexec_fn=default_sigint)
         deadline = time.monotonic() + 120
         while "training mlp seed" not in log.read_text() and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.2)
