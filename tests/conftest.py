@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -238,3 +239,10 @@ def forced_rerun(_session_pipelines: _SessionPipelines) -> tuple[Repo, subproces
 def repo_copy(pipeline_repo: Repo, blank_store: Path, tmp_path: Path) -> Repo:
     """A private copy of the session's pipeline repo with an empty MLflow store, for a test that runs DVC or stages in it."""
     return copy_repo(pipeline_repo, tmp_path, blank_store)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now (for a server a test starts)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

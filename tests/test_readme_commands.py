@@ -12,7 +12,6 @@ import json
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -20,7 +19,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, Repo, copy_repo
+from conftest import ROOT, Repo, copy_repo, free_port
 
 README = ROOT / "README.md"
 VENV_BIN = Path(sys.executable).parent
@@ -110,18 +109,12 @@ def test_every_readme_command_works_as_typed(user_copy):
         assert out.stdout.count("next_th1") == 2
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.slow
 @pytest.mark.integration
 def test_make_ui_serves_the_pipeline_runs_and_the_registered_models(user_copy):
     """`make ui` (the README's), a real MLflow server on the copy's store: what its pages read, through its REST API."""
     repo, env = user_copy
-    port = _free_port()
+    port = free_port()
     server = subprocess.Popen(["make", "ui", f"UI_PORT={port}"], cwd=repo.root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                               start_new_session=True)
     base = f"http://127.0.0.1:{port}/api/2.0/mlflow"

@@ -10,7 +10,6 @@ import glob
 import os
 import pwd
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -20,20 +19,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, Repo, copy_repo
+from conftest import ROOT, Repo, copy_repo, free_port
 from mlflow.tracking import MlflowClient
-from test_tracking import WRITER
+from test_tracking import start_writers, writers_landed
 
 from nodempc import tracking
 
 BIN = Path(sys.executable).parent
 STAMP = BIN.parent / ".installed"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _pg_bin(name: str) -> str | None:
@@ -52,7 +45,7 @@ def postgres() -> Iterator[str]:
         pg = pwd.getpwnam("postgres")
         os.chown(root, pg.pw_uid, pg.pw_gid)
         as_user = ["runuser", "-u", "postgres", "--"]
-    port = _free_port()
+    port = free_port()
     data = root / "data"
 
     def run(*cmd: str) -> None:
@@ -72,7 +65,7 @@ def postgres() -> Iterator[str]:
 
 def start_server(backend: str, artifacts: Path) -> tuple[subprocess.Popen, str]:
     """`make server` (the README's) on a free port with ``backend``; returns the process and its URI once it answers."""
-    port = _free_port()
+    port = free_port()
     cmd = ["make", "-o", str(STAMP), "server", f"SERVER_PORT={port}", f"SERVER_BACKEND={backend}", f"SERVER_ARTIFACTS={artifacts}"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
     uri = f"http://127.0.0.1:{port}"
@@ -114,18 +107,12 @@ def test_the_pipeline_logs_to_the_server_and_two_writers_lose_nothing(server, pi
     repo = copy_repo(pipeline_repo, tmp_path, Path(pipeline_repo.uri.removeprefix("sqlite:///")))
     env = {**repo.env, "MLFLOW_TRACKING_URI": server}
     served = Repo(repo.root, env, server)
-    script = tmp_path / "writer.py"
-    script.write_text(WRITER)
-    writers = [subprocess.Popen([sys.executable, str(script), w], env=env, stderr=subprocess.PIPE, text=True) for w in ("a", "b")]
+    writers = start_writers(tmp_path, env)
     served.run(["dvc", "repro", "-f", "-s", "collect"])  # beside the writers
     served.run(["dvc", "repro", "-f", "-s", "train@mlp"])
-    errors = [p.communicate(timeout=300)[1] for p in writers]
-    assert [p.returncode for p in writers] == [0, 0], errors
+    writers_landed(writers, server)
     client = MlflowClient(server)
     exp = client.get_experiment_by_name(tracking.EXPERIMENT)
-    bench = client.search_runs([exp.experiment_id], "tags.`nodempc.stage` = 'bench'", max_results=100)
-    assert sorted(r.info.run_name for r in bench) == sorted(f"{w}-{i}" for w in "ab" for i in range(4))
-    assert all(r.info.status == "FINISHED" and len(client.get_metric_history(r.info.run_id, "loss")) == 300 for r in bench)
     stages = {r.info.run_name: r for r in client.search_runs([exp.experiment_id], "tags.`nodempc.stage` != 'bench'", max_results=100)}
     assert {"collect", "train@mlp"} <= set(stages) and stages["collect"].inputs.dataset_inputs
     artifacts = {a.path for a in client.list_artifacts(stages["train@mlp"].info.run_id, "model")}

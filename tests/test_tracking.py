@@ -23,18 +23,30 @@ WRITER = textwrap.dedent(
 )
 
 
-def test_two_concurrent_writers_lose_no_run(tmp_path, mlflow_store):
+def start_writers(tmp_path, env=None) -> list[subprocess.Popen]:
+    """Two WRITER processes, "a" and "b", logging at once to the store ``env`` (default: this process's) names."""
     script = tmp_path / "writer.py"
     script.write_text(WRITER)
-    procs = [subprocess.Popen([sys.executable, str(script), w], stderr=subprocess.PIPE, text=True) for w in ("a", "b")]
-    errors = [p.communicate(timeout=240)[1] for p in procs]
+    return [subprocess.Popen([sys.executable, str(script), w], env=env, stderr=subprocess.PIPE, text=True) for w in ("a", "b")]
+
+
+def writers_landed(procs: list[subprocess.Popen], uri: str) -> list:
+    """Wait for the writers; assert that every run ended FINISHED with all 300 points of its metric; return the runs."""
+    errors = [p.communicate(timeout=300)[1] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], errors
-    client = MlflowClient(mlflow_store)
+    client = MlflowClient(uri)
     exp = client.get_experiment_by_name(tracking.EXPERIMENT)
     runs = client.search_runs([exp.experiment_id], "tags.`nodempc.stage` = 'bench'", max_results=100)
     assert sorted(r.info.run_name for r in runs) == sorted(f"{w}-{i}" for w in "ab" for i in range(4))
     for r in runs:
         assert r.info.status == "FINISHED" and len(client.get_metric_history(r.info.run_id, "loss")) == 300
+    return runs
+
+
+def test_two_concurrent_writers_lose_no_run(tmp_path, mlflow_store):
+    runs = writers_landed(start_writers(tmp_path), mlflow_store)
+    client = MlflowClient(mlflow_store)
+    exp = client.get_experiment_by_name(tracking.EXPERIMENT)
     parents = client.search_runs([exp.experiment_id], "tags.`nodempc.role` = 'pipeline'")
     assert len({r.data.tags["nodempc.pipeline"] for r in runs}) == 2 and len(parents) == 2  # one group per params
 
