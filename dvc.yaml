@@ -220,6 +220,39 @@ stages:
       - metrics/figures/rates:
           cache: false
 
+  tasks:
+    cmd: python3 stages/tasks.py --models data/models --metrics metrics/tasks.json --figures metrics/figures/tasks
+    deps:
+      - stages/tasks.py
+      - src/nodempc/tasks.py
+      - src/nodempc/acrobot.py
+      - src/nodempc/features.py
+      - src/nodempc/models
+      - src/nodempc/training.py
+      - src/nodempc/planning
+      - src/nodempc/control.py
+      - src/nodempc/stats.py
+      - src/nodempc/plotting.py
+      - data/models
+    params:
+      - seed
+      - models
+      - train.common.seeds
+      - mpc.seed
+      - mpc.max_steps
+      - mpc.start
+      - mpc.device
+      - mpc.threads
+      - mpc.planner
+      - mpc.cost
+      - tasks
+    metrics:
+      - metrics/tasks.json:
+          cache: false
+    outs:
+      - metrics/figures/tasks:
+          cache: false
+
   report:
     cmd: python3 stages/report.py --metrics metrics --out report/README.md --presets presets/results
       --presets-spec presets/ablation.yaml --mbrl metrics/mbrl.json --dqn benchmarks/dqn.json
@@ -232,6 +265,7 @@ stages:
       - src/nodempc/report.py
       - src/nodempc/report_continuous.py
       - src/nodempc/report_data.py
+      - src/nodempc/report_tasks.py
       - src/nodempc/results.py
       - src/nodempc/planning
       - src/nodempc/plotting.py
@@ -240,10 +274,12 @@ stages:
       - metrics/horizon_dt.json
       - metrics/mpc.json
       - metrics/rates.json
+      - metrics/tasks.json
       - metrics/figures/horizon
       - metrics/figures/horizon_dt
       - metrics/figures/mpc
       - metrics/figures/rates
+      - metrics/figures/tasks
     params:
       - models
       - report
@@ -252,6 +288,7 @@ stages:
       - train.common
       - horizon
       - mpc
+      - tasks
     outs:
       - report/README.md:
           cache: false

@@ -136,5 +136,57 @@ mpc:
 
   - 0.2
   - 0.1
+tasks:                       # stage tasks: the trained models (seed-0 of each, no retraining) on other goals (src/nodempc/tasks.py)
+  suite:                     # swing_up | tip_height | reach | stay_up | low_effort | rest
+  - swing_up
+  - tip_height
+  - reach
+  - stay_up
+  - low_effort
+  - rest
+  controllers:               # on Acrobot-v1's episodes mpc.seed + i, paired; tuned on mpc.tuning_seed + i
+  - oracle
+  - gru
+  - mlp
+  - node
+  - random
+  model_seeds: 1             # the first n model seeds of each architecture (the mpc stage carries the statistics over seeds)
+  episodes: 20
+  gif: true                  # a GIF per task of the NODE
+  swing_up:                  # the mpc stage's task: mpc.cost, mpc.planner, mpc.start, mpc.max_steps
+    horizon:                 # [steps] every task's planning horizon (empty = mpc.planner.horizon)
+    max_steps:               # [steps] episode cap (empty = mpc.max_steps)
+  tip_height:                # the tip above height; the line does not end the episode
+    horizon:
+    max_steps: 500
+    height: 1.5              # [m] reachable: strictly between -2 and 2
+    height_weight: 1.0       # cost per step until the height: 1 + w_h (h - tip) / (h + 2) + w_e |E - E_upright| / 39.2 J
+    energy_weight: 1.0
+  reach:                     # both joint angles within tolerance of target (each wrapped); ends there
+    horizon: 25              # 15 reached 90% of the tuning episodes in 142 steps, 25 all in 67
+    max_steps: 500
+    target:                  # [rad] th1, th2: link 1 horizontal, link 2 straight on (tip at pivot height)
+    - 1.5708
+    - 0.0
+    tolerance: 0.2           # [rad]
+    distance_weight: 1.0     # cost per step until there: 1 + w_d distance / pi + w_e |E - E_target at rest| / 39.2 J
+    energy_weight: 1.0
+  stay_up:                   # a fixed episode of max_steps, no termination: the fraction of steps with the tip above the line
+    horizon:
+    max_steps: 200
+    success_fraction: 0.4    # an episode succeeds when its fraction up reaches this
+    height_weight: 1.0       # cost per step: [tip below the line] + w_h height gap + w_e energy gap (as hybrid)
+    energy_weight: 1.0
+  low_effort:                # the swing-up (mpc.cost) plus effort_weight x |torque| per step
+    horizon:
+    max_steps: 500
+    effort_weight: 0.05      # tuning episodes: 0.05 swings up all, 0.07 90%, 0.1 10%
+  rest:                      # from energetic starts, the energy within tolerance of hanging still (-19.6 J); no termination
+    horizon:
+    max_steps: 500
+    tolerance: 2.0           # [J]
+    start_energy:            # [J] starts uniform over the state box with energy in [low, high]
+    - 0.0
+    - 15.0
 report:
   title: 'nodempc: learned-dynamics MPC on Acrobot-v1'

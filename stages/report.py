@@ -11,7 +11,7 @@ from pathlib import Path
 
 import yaml
 
-from nodempc import plotting, report_continuous, report_data, tracking
+from nodempc import plotting, report_continuous, report_data, report_tasks, tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params
 from nodempc.io import write_text
@@ -51,7 +51,8 @@ def main(params: Params, args: argparse.Namespace) -> None:
         plotting.learning_vs_transitions(report_data.loop_curves(mbrl, dqn), out.parent / loop_fig)
         data = report_data.section(read_metrics(datasize) if datasize.is_file() else None, dqn,
                                    os.path.relpath(args.presets, out.parent), mbrl, loop_fig)
-        text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section, continuous=[*continuous, *data])
+        suite = report_tasks.section(params.model_dump(), read_metrics(metrics / "tasks.json"), figures, dqn)
+        text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section, continuous=[*continuous, *suite, *data])
         write_text(out, text)
         run.log_artifact(out)
         run.log_artifact(out.parent / "figures" / "learning_curves.png", "figures")

@@ -27,7 +27,7 @@ from nodempc.models import macs_per_step
 from nodempc.training import load_checkpoint
 
 MODELS = ("gru", "mlp", "node")
-STAGES = {"validate", "collect", "split", "train@gru", "train@mlp", "train@node", "horizon", "horizon_dt", "mpc", "rates", "report"}
+STAGES = {"validate", "collect", "split", "train@gru", "train@mlp", "train@node", "horizon", "horizon_dt", "mpc", "rates", "tasks", "report"}
 LOGGED = STAGES - {"validate"}  # the stages that log an MLflow run
 
 
@@ -165,6 +165,49 @@ def test_mpc_outputs_and_report(pipeline_repo):
 
 
 @pytest.mark.slow
+def test_task_suite_outputs_reuse_the_train_stages_models(pipeline_repo):
+    root, p = pipeline_repo.root, pipeline_repo.params()
+    tp = p["tasks"]
+    suite, mpc = _json(root, "metrics/tasks.json"), _json(root, "metrics/mpc.json")
+    assert list(suite) == tp["suite"] and all(list(by) == tp["controllers"] for by in suite.values())
+    for task, by in suite.items():
+        for c, d in by.items():
+            assert d["episodes"] == tp["episodes"] * (tp["model_seeds"] if c in MODELS else 1), (task, c)
+            assert _within(0, d["success_rate"], 1) and d["success_rate_ci95"][0] <= d["success_rate"] <= d["success_rate_ci95"][1]
+            assert _within(0, d["mean_effort"], d["mean_steps"])
+            if c != "random":
+                assert _positive(d["predictions_per_action"])
+            if c in MODELS:
+                assert d["paired_vs_oracle"]["n"] == tp["episodes"] and _positive(d["macs_per_action"])
+        if task == "stay_up":
+            assert all(_within(0, d["fraction_up"], 1) and d["mean_steps"] == tp["stay_up"]["max_steps"] for d in by.values())
+    # swing_up is the mpc stage's task: on the same episodes, the same numbers
+    assert tp["episodes"] == p["mpc"]["episodes"] and tp["model_seeds"] == 1
+    for c in ("oracle", *MODELS):
+        ref = mpc[c] if c == "oracle" else mpc[c]["per_seed"][0]
+        assert (suite["swing_up"][c]["success_rate"], suite["swing_up"][c]["mean_steps"]) == (ref["success_rate"], ref["mean_steps"]), c
+    # The model files it read, byte for byte, are the train stage's outputs as DVC cached them (dvc.lock -> cache).
+    lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
+    cache = root / ".dvc" / "cache" / "files" / "md5"
+    for c in MODELS:
+        files = {d for by in suite.values() for d in [tuple(by[c]["model_files"].items())]}
+        assert len(files) == 1  # every task read the same files
+        (path, sha), = files.pop()
+        assert path == f"data/models/{c}/seed0.pt"
+        (out,) = lock[f"train@{c}"]["outs"]
+        listing = json.loads((cache / out["md5"][:2] / out["md5"][2:]).read_text())  # the directory's manifest
+        md5 = next(e["md5"] for e in listing if e["relpath"] == "seed0.pt")
+        assert hashlib.sha256((cache / md5[:2] / md5[2:]).read_bytes()).hexdigest() == sha
+        assert hashlib.sha256((root / path).read_bytes()).hexdigest() == sha
+    report = (root / "report/README.md").read_text()
+    assert "## Other tasks, same models" in report and "../metrics/figures/tasks/traces.png" in report
+    assert (root / "metrics/figures/tasks/traces.png").stat().st_size > 1000
+    assert all((root / f"metrics/figures/tasks/{t}.gif").stat().st_size > 1000 for t in tp["suite"])
+    ms = _json(root, "metrics/timings/tasks.json")
+    assert all(_positive(ms[f"{t}/oracle/ms_per_plan"]) for t in tp["suite"])
+
+
+@pytest.mark.slow
 def test_mlflow_store_holds_the_runs(pipeline_repo):
     p = pipeline_repo.params()
     client = MlflowClient(pipeline_repo.uri)
@@ -264,7 +307,10 @@ def test_nothing_to_do_then_only_the_stages_a_param_feeds_rerun(repo_copy):
     for section, key, value, stages in (("mpc", "episodes", original["mpc"]["episodes"] + 1, {"mpc", "rates", "report"}),
                                         ("mpc", "rates", [0.2], {"rates", "report"}),
                                         ("horizon", "dts", [0.2], {"horizon_dt", "report"}),
-                                        ("horizon", "report_steps", [1, 20], {"horizon", "report"})):
+                                        ("horizon", "report_steps", [1, 20], {"horizon", "report"}),
+                                        ("tasks", "episodes", 3, {"tasks", "report"}),
+                                        ("mpc", "planner", {**original["mpc"]["planner"], "samples": 31},
+                                         {"horizon", "horizon_dt", "mpc", "rates", "tasks", "report"})):
         params = copy.deepcopy(original)
         params[section][key] = value
         _write_params(repo_copy, params)
@@ -283,6 +329,16 @@ def test_bad_params_stop_a_stage_and_keep_outputs(repo_copy):
     errors = [line for line in out.stderr.splitlines() if "ERROR" in line]
     assert len(errors) == 1 and "collect.samples: Input should be greater than 0" in errors[0]
     assert (repo_copy.root / "metrics/collect.json").read_bytes() == before
+    before = (repo_copy.root / "metrics/tasks.json").read_bytes()
+    for key, value, message in (("height", 2.5, "tasks.tip_height.height: 2.5 m is unreachable"),
+                                ("tolerance", 0.0, "tasks.tip_height.tolerance: unknown key")):
+        params = repo_copy.params()
+        params["tasks"]["tip_height"][key] = value
+        _write_params(repo_copy, params)
+        out = repo_copy.run([sys.executable, "stages/tasks.py"], check=False)
+        errors = [line for line in out.stderr.splitlines() if "ERROR" in line]
+        assert out.returncode == 2 and len(errors) == 1 and message in errors[0], out.stderr[-2000:]
+        assert (repo_copy.root / "metrics/tasks.json").read_bytes() == before
 
 
 @pytest.mark.slow

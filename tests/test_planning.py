@@ -102,7 +102,7 @@ def _clock_episode(ctrl, steps):
 
 @pytest.mark.parametrize("share", [True, False], ids=["shared-prefixes", "dense"])
 def test_mpc_follows_a_plan_whose_best_action_changes_every_step(share):
-    ctrl = MPCController(_FollowTheClock(), lambda s: -s[:, -1, 0], CEM(200, 4, 0.1, 0.5, 0.02), horizon=6, share_prefixes=share)
+    ctrl = MPCController(_FollowTheClock(), lambda s, _a: -s[:, -1, 0], CEM(200, 4, 0.1, 0.5, 0.02), horizon=6, share_prefixes=share)
     assert _clock_episode(ctrl, 12) == TARGET[:12].tolist()
 
 
@@ -122,7 +122,7 @@ class _Recorder:
 
 def test_warm_start_shifts_the_distribution_and_keep_best_the_previous_plan():
     rec = _Recorder()
-    ctrl = MPCController(_FollowTheClock(), lambda s: -s[:, -1, 0], rec, horizon=5, warm_start=True, keep_best=True)
+    ctrl = MPCController(_FollowTheClock(), lambda s, _a: -s[:, -1, 0], rec, horizon=5, warm_start=True, keep_best=True)
     actions = _clock_episode(ctrl, 3)
     (p0, c0), (p1, c1), (p2, c2) = rec.calls
     assert c0 is None and torch.allclose(p0, torch.full_like(p0, 1 / 3))  # a fresh episode: uniform, no candidate
@@ -132,7 +132,7 @@ def test_warm_start_shifts_the_distribution_and_keep_best_the_previous_plan():
         assert torch.equal(p[:, :-1], prev_probs[:, 1:]) and torch.allclose(p[:, -1], torch.full((1, 3), 1 / 3, dtype=torch.float64))
         assert torch.equal(c[0, 0], torch.cat([prev_best[1:], prev_best[-1:]]))  # shifted, last action repeated
     assert actions == [int((torch.arange(5)[0] + k) % 3) for k in (1, 2, 3)]  # the first action of each best plan
-    cold = MPCController(_FollowTheClock(), lambda s: -s[:, -1, 0], rec := _Recorder(), horizon=5, warm_start=False, keep_best=False)
+    cold = MPCController(_FollowTheClock(), lambda s, _a: -s[:, -1, 0], rec := _Recorder(), horizon=5, warm_start=False, keep_best=False)
     _clock_episode(cold, 2)
     assert rec.calls[1][1] is None and torch.allclose(rec.calls[1][0], torch.full((1, 5, 3), 1 / 3, dtype=torch.float64))
 
@@ -140,14 +140,14 @@ def test_warm_start_shifts_the_distribution_and_keep_best_the_previous_plan():
 def test_stale_best_keeps_a_cheaper_old_plan():
     """The recorder's k-th plan starts with action k % 3 and costs k: a stale best never lets a later plan in."""
     for stale, expected in ((True, [1, 1, 1]), (False, [1, 2, 0])):
-        ctrl = MPCController(_FollowTheClock(), lambda s: -s[:, -1, 0], _Recorder(), horizon=4, keep_best=False, stale_best=stale)
+        ctrl = MPCController(_FollowTheClock(), lambda s, _a: -s[:, -1, 0], _Recorder(), horizon=4, keep_best=False, stale_best=stale)
         assert _clock_episode(ctrl, 3) == expected
         assert ctrl.best_cost[0] == (1.0 if stale else 3.0)
 
 
 def test_recurrent_context_is_the_last_steps_in_order():
     dyn = _FollowTheClock()
-    ctrl = MPCController(dyn, lambda s: -s[:, -1, 0], CEM(20, 1, 0.1, 0.5, 0.02), horizon=3, context=2)
+    ctrl = MPCController(dyn, lambda s, _a: -s[:, -1, 0], CEM(20, 1, 0.1, 0.5, 0.02), horizon=3, context=2)
     actions = _clock_episode(ctrl, 4)
     states, acts = dyn.contexts[-1]  # read before the 4th plan: steps 1 and 2, oldest first
     assert states.shape == (1, 2, 4) and states[0, :, 3].tolist() == [1.0, 2.0]

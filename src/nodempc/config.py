@@ -13,7 +13,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from nodempc.acrobot import DT
+from nodempc.acrobot import DT, UPRIGHT_ENERGY
 from nodempc.models.node import ADAPTIVE_METHODS, FIXED_STEP_METHODS
 
 PosInt = Annotated[int, Field(gt=0)]
@@ -234,6 +234,112 @@ class MPCParams(_Strict):
         return self
 
 
+TaskName = Literal["swing_up", "tip_height", "reach", "stay_up", "low_effort", "rest"]
+TIP_RANGE = 2.0  # [m] the tip's height lies in [-2, 2]: link lengths 1 + 1
+UPRIGHT_ENERGY_J = float(UPRIGHT_ENERGY)  # [J] hanging still is its negative
+
+
+class _TaskParams(_Strict):
+    horizon: PosInt | None = None  # [steps] planning horizon; empty (null) = mpc.planner.horizon
+    max_steps: Annotated[int, Field(gt=0, le=500)] = 500  # [steps] the episode's cap (Acrobot-v1's TimeLimit at most)
+
+
+class SwingUpTask(_TaskParams):
+    """The mpc stage's swing-up: mpc.cost, mpc.planner, mpc.start and mpc.max_steps, unless set here."""
+
+    max_steps: Annotated[int, Field(gt=0, le=500)] | None = None  # empty = mpc.max_steps
+
+
+class TipHeightTask(_TaskParams):
+    """Get the tip above ``height`` [m]; the line does not end the episode."""
+
+    height: float = 1.5
+    height_weight: NonNegFloat = 1.0
+    energy_weight: NonNegFloat = 1.0
+
+    @model_validator(mode="after")
+    def _reachable(self) -> TipHeightTask:
+        if not -TIP_RANGE < self.height < TIP_RANGE:
+            raise ValueError(f"tasks.tip_height.height: {self.height:g} m is unreachable: the tip's height lies strictly "
+                             f"between -{TIP_RANGE:g} and {TIP_RANGE:g} m (two 1 m links)")
+        return self
+
+
+class ReachTask(_TaskParams):
+    """Bring the joint angles (th1, th2) within ``tolerance`` [rad] (each, wrapped) of ``target`` [rad]."""
+
+    horizon: PosInt | None = 25  # [steps] 15 (mpc.planner's) reached 90% of the tuning episodes in 142 steps, 25 all in 67
+    target: list[float] = [1.5708, 0.0]
+    tolerance: PosFloat = 0.2
+    distance_weight: NonNegFloat = 1.0
+    energy_weight: NonNegFloat = 1.0
+
+    @model_validator(mode="after")
+    def _pair(self) -> ReachTask:
+        if len(self.target) != 2 or not all(math.isfinite(x) for x in self.target):
+            raise ValueError(f"tasks.reach.target: must be [th1, th2] in rad, got {self.target}")
+        if self.tolerance >= math.pi:
+            raise ValueError(f"tasks.reach.tolerance: {self.tolerance:g} rad >= pi is met by every configuration")
+        return self
+
+
+class StayUpTask(_TaskParams):
+    """Over a fixed episode of ``max_steps`` (no termination), keep the tip above the line as much of the time as possible."""
+
+    max_steps: Annotated[int, Field(gt=0, le=500)] = 200
+    success_fraction: Fraction = 0.4  # an episode succeeds when its fraction of time up reaches this
+    height_weight: NonNegFloat = 1.0
+    energy_weight: NonNegFloat = 1.0
+
+
+class LowEffortTask(_TaskParams):
+    """The swing-up with a torque penalty: ``effort_weight`` per step of |torque| = 1 N m, in units of one step's time cost."""
+
+    effort_weight: PosFloat = 0.05
+
+
+class RestTask(_TaskParams):
+    """From starts of mechanical energy in ``start_energy`` [J], bring the energy within ``tolerance`` [J] of
+    hanging at rest (-19.6 J), as fast as possible; the line does not end the episode."""
+
+    tolerance: PosFloat = 2.0
+    start_energy: list[float] = [0.0, 15.0]
+
+    @model_validator(mode="after")
+    def _energies(self) -> RestTask:
+        lo_ok = len(self.start_energy) == 2 and self.start_energy[0] < self.start_energy[1]
+        if not lo_ok:
+            raise ValueError(f"tasks.rest.start_energy: must be [low, high] in J with low < high, got {self.start_energy}")
+        if self.start_energy[0] < -UPRIGHT_ENERGY_J + self.tolerance:
+            raise ValueError(f"tasks.rest.start_energy: {self.start_energy[0]:g} J already lies within tasks.rest.tolerance of rest "
+                             f"({-UPRIGHT_ENERGY_J:g} J)")
+        return self
+
+
+class TasksParams(_Strict):
+    """Stage tasks: the trained models (no retraining) and the oracle on other goals, on Acrobot-v1's episodes mpc.seed + i."""
+
+    suite: list[TaskName] = ["swing_up", "tip_height", "reach", "stay_up", "low_effort", "rest"]
+    controllers: list[Literal["oracle", "random", "gru", "mlp", "node"]] = ["oracle", "gru", "mlp", "node", "random"]
+    model_seeds: PosInt = 1  # the first n seeds of each architecture (the mpc stage carries the statistics over seeds)
+    episodes: PosInt = 20
+    gif: bool = True  # a GIF per task of the NODE (the first learned controller) in figures
+    swing_up: SwingUpTask = SwingUpTask()
+    tip_height: TipHeightTask = TipHeightTask()
+    reach: ReachTask = ReachTask()
+    stay_up: StayUpTask = StayUpTask()
+    low_effort: LowEffortTask = LowEffortTask()
+    rest: RestTask = RestTask()
+
+    @model_validator(mode="after")
+    def _lists(self) -> TasksParams:
+        for key in ("suite", "controllers"):
+            values = getattr(self, key)
+            if not values or len(set(values)) != len(values):
+                raise ValueError(f"tasks.{key}: must name at least one, each once, got {values}")
+        return self
+
+
 class ReportParams(_Strict):
     title: str = "nodempc: learned-dynamics MPC on Acrobot-v1"
 
@@ -246,6 +352,7 @@ class Params(_Strict):
     train: TrainParams = TrainParams()
     horizon: HorizonParams = HorizonParams()
     mpc: MPCParams = MPCParams()
+    tasks: TasksParams = TasksParams()
     report: ReportParams = ReportParams()
 
     @model_validator(mode="after")
@@ -257,6 +364,12 @@ class Params(_Strict):
         missing = [c for c in self.mpc.controllers if c not in ("oracle", "oracle_report", "random") and c not in self.models]
         if missing:
             raise ValueError(f"mpc.controllers: {missing} are not trained; add them to models {list(self.models)}")
+        missing = [c for c in self.tasks.controllers if c not in ("oracle", "random") and c not in self.models]
+        if missing:
+            raise ValueError(f"tasks.controllers: {missing} are not trained; add them to models {list(self.models)}")
+        if self.tasks.model_seeds > self.train.common.seeds:
+            raise ValueError(f"tasks.model_seeds: {self.tasks.model_seeds} is more than the {self.train.common.seeds} trained "
+                             "(train.common.seeds)")
         return self
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -33,9 +33,10 @@ class Episode:
     states: np.ndarray  # (T + 1, 4) internal states of the plant
     actions: np.ndarray  # (T,)
     ret: float  # sum of Gymnasium's rewards
-    terminated: bool  # reached the line
+    terminated: bool  # reached the line (at some step, where the line does not end the episode)
     seconds_per_action: list[float] = field(default_factory=list)  # planning time of each step (shared by the batch)
     dt: float = acrobot.DT  # [s] the plant's step
+    reached: bool = False  # ended by ``run_episodes``' ``until`` (a task's goal)
 
     @property
     def steps(self) -> int:
@@ -47,17 +48,27 @@ class Episode:
         return self.steps * self.dt
 
 
-def _start(env: gym.Env, seed: int, start: str) -> np.ndarray:
+Start = str | Callable[[int], np.ndarray]  # "reset", "box", or the episode's seed -> its (4,) start state
+Until = Callable[[np.ndarray], np.ndarray]  # (n, 4) plant states -> (n,) bool: the episode's goal is met
+
+
+def _start(env: gym.Env, seed: int, start: Start) -> np.ndarray:
     obs, _ = env.reset(seed=seed)
     if start == "box":
         rng = np.random.default_rng(seed)
         env.unwrapped.state = rng.uniform(-acrobot.STATE_HIGH, acrobot.STATE_HIGH)
         obs = env.unwrapped._get_ob()
+    elif callable(start):
+        env.unwrapped.state = np.asarray(start(seed), dtype=np.float64)
+        obs = env.unwrapped._get_ob()
+    elif start != "reset":
+        raise ValueError(f"unknown start {start!r}: reset, box or a function of the episode's seed")
     return obs
 
 
 def run_episodes(
-    controller: Controller, seeds: Sequence[int], max_steps: int = acrobot.MAX_EPISODE_STEPS, start: str = "reset", dt: float = acrobot.DT
+    controller: Controller, seeds: Sequence[int], max_steps: int = acrobot.MAX_EPISODE_STEPS, start: Start = "reset", dt: float = acrobot.DT,
+    until: Until | None = None, line_ends: bool = True,
 ) -> list[Episode]:
     """Run one episode of Acrobot-v1 per seed under ``controller``, all planned together.
 
@@ -68,7 +79,12 @@ def run_episodes(
     its seed; at each step the controller plans every unfinished episode in one call, and finished
     ones drop out of the batch. The controller sees the state recovered from the observation.
     ``start="box"`` overwrites the reset state with a uniform draw over the whole state box (the
-    report's MPC experiment), seeded by the episode's seed.
+    report's MPC experiment), seeded by the episode's seed; a function of the seed gives the start itself.
+
+    Another goal than the swing-up (a task, nodempc.tasks): ``until`` ends an episode at the first plant
+    state that meets it (``Episode.reached``), and ``line_ends=False`` runs the plant through the line:
+    the same Gymnasium environment, stepped on after its ``terminated`` (Acrobot-v1's step is a function
+    of the state alone, so it goes on with the same equations: tests/test_tasks.py), up to its TimeLimit.
     """
     envs = [gym.make(ENV_ID, max_episode_steps=max_steps) for _ in seeds]
     for env in envs:
@@ -79,7 +95,7 @@ def run_episodes(
         states = [[np.asarray(env.unwrapped.state, dtype=np.float64)] for env in envs]
         actions: list[list[int]] = [[] for _ in seeds]
         timings: list[list[float]] = [[] for _ in seeds]
-        ret, terminated = [0.0] * len(seeds), [False] * len(seeds)
+        ret, terminated, reached = [0.0] * len(seeds), [False] * len(seeds), [False] * len(seeds)
         active = list(range(len(seeds)))
         for _ in range(max_steps):
             observed = acrobot.state_from_observation(np.stack([obs[i] for i in active]))  # (n, 4)
@@ -89,17 +105,19 @@ def run_episodes(
             controller.observe(observed, acts, active)
             still = []
             for i, a in zip(active, acts, strict=True):
-                obs[i], reward, terminated[i], truncated, _ = envs[i].step(int(a))
+                obs[i], reward, line, truncated, _ = envs[i].step(int(a))
+                terminated[i] = terminated[i] or line
                 states[i].append(np.asarray(envs[i].unwrapped.state, dtype=np.float64))
                 actions[i].append(int(a))
                 timings[i].append(elapsed)
                 ret[i] += float(reward)
-                if not (terminated[i] or truncated):
+                reached[i] = until is not None and bool(until(states[i][-1][None])[0])
+                if not ((line and line_ends) or truncated or reached[i]):
                     still.append(i)
             active = still
             if not active:
                 break
-        return [Episode(s, np.array(states[i]), np.array(actions[i], dtype=np.int64), ret[i], bool(terminated[i]), timings[i], dt)
+        return [Episode(s, np.array(states[i]), np.array(actions[i], dtype=np.int64), ret[i], bool(terminated[i]), timings[i], dt, reached[i])
                 for i, s in enumerate(seeds)]
     finally:
         for env in envs:
@@ -107,7 +125,7 @@ def run_episodes(
 
 
 def run_episode(
-    controller: Controller, seed: int, max_steps: int = acrobot.MAX_EPISODE_STEPS, start: str = "reset", dt: float = acrobot.DT
+    controller: Controller, seed: int, max_steps: int = acrobot.MAX_EPISODE_STEPS, start: Start = "reset", dt: float = acrobot.DT
 ) -> Episode:
     """One episode alone (``run_episodes`` with a batch of one): its timings are the real-time figure."""
     return run_episodes(controller, [seed], max_steps, start, dt)[0]

@@ -279,3 +279,26 @@ def learning_vs_transitions(curves: Mapping[str, Sequence[Sequence[Mapping[str, 
                 ylim=(-0.03, 1.03))
     axes[0].legend(fontsize=8)
     _save(fig, path)
+
+
+def task_traces(traces: Mapping[str, tuple[str, str, float, Sequence[np.ndarray]]], path: str | Path) -> None:
+    """One panel per task: its figure of merit against time in every episode of one controller, and the goal.
+
+    Args:
+        traces: {task: (controller, y label, goal value, [(T_i + 1,) values of episode i])}.
+    """
+    n = len(traces)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+    for ax, (task, (name, label, goal, runs)) in zip(axes.flat, traces.items(), strict=False):
+        alpha = float(np.clip(3.0 / max(len(runs), 1), 0.15, 0.9))
+        for y in runs:
+            ax.plot(np.arange(len(y)) * acrobot.DT, y, lw=0.7, alpha=alpha, color=_color(name))
+        ax.axhline(goal, color="red", ls="--", lw=0.8, label=f"goal {goal:g}")
+        ax.set(title=f"{task}: {name}, {len(runs)} episodes", xlabel="time [s]", ylabel=label)
+        ax.legend(fontsize=7, loc="best")
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    _save(fig, path)

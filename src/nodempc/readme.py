@@ -23,13 +23,13 @@ from typing import Any
 
 import yaml
 
-from nodempc import acrobot, timings
+from nodempc import acrobot, report_tasks, timings
 from nodempc.planning import paired_reference
 from nodempc.results import paired_verdict, read_metrics, read_presets, read_study
 
 BEGIN = "<!-- generated:results -->"
 END = "<!-- /generated:results -->"
-STAGE_ORDER = ("collect", "split", "train", "horizon", "horizon_dt", "mpc", "rates", "report")  # dvc.yaml's order; timing files by prefix
+STAGE_ORDER = ("collect", "split", "train", "horizon", "horizon_dt", "mpc", "rates", "tasks", "report")  # dvc.yaml's order; timing files by prefix
 ABLATION_CONTROLLERS = ("oracle", "gru", "mlp", "node", "oracle_report")
 
 
@@ -50,6 +50,7 @@ class Sources:
     datasize: dict[str, Any] | None = None  # presets/results/datasize.json, None when missing
     dqn: dict[str, Any] | None = None  # benchmarks/dqn.json, None when missing
     mbrl: dict[str, Any] | None = None  # metrics/mbrl.json, None when missing
+    tasks: dict[str, Any] | None = None  # metrics/tasks.json, None when missing
 
 
 def load_sources(root: Path) -> Sources:
@@ -73,6 +74,7 @@ def load_sources(root: Path) -> Sources:
         datasize=read_metrics(root / "presets/results/datasize.json") if (root / "presets/results/datasize.json").is_file() else None,
         dqn=read_metrics(root / "benchmarks/dqn.json") if (root / "benchmarks/dqn.json").is_file() else None,
         mbrl=read_metrics(root / "metrics/mbrl.json") if (root / "metrics/mbrl.json").is_file() else None,
+        tasks=read_metrics(root / "metrics/tasks.json") if (root / "metrics/tasks.json").is_file() else None,
     )
 
 
@@ -255,6 +257,25 @@ def model_based_loop(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | No
             *_table(["controller", "seeds", *[f"<= {b:,}" for b in report_data.BUDGETS], ">= 95% and >= -80 at"], rows), ""]
 
 
+def task_suite(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]] | None) -> list[str]:
+    """Success (stay_up: fraction up) and mean steps of every controller on every task of stage tasks."""
+    if not tasks:
+        return []
+    controllers = list(next(iter(tasks.values())))
+
+    def cell(task: str, d: Mapping[str, Any] | None) -> str:
+        if d is None:
+            return ""
+        if task in report_tasks.FIXED_LENGTH:
+            return f"{d['fraction_up']:.2f} up, {d['success_rate']:.0%}"
+        return f"{d['success_rate']:.0%}, {d['mean_steps']:.1f}"
+
+    rows = [[f"`{t}`", *[cell(t, by.get(c)) for c in controllers]] for t, by in tasks.items()]
+    return ["Other tasks with the same models ([`metrics/tasks.json`](metrics/tasks.json), stage `tasks`; success and mean steps, "
+            "`stay_up`: fraction of steps up; definitions and intervals: [`report/README.md`](report/README.md)):", "",
+            *_table(["task", *controllers], rows), ""]
+
+
 def render_block(src: Sources) -> str:
     """The whole block, markers included."""
     seeds = max((len(d.get("seeds", [])) for d in src.train.values()), default=0)
@@ -274,6 +295,7 @@ def render_block(src: Sources) -> str:
         *swing_up(src.mpc),
         "",
         *continuous_time(src.horizon_dt, src.rates, src.irregular),
+        *task_suite(src.tasks),
         *data_efficiency(src.datasize, src.dqn),
         *model_based_loop(src.mbrl, src.dqn),
         *latency(src.bench),

@@ -9,7 +9,7 @@ import torch
 from nodempc import acrobot
 from nodempc.config import CostParams, PlannerParams, steps_in
 from nodempc.models import TransitionModel
-from nodempc.planning.costs import COSTS, make_cost
+from nodempc.planning.costs import COSTS, CostFn, make_cost
 from nodempc.planning.mpc import EnsembleDynamics, ModelDynamics, MPCController, RandomController, TrueDynamics
 from nodempc.planning.optimizers import CEM, RandomShooting
 
@@ -46,7 +46,7 @@ def paired_reference(key: str) -> str:
 def make_controller(
     kind: str,
     planner: PlannerParams,
-    cost: CostParams,
+    cost: CostParams | CostFn,
     model: TransitionModel | Sequence[TransitionModel] | None = None,
     seed: int = 0,
     device: torch.device | str = "cpu",
@@ -64,6 +64,8 @@ def make_controller(
     ``dt`` [s] (default: Acrobot-v1's 0.2 s) is the step the controller plans and acts at: the plant's
     step for the oracle, the prediction step for a model (refused where it cannot answer). The planning
     horizon stays in seconds (``planner.horizon`` counts 0.2 s steps) and the cost counts time in seconds.
+
+    ``cost`` is the swing-up cost's params or a cost function itself (a task's, nodempc.tasks, at Acrobot-v1's step).
 
     ``model`` may be a sequence of memoryless models: an ensemble (``EnsembleDynamics``), whose plans are scored by
     the members' mean cost plus ``disagreement`` times their spread."""
@@ -85,8 +87,11 @@ def make_controller(
     else:
         opt = RandomShooting(planner.samples, planner.iterations)
     context = model.context if isinstance(model, TransitionModel) else 0
+    if callable(cost) and step != acrobot.DT:
+        raise ValueError(f"a cost function counts Acrobot-v1's {acrobot.DT} s steps; at dt = {step:g} s pass its CostParams")
+    cost_fn = cost if callable(cost) else make_cost(cost.kind, cost.height_weight, cost.energy_weight, step)
     return MPCController(
-        dynamics, make_cost(cost.kind, cost.height_weight, cost.energy_weight, step), opt, steps_in(planner.horizon * acrobot.DT, step),
+        dynamics, cost_fn, opt, steps_in(planner.horizon * acrobot.DT, step),
         warm_start=planner.warm_start, keep_best=planner.keep_best, context=context, stale_best=planner.stale_best, seed=seed, device=device,
         share_prefixes=fused if share_prefixes is None else share_prefixes,
     )

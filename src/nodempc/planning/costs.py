@@ -1,7 +1,10 @@
 """Swing-up costs over predicted trajectories (lower is better).
 
-All but ``report`` treat reaching the line as absorbing: a sequence pays nothing from the first
-predicted state above the line on, as the episode would have ended there.
+A cost maps predicted states (M, H, 4) and the action sequences (M, H) that produced them to (M,)
+costs; the swing-up costs read the states only (their ``actions`` may be omitted), a task's cost
+(nodempc.tasks) may charge the actions too. All but ``report`` treat reaching the line as absorbing:
+a sequence pays nothing from the first predicted state above the line on, as the episode would have
+ended there.
 """
 
 from __future__ import annotations
@@ -12,13 +15,15 @@ import torch
 
 from nodempc import acrobot
 
-CostFn = Callable[[torch.Tensor], torch.Tensor]
+CostFn = Callable[..., torch.Tensor]  # (states (M, H, 4), actions (M, H) int64) -> (M,)
 COSTS = ("height", "energy", "hybrid", "tip_energy", "time", "report")
 
 
-def alive_mask(states: torch.Tensor) -> torch.Tensor:
-    """(M, H, 4) predicted states -> (M, H) 1.0 while no state up to and including t is terminal."""
-    reached = acrobot.is_terminal(states)  # (M, H)
+def alive_mask(states: torch.Tensor, reached: torch.Tensor | None = None) -> torch.Tensor:
+    """(M, H, 4) predicted states -> (M, H) 1.0 while no state up to and including t is terminal.
+
+    ``reached`` (M, H) bool: another end test than the line's (a task's goal), evaluated on the states."""
+    reached = acrobot.is_terminal(states) if reached is None else reached  # (M, H)
     return (~(reached.cumsum(1) > 0)).to(states.dtype)
 
 
@@ -46,7 +51,7 @@ def tip_energy_gap(states: torch.Tensor) -> torch.Tensor:
 
 
 def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0, dt: float = acrobot.DT) -> CostFn:
-    """Build a cost (M, H, 4) -> (M,), over predicted states every ``dt`` [s].
+    """Build a cost (states (M, H, 4), actions) -> (M,), over predicted states every ``dt`` [s].
 
     Every cost counts time in units of Acrobot-v1's 0.2 s step: each predicted state weighs dt / 0.2, so
     a plan at another rate pays the same for the same motion (at 0.2 s the weight is exactly 1); the
@@ -67,28 +72,28 @@ def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0,
         return cost
     if kind == "time":  # only its running part (steps alive) counts time; the terminal tie-break does not
 
-        def scaled_time(s: torch.Tensor) -> torch.Tensor:
+        def scaled_time(s: torch.Tensor, _actions: torch.Tensor | None = None) -> torch.Tensor:
             alive = alive_mask(s)
             return weight * alive.sum(1) + 0.5 * alive[:, -1] * height_gap(s[:, -1])
 
         return scaled_time
-    return lambda s: weight * cost(s)
+    return lambda s, _actions=None: weight * cost(s)
 
 
 def _per_step_cost(kind: str, height_weight: float, energy_weight: float) -> CostFn:
     if kind == "report":
-        return lambda s: ((acrobot.tip_height(s) - 1.0) ** 2).sum(1)
+        return lambda s, _actions=None: ((acrobot.tip_height(s) - 1.0) ** 2).sum(1)
     if kind == "height":
-        return lambda s: (alive_mask(s) * height_gap(s)).sum(1)
+        return lambda s, _actions=None: (alive_mask(s) * height_gap(s)).sum(1)
     if kind == "energy":
-        return lambda s: (alive_mask(s) * energy_gap(s)).sum(1)
+        return lambda s, _actions=None: (alive_mask(s) * energy_gap(s)).sum(1)
     if kind == "hybrid":
-        return lambda s: (alive_mask(s) * (1.0 + height_weight * height_gap(s) + energy_weight * energy_gap(s))).sum(1)
+        return lambda s, _actions=None: (alive_mask(s) * (1.0 + height_weight * height_gap(s) + energy_weight * energy_gap(s))).sum(1)
     if kind == "tip_energy":
-        return lambda s: (alive_mask(s) * (1.0 + height_weight * height_gap(s) + energy_weight * tip_energy_gap(s))).sum(1)
+        return lambda s, _actions=None: (alive_mask(s) * (1.0 + height_weight * height_gap(s) + energy_weight * tip_energy_gap(s))).sum(1)
     if kind == "time":
 
-        def time_cost(s: torch.Tensor) -> torch.Tensor:
+        def time_cost(s: torch.Tensor, _actions: torch.Tensor | None = None) -> torch.Tensor:
             alive = alive_mask(s)
             return alive.sum(1) + 0.5 * alive[:, -1] * height_gap(s[:, -1])
 

@@ -51,16 +51,19 @@ class TrueDynamics:
         # NumPy's cost per operation on a few hundred rows hardly depends on the rows: sharing prefixes pays
         # only in larger batches (benchmarks/results.md). Either way the oracle computes the same numbers.
         self.dense_below = SHARE_MIN_ROWS_NUMPY if self.fused else 0
+        self.predictions = 0  # one-step predictions made so far (rows x steps): the planning cost's count
 
     def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
         return None
 
     def step(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> tuple[torch.Tensor, Hidden]:
+        self.predictions += actions.numel()
         if self.fused:
             return true_step(states, actions, self.dt), None
         return acrobot.wrap_and_clip(acrobot.rk4_step(states, self._torques[actions], self.dt)), None
 
     def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor:
+        self.predictions += actions.numel()
         if self.fused:
             return true_rollout(states, actions, self.dt)
         preds = []
@@ -91,6 +94,7 @@ class ModelDynamics:
         self._use_fused, self._built = fused, False
         self.fused = None
         self._versions: list[tuple[int, int]] | None = None
+        self.predictions = 0  # one-step predictions made so far (rows x steps, context reading not counted)
         self.sync()
 
     def _param_versions(self) -> list[tuple[int, int]] | None:
@@ -128,11 +132,13 @@ class ModelDynamics:
         return self.model.filter(states, actions, self.dt)[:n]
 
     def step(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> tuple[torch.Tensor, Hidden]:
+        self.predictions += actions.numel()
         if self.fused is not None:
             return self.fused.step(states, actions, hidden)
         return self.model.step(states, actions, hidden, self.dt)
 
     def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor:
+        self.predictions += actions.numel()
         if self.fused is not None:
             return self.fused(states, actions, hidden)
         return self.model.rollout(states, actions, hidden, self.dt)
@@ -160,6 +166,10 @@ class EnsembleDynamics:
         for m in self.members:
             m.sync()
 
+    @property
+    def predictions(self) -> int:
+        return sum(m.predictions for m in self.members)
+
     def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
         return None
 
@@ -174,7 +184,7 @@ class MPCController:
 
     Args:
         dynamics: batched predictor of the plant.
-        cost: (N, H, 4) -> (N,) cost of predicted trajectories.
+        cost: (predicted states (N, H, 4), their action sequences (N, H)) -> (N,) costs.
         optimizer: ``CEM`` or ``RandomShooting``.
         horizon: planning horizon [steps].
         warm_start: start each plan from the episode's previous distribution shifted by one step.
@@ -265,7 +275,7 @@ class MPCController:
                 starts = x0[:, None].expand(n, m, 4).reshape(n * m, 4)
                 hid = None if hidden is None else hidden[:, None].expand(n, m, *hidden.shape[1:]).reshape(n * m, *hidden.shape[1:])
                 preds = dynamics.rollout(starts, seqs.reshape(n * m, h), hid)
-            return self.cost(preds).to(torch.float64).reshape(n, m)
+            return self.cost(preds, seqs.reshape(n * m, h)).to(torch.float64).reshape(n, m)
 
         def objective(seqs: torch.Tensor) -> torch.Tensor:
             members = getattr(self.dynamics, "members", None)

@@ -1,0 +1,191 @@
+"""The report's task-suite section (stage tasks, metrics/tasks.json): the same models on other goals."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+SUCCESS_TARGET = 0.9  # a learned model's success (stay_up: fraction up) against the oracle's
+STEPS_TARGET = 0.15  # its mean steps at most this much above the oracle's
+FIXED_LENGTH = ("stay_up",)  # tasks whose episodes all run the whole cap: compared on fraction up, not steps
+BASE = ("oracle", "random")
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join([*lines, *("| " + " | ".join(r) + " |" for r in rows)])
+
+
+def _ci(d: Mapping[str, Any], key: str, fmt: str, ci: str | None = None) -> str:
+    lo, hi = d.get(ci or f"{key}_ci95", (None, None))
+    return f"{d[key]:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]" if lo is not None else f"{d[key]:{fmt}}"
+
+
+def merit(task: str) -> str:
+    """The figure a learned controller is held to the oracle's on: fraction up (stay_up) or the success rate."""
+    return "fraction_up" if task in FIXED_LENGTH else "success_rate"
+
+
+def verdict(task: str, d: Mapping[str, Any], oracle: Mapping[str, Any]) -> dict[str, Any] | None:
+    """A learned controller against the oracle on one task: its success (or fraction-up) ratio and steps ratio, and
+    whether both meet the target (>= 90% of the oracle's; <= 15% more steps, not asked of fixed-length tasks).
+    None where the oracle itself never succeeds: a task or planner problem, no yardstick for a model."""
+    key = merit(task)
+    if oracle[key] <= 0:
+        return None
+    ratio = d[key] / oracle[key]
+    steps = None if task in FIXED_LENGTH else d["mean_steps"] / oracle["mean_steps"]
+    return {"ratio": ratio, "steps_ratio": steps, "met": ratio >= SUCCESS_TARGET and (steps is None or steps <= 1 + STEPS_TARGET)}
+
+
+def _definitions(params: Mapping[str, Any]) -> list[list[str]]:
+    t, mpc = params["tasks"], params["mpc"]
+    h = lambda name: str(t[name]["horizon"] or mpc["planner"]["horizon"])  # noqa: E731
+    rows = {
+        "swing_up": ["tip above the line (Acrobot-v1's termination)", f"`{mpc['start']}`",
+                     f"ends at the line, cap {t['swing_up']['max_steps'] or mpc['max_steps']}", f"the mpc stage's `{mpc['cost']['kind']}`"],
+        "tip_height": [f"tip above {t['tip_height']['height']:g} m", "reset", f"ends there, cap {t['tip_height']['max_steps']}, through the line",
+                       "1 + height gap + energy gap per step until there"],
+        "reach": [f"(th1, th2) within {t['reach']['tolerance']:g} rad of ({', '.join(f'{x:g}' for x in t['reach']['target'])})", "reset",
+                  f"ends there, cap {t['reach']['max_steps']}, through the line", "1 + angle distance + gap to the target's energy at rest"],
+        "stay_up": [f"tip above the line for >= {t['stay_up']['success_fraction']:.0%} of the steps", "reset",
+                    f"fixed {t['stay_up']['max_steps']} steps, through the line", "steps below the line + height gap + energy gap"],
+        "low_effort": ["tip above the line", "reset", f"ends at the line, cap {t['low_effort']['max_steps']}",
+                       f"`{mpc['cost']['kind']}` + {t['low_effort']['effort_weight']:g} x abs(torque) per step"],
+        "rest": [f"energy within {t['rest']['tolerance']:g} J of hanging still (-19.6 J)",
+                 f"uniform, energy in [{t['rest']['start_energy'][0]:g}, {t['rest']['start_energy'][1]:g}] J",
+                 f"ends there, cap {t['rest']['max_steps']}, through the line", "1 + energy gap to rest per step until there"],
+    }
+    return [[f"`{n}`", *rows[n][:3], h(n), rows[n][3]] for n in t["suite"]]
+
+
+def _figure(task: str, d: Mapping[str, Any]) -> str:
+    if task == "tip_height":
+        return f"max tip {d['mean_max_tip_height']:.2f} m"
+    if task == "reach":
+        return f"closest {d['mean_min_distance']:.2f} rad"
+    if task == "rest":
+        return f"final energy {d['mean_final_energy']:.1f} J"
+    return ""
+
+
+def _result_rows(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> tuple[list[list[str]], list[str], list[str]]:
+    rows, misses, unsolved = [], [], []
+    for task, by_ctrl in tasks.items():
+        oracle = by_ctrl.get("oracle")
+        if oracle is not None and oracle[merit(task)] <= 0:
+            unsolved.append(f"`{task}`")
+        for c, d in by_ctrl.items():
+            steps = _ci(d, "fraction_up", ".2f") + " up" if task in FIXED_LENGTH else _ci(d, "mean_steps", ".1f")
+            vs = ""
+            v = verdict(task, d, oracle) if oracle is not None and c not in BASE else None
+            if v is not None:
+                vs = f"{v['ratio']:.2f}" + ("" if v["steps_ratio"] is None else f", {v['steps_ratio']:.2f}") + (" ✓" if v["met"] else " ✗")
+                if not v["met"]:
+                    misses.append(f"`{c}` on `{task}`")
+            elif oracle is not None and c not in BASE:
+                vs = "n/a: the oracle fails"
+            rows.append([f"`{task}`", c, _ci(d, "success_rate", ".0%"), steps, f"{d['mean_effort']:.1f}", _figure(task, d), vs])
+    return rows, misses, unsolved
+
+
+def _dense(params: Mapping[str, Any], task: str) -> int:
+    p = params["mpc"]["planner"]
+    return p["samples"] * p["iterations"] * (params["tasks"][task]["horizon"] or p["horizon"])
+
+
+def _cost_rows(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[str, Any]]], models: Sequence[str]) -> list[list[str]]:
+    rows = []
+    for task, by_ctrl in tasks.items():
+        cells = [f"`{task}`", f"{_dense(params, task):,}"]
+        if "oracle" in by_ctrl:
+            cells.append(f"{by_ctrl['oracle']['predictions_per_action']:,.0f}")
+        for m in models:
+            d = by_ctrl.get(m)
+            cells.append(f"{d['predictions_per_action']:,.0f} x {d['macs_per_action'] / d['predictions_per_action']:,.0f} = "
+                         f"{d['macs_per_action'] / 1e6:.1f}M" if d else "")
+        rows.append(cells)
+    return rows
+
+
+def _tradeoff(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[str]:
+    if "swing_up" not in tasks or "low_effort" not in tasks:
+        return []
+    rows = []
+    for c, low in tasks["low_effort"].items():
+        base = tasks["swing_up"].get(c)
+        if base is None or c == "random":
+            continue
+        de = low["mean_effort"] / base["mean_effort"] - 1 if base["mean_effort"] else math.nan
+        ds = low["mean_steps"] / base["mean_steps"] - 1
+        rows.append([c, f"{base['success_rate']:.0%} / {low['success_rate']:.0%}", f"{base['mean_steps']:.1f} / {low['mean_steps']:.1f} ({ds:+.0%})",
+                     f"{base['mean_effort']:.1f} / {low['mean_effort']:.1f} ({de:+.0%})"])
+    return ["Effort against time (`swing_up` / `low_effort`, same episodes): effort is the summed |torque| [N m x steps], "
+            "the steps with torque -1 or +1.", "",
+            _table(["controller", "success", "mean steps", "mean effort"], rows), ""]
+
+
+def _dqn(dqn: Mapping[str, Any] | None) -> str:
+    if not dqn or "dqn" not in dqn:
+        return ""
+    d = dqn["dqn"]
+    seconds = [s["seconds"] for s in d["per_seed"]]
+    return (f" A model-free policy learns one reward: DQN ([`benchmarks/dqn.json`](../benchmarks/dqn.json)) took "
+            f"{d['protocol']['steps']:,} env steps and {min(seconds):.0f}-{max(seconds):.0f} s of training (with its checkpoint "
+            f"evaluations) per agent seed for the swing-up alone, first reaching 95% success at {d['transitions_to_95']:,} transitions; "
+            "each task above would need a run of its own. The MPC rows above took no env step and no training beyond the one "
+            "model: their cost is the planning below, paid per action.")
+
+
+def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[str, Any]]] | None, figures: str,
+            dqn: Mapping[str, Any] | None = None) -> list[str]:
+    """Markdown lines of the task suite: definitions, results against the oracle, the effort trade-off, planning cost, figures."""
+    if not tasks:
+        return []
+    t = params["tasks"]
+    models = [c for c in t["controllers"] if c not in BASE]
+    mpc = params["mpc"]
+    rows, misses, unsolved = _result_rows(tasks)
+    seeds = t["model_seeds"]
+    any_files = next((d["model_files"] for by in tasks.values() for d in by.values() if "model_files" in d), {})
+    out = [
+        "## Other tasks, same models",
+        "",
+        "Stage `tasks` (`src/nodempc/tasks.py`): each task is a cost, a success test, a start distribution and an episode length, "
+        "set in `params.yaml` under `tasks`. The trained checkpoints plan for every task unchanged: no retraining (each learned entry of "
+        f"`metrics/tasks.json` names the model files it read with their SHA-256, e.g. `{next(iter(any_files), '')}`). "
+        f"{t['episodes']} episodes per task on Acrobot-v1, seeds {mpc['seed']}-{mpc['seed'] + t['episodes'] - 1} for every controller "
+        f"(paired), {'the seed-0 model' if seeds == 1 else f'the first {seeds} model seeds'} of each architecture"
+        + (" (the mpc stage carries the statistics over model seeds)" if seeds == 1 else "") + f"; planner `{mpc['planner']['method']}`, "
+        f"{mpc['planner']['samples']} samples x {mpc['planner']['iterations']} iterations. Costs and horizons were chosen on the tuning "
+        f"episodes (seeds {mpc['tuning_seed']}+), never these. A task whose goal lies beyond the line runs the same Gymnasium environment "
+        "through it (its step is a function of the state; tests/test_tasks.py checks it equals `acrobot.step` there).",
+        "",
+        _table(["task", "success test", "start", "episode [steps]", "horizon", "cost"], _definitions(params)),
+        "",
+        f"Success with its 95% Wilson interval; mean steps to the goal (the cap where missed) or, for `stay_up`, the mean fraction "
+        f"of steps with the tip above the line, with 95% t intervals. vs oracle: success ratio (`stay_up`: fraction-up ratio) and "
+        f"steps ratio; ✓ where >= {SUCCESS_TARGET:.0%} and <= {1 + STEPS_TARGET:.2f}.",
+        "",
+        _table(["task", "controller", "success", "steps / fraction up", "effort", "task figure", "vs oracle"], rows),
+        "",
+        ("Every learned model meets both targets on every task the oracle solves." if not misses else
+         f"Short of a target: {', '.join(misses)}.")
+        + (f" The oracle itself never succeeds on {', '.join(unsolved)}: a cost or horizon to fix (params `tasks`), no test of the models."
+           if unsolved else ""),
+        "",
+        *_tradeoff(tasks),
+        "Planning cost per action: one-step predictions computed (after sharing action prefixes, `planning/fused.py`) against "
+        "the dense count (samples x iterations x horizon), and the model's multiply-accumulates (predictions x MACs per prediction). "
+        "Milliseconds per plan are in `metrics/timings/tasks.json` (wall time, not a pipeline output)." + _dqn(dqn),
+        "",
+        _table(["task", "dense", "oracle", *[f"{m}: predictions x MACs" for m in models]], _cost_rows(params, tasks, models)),
+        "",
+        f"![task traces]({os.path.join(figures, 'tasks/traces.png')})",
+        "",
+    ]
+    if t["gif"]:
+        out += [" ".join(f"![{n}]({os.path.join(figures, f'tasks/{n}.gif')})" for n in tasks), ""]
+    return out
