@@ -194,7 +194,7 @@ def test_task_suite_outputs_reuse_the_train_stages_models(pipeline_repo):
         assert len(files) == 1  # every task read the same files
         (path, sha), = files.pop()
         assert path == f"data/models/{c}/seed0.pt"
-        (out,) = lock[f"train@{c}"]["outs"]
+        out = next(o for o in lock[f"train@{c}"]["outs"] if o["path"] == f"data/models/{c}")
         listing = json.loads((cache / out["md5"][:2] / out["md5"][2:]).read_text())  # the directory's manifest
         md5 = next(e["md5"] for e in listing if e["relpath"] == "seed0.pt")
         assert hashlib.sha256((cache / md5[:2] / md5[2:]).read_bytes()).hexdigest() == sha
@@ -321,7 +321,8 @@ def test_nothing_to_do_then_only_the_stages_a_param_feeds_rerun(repo_copy):
 @pytest.mark.slow
 def test_bad_params_stop_a_stage_and_keep_outputs(repo_copy):
     before = (repo_copy.root / "metrics/collect.json").read_bytes()
-    params = repo_copy.params()
+    original = repo_copy.params()
+    params = copy.deepcopy(original)
     params["collect"]["samples"] = -3
     _write_params(repo_copy, params)
     out = repo_copy.run([sys.executable, "stages/collect.py"], check=False)
@@ -332,7 +333,7 @@ def test_bad_params_stop_a_stage_and_keep_outputs(repo_copy):
     before = (repo_copy.root / "metrics/tasks.json").read_bytes()
     for key, value, message in (("height", 2.5, "tasks.tip_height.height: 2.5 m is unreachable"),
                                 ("tolerance", 0.0, "tasks.tip_height.tolerance: unknown key")):
-        params = repo_copy.params()
+        params = copy.deepcopy(original)
         params["tasks"]["tip_height"][key] = value
         _write_params(repo_copy, params)
         out = repo_copy.run([sys.executable, "stages/tasks.py"], check=False)
