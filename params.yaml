@@ -163,7 +163,7 @@ tasks:                       # stage tasks: the trained models (seed-0 of each, 
     height_weight: 1.0       # cost per step until the height: 1 + w_h (h - tip) / (h + 2) + w_e |E - E_upright| / 39.2 J
     energy_weight: 1.0
   reach:                     # both joint angles within tolerance of target (each wrapped); ends there
-    horizon: 25              # 15 reached 90% of the tuning episodes in 142 steps, 25 all in 67
+    horizon: 25              # tuning episodes: 15 reaches 95% in 117 steps, 25 all in 66 (benchmarks/task_tuning.md)
     max_steps: 500
     target:                  # [rad] th1, th2: link 1 horizontal, link 2 straight on (tip at pivot height)
     - 1.5708
@@ -180,7 +180,7 @@ tasks:                       # stage tasks: the trained models (seed-0 of each, 
   low_effort:                # the swing-up (mpc.cost) plus effort_weight x |torque| per step
     horizon:
     max_steps: 500
-    effort_weight: 0.05      # tuning episodes: 0.05 swings up all, 0.07 90%, 0.1 10%
+    effort_weight: 0.05      # tuning episodes: 0.05 swings up all, 0.07 85%, 0.1 10% (benchmarks/task_tuning.md)
   rest:                      # from energetic starts, the energy within tolerance of hanging still (-19.6 J); no termination
     horizon:
     max_steps: 500

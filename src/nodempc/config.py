@@ -268,7 +268,7 @@ class TipHeightTask(_TaskParams):
 class ReachTask(_TaskParams):
     """Bring the joint angles (th1, th2) within ``tolerance`` [rad] (each, wrapped) of ``target`` [rad]."""
 
-    horizon: PosInt | None = 25  # [steps] 15 (mpc.planner's) reached 90% of the tuning episodes in 142 steps, 25 all in 67
+    horizon: PosInt | None = 25  # [steps] tuning episodes: 15 (mpc.planner's) reaches 95% in 117 steps, 25 all in 66
     target: list[float] = [1.5708, 0.0]
     tolerance: PosFloat = 0.2
     distance_weight: NonNegFloat = 1.0
