@@ -160,3 +160,33 @@ def test_continuous_section_marks_na_and_states_what_breaks_first():
     assert "### Irregular samples" in text and "`energy_bounded` at 0.2 s: NODE 8.00 s, best dt-input baseline `mlp` 7.00 s: 1.14x." in text
     # 0.4 s lies outside the default's training step (two tables), inside the study's 0.05-0.4 s (two more tables)
     assert text.count("| 0.4 s (outside training) |") == 2 and text.count("| 0.4 s |") == 2
+
+
+def _task_entry(success: float, steps: float, **extra):
+    return {"episodes": 20, "success_rate": success, "success_rate_ci95": [max(success - 0.1, 0), min(success + 0.1, 1)], "mean_steps": steps,
+            "mean_steps_ci95": [steps - 2, steps + 2], "mean_effort": steps * 0.9, "predictions_per_action": 1000.0, **extra}
+
+
+def test_task_section_holds_models_to_the_oracle_and_names_each_miss():
+    from nodempc import report_tasks
+
+    params = Params().model_dump()
+    params["tasks"]["suite"] = ["swing_up", "stay_up", "low_effort", "rest"]
+    learned = {"macs_per_action": 7e7, "paired_vs_oracle": {"mean_diff_steps": 1.0, "ci95": [-1.0, 3.0], "n": 20, "tie": True}}
+    suite = {
+        "swing_up": {"oracle": _task_entry(1.0, 68.0), "gru": _task_entry(1.0, 80.0, **learned), "mlp": _task_entry(0.95, 70.0, **learned),
+                     "node": _task_entry(0.85, 69.0, **learned), "random": _task_entry(0.0, 500.0)},
+        "stay_up": {c: _task_entry(1.0, 200.0, fraction_up=f, fraction_up_ci95=[f - 0.01, f + 0.01], **(learned if c != "oracle" else {}))
+                    for c, f in (("oracle", 0.5), ("gru", 0.44), ("mlp", 0.46), ("node", 0.45))},
+        "low_effort": {"oracle": _task_entry(1.0, 67.0), "node": _task_entry(1.0, 67.5, **learned)},
+        "rest": {"oracle": _task_entry(0.0, 500.0, mean_final_energy=-10.0), "node": _task_entry(0.0, 500.0, mean_final_energy=-11.0, **learned)},
+    }
+    text = "\n".join(report_tasks.section(params, suite, "../metrics/figures", None))
+    # gru: 80 steps = 1.18x the oracle's; node: 85% success < 90%; gru on stay_up: 0.88 of the oracle's fraction up
+    assert "Short of a target: `gru` on `swing_up`, `node` on `swing_up`, `gru` on `stay_up`." in text
+    assert "| `swing_up` | mlp | 95% [85%, 100%] | 70.0 [68.0, 72.0] |" in text and "0.95, 1.03 ✓" in text
+    assert "0.90 ✓" in text  # mlp's 0.46 / 0.5 on stay_up: no steps ratio for a fixed-length task
+    assert "never succeeds on `rest`" in text and "n/a: the oracle fails" in text  # no verdict without a yardstick
+    assert "| node | 85% / 100% | 69.0 / 67.5 (-2%) |" in text  # the effort trade-off, on the same episodes
+    assert "../metrics/figures/tasks/traces.png" in text and "../metrics/figures/tasks/rest.gif" in text
+    assert report_tasks.section(params, {}, "../metrics/figures") == []

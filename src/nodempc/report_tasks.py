@@ -87,7 +87,9 @@ def _result_rows(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> tuple[
                     misses.append(f"`{c}` on `{task}`")
             elif oracle is not None and c not in BASE:
                 vs = "n/a: the oracle fails"
-            rows.append([f"`{task}`", c, _ci(d, "success_rate", ".0%"), steps, f"{d['mean_effort']:.1f}", _figure(task, d), vs])
+            pair = d.get("paired_vs_oracle")
+            diff = f"{pair['mean_diff_steps']:+.{2 if task in FIXED_LENGTH else 1}f} [{pair['ci95'][0]:+.2f}, {pair['ci95'][1]:+.2f}]" if pair else ""
+            rows.append([f"`{task}`", c, _ci(d, "success_rate", ".0%"), steps, f"{d['mean_effort']:.1f}", _figure(task, d), diff, vs])
     return rows, misses, unsolved
 
 
@@ -167,9 +169,10 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
         "",
         f"Success with its 95% Wilson interval; mean steps to the goal (the cap where missed) or, for `stay_up`, the mean fraction "
         f"of steps with the tip above the line, with 95% t intervals. vs oracle: success ratio (`stay_up`: fraction-up ratio) and "
-        f"steps ratio; ✓ where >= {SUCCESS_TARGET:.0%} and <= {1 + STEPS_TARGET:.2f}.",
+        f"steps ratio; ✓ where >= {SUCCESS_TARGET:.0%} and <= {1 + STEPS_TARGET:.2f}. Paired diff: the mean over the episodes of the "
+        "controller's steps (`stay_up`: fraction up) minus the oracle's on the same episode, with its 95% t interval.",
         "",
-        _table(["task", "controller", "success", "steps / fraction up", "effort", "task figure", "vs oracle"], rows),
+        _table(["task", "controller", "success", "steps / fraction up", "effort", "task figure", "paired diff vs oracle", "vs oracle"], rows),
         "",
         ("Every learned model meets both targets on every task the oracle solves." if not misses else
          f"Short of a target: {', '.join(misses)}.")
