@@ -238,6 +238,7 @@ stages:
       - seed
       - models
       - train.common.seeds
+      - collect.max_energy
       - mpc.seed
       - mpc.max_steps
       - mpc.start

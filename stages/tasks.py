@@ -5,7 +5,8 @@ nothing: each learned entry of tasks.json names the files it read with their SHA
 runs the same episode seeds (mpc.seed + i, paired) on Gymnasium's Acrobot-v1, all episodes of a
 (task, controller, model seed) planned together. The planning cost of each task is counted, not timed:
 one-step predictions per action, and for the models the multiply-accumulates they take (deterministic,
-in tasks.json); its milliseconds go to metrics/timings/tasks.json.
+in tasks.json); its milliseconds go to metrics/timings/tasks.json. Each entry also gives the share of the
+states its episodes visit above collect.max_energy, beyond the energy of the training data's starts.
 """
 
 import _env  # noqa: F401
@@ -21,7 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from nodempc import plotting, tasks, timings, tracking
+from nodempc import acrobot, plotting, tasks, timings, tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
 from nodempc.control import latency, render_gif, run_episodes
@@ -92,6 +93,9 @@ def main(params: Params, args: argparse.Namespace) -> None:
                 oracle = runs["oracle"][0] if "oracle" in runs and c != "oracle" else None  # the same episodes: paired
                 s = tasks.summarize(task, by_seed, model_seeds if c in models else None, oracle)
                 s.update({k: float(np.mean(v)) for k, v in cost.items()})
+                # where the training data thins out: its energetic starts lie below collect.max_energy
+                energies = np.concatenate([acrobot.energy(e.states) for eps in by_seed for e in eps])
+                s["share_above_max_energy"] = float((energies > params.collect.max_energy).mean())
                 if c in files:
                     s["model_files"] = files[c]
                 summary[name][c] = s

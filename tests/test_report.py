@@ -189,4 +189,9 @@ def test_task_section_holds_models_to_the_oracle_and_names_each_miss():
     assert "never succeeds on `rest`" in text and "n/a: the oracle fails" in text  # no verdict without a yardstick
     assert "| node | 85% / 100% | 69.0 / 67.5 (-2%) |" in text  # the effort trade-off, on the same episodes
     assert "../metrics/figures/tasks/traces.png" in text and "../metrics/figures/tasks/rest.gif" in text
+    assert "Beyond the training data" not in text  # no entry says where its states lie
+    suite["stay_up"]["oracle"]["share_above_max_energy"] = 0.2
+    suite["stay_up"]["node"]["paired_vs_oracle"] = {"mean_diff_steps": -0.03, "ci95": [-0.05, -0.01], "n": 20, "tie": False}
+    text = "\n".join(report_tasks.section(params, suite, "../metrics/figures", None))
+    assert "`stay_up` takes the oracle there in 20% of its states, and node does worse than it" in text
     assert report_tasks.section(params, {}, "../metrics/figures") == []

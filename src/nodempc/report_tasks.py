@@ -11,6 +11,7 @@ SUCCESS_TARGET = 0.9  # a learned model's success (stay_up: fraction up) against
 STEPS_TARGET = 0.15  # its mean steps at most this much above the oracle's
 FIXED_LENGTH = ("stay_up",)  # tasks whose episodes all run the whole cap: compared on fraction up, not steps
 BASE = ("oracle", "random")
+BEYOND_DATA = 0.01  # a task takes the oracle beyond the training data's energy when at least this share of its states are
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -89,8 +90,25 @@ def _result_rows(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> tuple[
                 vs = "n/a: the oracle fails"
             pair = d.get("paired_vs_oracle")
             diff = f"{pair['mean_diff_steps']:+.{2 if task in FIXED_LENGTH else 1}f} [{pair['ci95'][0]:+.2f}, {pair['ci95'][1]:+.2f}]" if pair else ""
-            rows.append([f"`{task}`", c, _ci(d, "success_rate", ".0%"), steps, f"{d['mean_effort']:.1f}", _figure(task, d), diff, vs])
+            above = f"{d['share_above_max_energy']:.0%}" if "share_above_max_energy" in d else ""
+            rows.append([f"`{task}`", c, _ci(d, "success_rate", ".0%"), steps, f"{d['mean_effort']:.1f}", _figure(task, d), above, diff, vs])
     return rows, misses, unsolved
+
+
+def _beyond_data(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> str:
+    """Which tasks take the oracle beyond the training data's energy (>= ``BEYOND_DATA`` of its states), and which
+    models fall behind it there, episode by episode."""
+    parts = []
+    for task, by in tasks.items():
+        share = by.get("oracle", {}).get("share_above_max_energy", 0.0)
+        if share < BEYOND_DATA:
+            continue
+        worse = [c for c, d in by.items() if c not in BASE and "paired_vs_oracle" in d
+                 and (d["paired_vs_oracle"]["ci95"][1] < 0 if task in FIXED_LENGTH else d["paired_vs_oracle"]["ci95"][0] > 0)]
+        parts.append(f"`{task}` takes the oracle there in {share:.0%} of its states" +
+                     (f", and {', '.join(worse)} do{'es' if len(worse) == 1 else ''} worse than it, episode by episode (paired "
+                      "intervals clear of 0)" if worse else ""))
+    return ("Beyond the training data's energy: " + "; ".join(parts) + ".") if parts else ""
 
 
 def _dense(params: Mapping[str, Any], task: str) -> int:
@@ -170,15 +188,20 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
         f"Success with its 95% Wilson interval; mean steps to the goal (the cap where missed) or, for `stay_up`, the mean fraction "
         f"of steps with the tip above the line, with 95% t intervals. vs oracle: success ratio (`stay_up`: fraction-up ratio) and "
         f"steps ratio; ✓ where >= {SUCCESS_TARGET:.0%} and <= {1 + STEPS_TARGET:.2f}. Paired diff: the mean over the episodes of the "
-        "controller's steps (`stay_up`: fraction up) minus the oracle's on the same episode, with its 95% t interval.",
+        "controller's steps (`stay_up`: fraction up) minus the oracle's on the same episode, with its 95% t interval. States > max "
+        f"energy: the share of the states the episodes visit with more mechanical energy than `collect.max_energy` "
+        f"({params['collect']['max_energy']:g} J), the bound of the training data's energetic starts: where the models are "
+        "extrapolating.",
         "",
-        _table(["task", "controller", "success", "steps / fraction up", "effort", "task figure", "paired diff vs oracle", "vs oracle"], rows),
+        _table(["task", "controller", "success", "steps / fraction up", "effort", "task figure", "states > max energy", "paired diff vs oracle",
+                "vs oracle"], rows),
         "",
         ("Every learned model meets both targets on every task the oracle solves." if not misses else
          f"Short of a target: {', '.join(misses)}.")
         + (f" The oracle itself never succeeds on {', '.join(unsolved)}: a cost or horizon to fix (params `tasks`), no test of the models."
            if unsolved else ""),
         "",
+        *([_beyond_data(tasks), ""] if _beyond_data(tasks) else []),
         *_tradeoff(tasks),
         "Planning cost per action: one-step predictions computed (after sharing action prefixes, `planning/fused.py`) against "
         "the dense count (samples x iterations x horizon), and the model's multiply-accumulates (predictions x MACs per prediction). "
