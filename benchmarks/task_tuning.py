@@ -28,6 +28,9 @@ from nodempc.planning import make_controller
 # (task, overrides of params.tasks.<task>); the defaults of params.yaml come first for each task.
 VARIANTS: list[tuple[str, dict[str, Any]]] = [
     ("tip_height", {}),
+    ("tip_height", {"height": 0.5}),
+    ("tip_height", {"height": 1.0}),
+    ("tip_height", {"height": 1.9}),
     ("reach", {}),
     ("reach", {"horizon": 15}),
     ("reach", {"horizon": 15, "distance_weight": 3.0}),
