@@ -221,7 +221,8 @@ stages:
           cache: false
 
   tasks:
-    cmd: python3 stages/tasks.py --models data/models --metrics metrics/tasks.json --figures metrics/figures/tasks
+    cmd: python3 stages/tasks.py --models data/models --train data/split/train.parquet --metrics metrics/tasks.json
+      --figures metrics/figures/tasks
     deps:
       - stages/tasks.py
       - src/nodempc/tasks.py
@@ -233,12 +234,13 @@ stages:
       - src/nodempc/control.py
       - src/nodempc/stats.py
       - src/nodempc/plotting.py
+      - src/nodempc/data.py
       - data/models
+      - data/split/train.parquet
     params:
       - seed
       - models
       - train.common.seeds
-      - collect.max_energy
       - mpc.seed
       - mpc.max_steps
       - mpc.start

@@ -159,7 +159,7 @@ tasks:                       # stage tasks: the trained models (seed-0 of each, 
   tip_height:                # the tip above height; the line does not end the episode
     horizon:
     max_steps: 500
-    height: 1.5              # [m] reachable: strictly between -2 and 2
+    height: 1.5              # [m] reachable and not met at the start: above -1.9 and below 2
     height_weight: 1.0       # cost per step until the height: 1 + w_h (h - tip) / (h + 2) + w_e |E - E_upright| / 39.2 J
     energy_weight: 1.0
   reach:                     # both joint angles within tolerance of target (each wrapped); ends there

@@ -6,7 +6,8 @@ runs the same episode seeds (mpc.seed + i, paired) on Gymnasium's Acrobot-v1, al
 (task, controller, model seed) planned together. The planning cost of each task is counted, not timed:
 one-step predictions per action, and for the models the multiply-accumulates they take (deterministic,
 in tasks.json); its milliseconds go to metrics/timings/tasks.json. Each entry also gives the share of the
-states its episodes visit above collect.max_energy, beyond the energy of the training data's starts.
+states its episodes visit beyond the training data: with more mechanical energy than 99% of the train
+split's states (``data_energy_p99``, read from --train).
 """
 
 import _env  # noqa: F401
@@ -26,6 +27,7 @@ from nodempc import acrobot, plotting, tasks, timings, tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
 from nodempc.control import latency, render_gif, run_episodes
+from nodempc.data import STATE_COLUMNS, read_table
 from nodempc.io import write_json
 from nodempc.models import macs_per_step
 from nodempc.planning import make_controller
@@ -40,7 +42,17 @@ def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def planning_cost(controller: object, episodes: list, model: torch.nn.Module | None) -> dict:
+DATA_QUANTILE = 99  # [%] a visited state lies beyond the training data above this percentile of its energies
+
+
+def data_energy(path: str) -> float:
+    """The ``DATA_QUANTILE`` percentile of the mechanical energy [J] of the states in a transitions file."""
+    table = read_table(path)
+    states = np.stack([table.column(c).to_numpy() for c in STATE_COLUMNS], 1)
+    return float(np.percentile(acrobot.energy(states), DATA_QUANTILE))
+
+
+def planning_cost(controller: object, episodes: list, model: torch.nn.Module | None, device: torch.device) -> dict:
     """One-step predictions per executed action (after prefix sharing) and, for a model, its multiply-accumulates."""
     dynamics = getattr(controller, "dynamics", None)
     if dynamics is None:  # random
@@ -49,8 +61,8 @@ def planning_cost(controller: object, episodes: list, model: torch.nn.Module | N
     per_action = dynamics.predictions / actions
     out = {"predictions_per_action": per_action}
     if model is not None:
-        sample = torch.tensor(np.stack([e.states[0] for e in episodes[:8]]), dtype=torch.float32)
-        out["macs_per_action"] = per_action * macs_per_step(model, sample, torch.zeros(len(sample), dtype=torch.long))
+        sample = torch.tensor(np.stack([e.states[0] for e in episodes[:8]]), dtype=torch.float32, device=device)
+        out["macs_per_action"] = per_action * macs_per_step(model, sample, torch.zeros(len(sample), dtype=torch.long, device=device))
     return out
 
 
@@ -67,6 +79,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
     models = {c: [load_checkpoint(path, device)[0] for path in found] for c, found in paths.items()}
     files = {c: {str(path): sha256(path) for path in found} for c, found in paths.items()}
     model_seeds = [params.seed + k for k in range(p.model_seeds)]
+    beyond = data_energy(args.train)
     seeds = list(range(mpc.seed, mpc.seed + p.episodes))
     order = sorted(p.controllers, key=lambda c: c != "oracle")  # the paired reference first
     figures = Path(args.figures)
@@ -86,16 +99,16 @@ def main(params: Params, args: argparse.Namespace) -> None:
                     ctrl = make_controller(c, planner, task.cost, m, seed=mpc.seed, device=device)
                     eps = run_episodes(ctrl, seeds, task.max_steps, task.start, until=task.until, line_ends=task.line_ends)
                     by_seed.append(eps)
-                    for k, v in planning_cost(ctrl, eps, m).items():
+                    for k, v in planning_cost(ctrl, eps, m, device).items():
                         cost.setdefault(k, []).append(v)
                 seconds = time.perf_counter() - tic
                 runs[c] = by_seed
                 oracle = runs["oracle"][0] if "oracle" in runs and c != "oracle" else None  # the same episodes: paired
                 s = tasks.summarize(task, by_seed, model_seeds if c in models else None, oracle)
                 s.update({k: float(np.mean(v)) for k, v in cost.items()})
-                # where the training data thins out: its energetic starts lie below collect.max_energy
+                # where the models extrapolate: states with more energy than nearly all the training data's
                 energies = np.concatenate([acrobot.energy(e.states) for eps in by_seed for e in eps])
-                s["share_above_max_energy"] = float((energies > params.collect.max_energy).mean())
+                s["share_beyond_data"], s["data_energy_p99"] = float((energies > beyond).mean()), beyond
                 if c in files:
                     s["model_files"] = files[c]
                 summary[name][c] = s
@@ -123,6 +136,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--models", default="data/models")
+    parser.add_argument("--train", default="data/split/train.parquet", help="the train split (its states' energies)")
     parser.add_argument("--metrics", default="metrics/tasks.json")
     parser.add_argument("--figures", default="metrics/figures/tasks")
     run_stage("tasks", main, parser)

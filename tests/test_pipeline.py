@@ -174,7 +174,7 @@ def test_task_suite_outputs_reuse_the_train_stages_models(pipeline_repo):
         for c, d in by.items():
             assert d["episodes"] == tp["episodes"] * (tp["model_seeds"] if c in MODELS else 1), (task, c)
             assert _within(0, d["success_rate"], 1) and d["success_rate_ci95"][0] <= d["success_rate"] <= d["success_rate_ci95"][1]
-            assert _within(0, d["mean_effort"], d["mean_steps"]) and _within(0, d["share_above_max_energy"], 1)
+            assert _within(0, d["mean_effort"], d["mean_steps"]) and _within(0, d["share_beyond_data"], 1) and _positive(d["data_energy_p99"])
             if c != "random":
                 assert _positive(d["predictions_per_action"])
             if c in MODELS:

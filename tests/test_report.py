@@ -172,12 +172,12 @@ def test_task_section_holds_models_to_the_oracle_and_names_each_miss():
 
     params = Params().model_dump()
     params["tasks"]["suite"] = ["swing_up", "stay_up", "low_effort", "rest"]
-    learned = {"macs_per_action": 7e7, "paired_vs_oracle": {"mean_diff_steps": 1.0, "ci95": [-1.0, 3.0], "n": 20, "tie": True}}
+    learned = {"macs_per_action": 7e7, "paired_vs_oracle": {"figure": "steps", "mean_diff": 1.0, "ci95": [-1.0, 3.0], "n": 20, "tie": True}}
     suite = {
         "swing_up": {"oracle": _task_entry(1.0, 68.0), "gru": _task_entry(1.0, 80.0, **learned), "mlp": _task_entry(0.95, 70.0, **learned),
                      "node": _task_entry(0.85, 69.0, **learned), "random": _task_entry(0.0, 500.0)},
         "stay_up": {c: _task_entry(1.0, 200.0, fraction_up=f, fraction_up_ci95=[f - 0.01, f + 0.01], **(learned if c != "oracle" else {}))
-                    for c, f in (("oracle", 0.5), ("gru", 0.44), ("mlp", 0.46), ("node", 0.45))},
+                    for c, f in (("oracle", 0.5), ("gru", 0.44), ("mlp", 0.46), ("node", 0.47))},
         "low_effort": {"oracle": _task_entry(1.0, 67.0), "node": _task_entry(1.0, 67.5, **learned)},
         "rest": {"oracle": _task_entry(0.0, 500.0, mean_final_energy=-10.0), "node": _task_entry(0.0, 500.0, mean_final_energy=-11.0, **learned)},
     }
@@ -185,13 +185,16 @@ def test_task_section_holds_models_to_the_oracle_and_names_each_miss():
     # gru: 80 steps = 1.18x the oracle's; node: 85% success < 90%; gru on stay_up: 0.88 of the oracle's fraction up
     assert "Short of a target: `gru` on `swing_up`, `node` on `swing_up`, `gru` on `stay_up`." in text
     assert "| `swing_up` | mlp | 95% [85%, 100%] | 70.0 [68.0, 72.0] |" in text and "0.95, 1.03 ✓" in text
-    assert "0.90 ✓" in text  # mlp's 0.46 / 0.5 on stay_up: no steps ratio for a fixed-length task
+    assert "| 0.92 ✓ |" in text and "| 0.94 ✓ |" in text  # mlp's and node's fraction up over the oracle's: no steps ratio there
     assert "never succeeds on `rest`" in text and "n/a: the oracle fails" in text  # no verdict without a yardstick
     assert "| node | 85% / 100% | 69.0 / 67.5 (-2%) |" in text  # the effort trade-off, on the same episodes
     assert "../metrics/figures/tasks/traces.png" in text and "../metrics/figures/tasks/rest.gif" in text
     assert "Beyond the training data" not in text  # no entry says where its states lie
-    suite["stay_up"]["oracle"]["share_above_max_energy"] = 0.2
-    suite["stay_up"]["node"]["paired_vs_oracle"] = {"mean_diff_steps": -0.03, "ci95": [-0.05, -0.01], "n": 20, "tie": False}
+    suite["stay_up"]["oracle"]["share_beyond_data"] = 0.2
+    suite["stay_up"]["node"]["paired_vs_oracle"] = {"figure": "fraction_up", "mean_diff": -0.03, "ci95": [-0.05, -0.01], "n": 20, "tie": False}
     text = "\n".join(report_tasks.section(params, suite, "../metrics/figures", None))
-    assert "`stay_up` takes the oracle there in 20% of its states, and node does worse than it" in text
+    assert "`stay_up` takes the oracle there in 20% of its states, and node does worse than it on that task" in text
+    params["tasks"]["low_effort"]["max_steps"] = 300  # swing_up runs to mpc.max_steps = 500: not the same episodes
+    text = "\n".join(report_tasks.section(params, suite, "../metrics/figures", None))
+    assert "their effort is not compared" in text and "| node | 85% / 100%" not in text
     assert report_tasks.section(params, {}, "../metrics/figures") == []

@@ -75,6 +75,8 @@ def test_swing_up_is_the_mpc_stages_task():
     s = torch.rand(5, 7, 4, dtype=torch.float64) * 4 - 2
     torch.testing.assert_close(task.cost(s, torch.zeros(5, 7, dtype=torch.long)), make_cost("hybrid")(s))
     assert (task.horizon, task.max_steps, task.start, task.until, task.line_ends) == (15, 500, "reset", None, True)
+    box = parse_params({"mpc": {"start": "box"}})
+    assert tasks.build("swing_up", box).start == tasks.build("low_effort", box).start == "box"  # the same episodes
 
 
 def test_low_effort_charges_torque_until_the_line():
@@ -96,19 +98,30 @@ def test_goal_costs_are_absorbing_and_stay_up_is_not():
     tip = tasks.build("tip_height", p)
     assert float(tip.cost(s, a)) > 0
     assert alive_mask(s, acrobot.tip_height(s) > 1.5)[0].tolist() == [1, 1, 1, 0, 0, 0]
+    after = s.clone()
+    after[0, 4:, 0] = 0.0  # back down after the goal: a plan pays nothing once it is met
+    assert float(tip.cost(after, a)) == float(tip.cost(s, a)) == pytest.approx(float(tip.cost(s[:, :3], a[:, :3])))
     longer = s.clone()
     longer[0, 3, 0] = 0.0  # one more step below: costs more
     assert float(tip.cost(longer, a)) > float(tip.cost(s, a))
     stay = tasks.build("stay_up", p)
-    up = torch.full((1, 6, 4), 0.0, dtype=torch.float64)
-    up[..., 0] = np.pi
-    assert float(stay.cost(up, a)) == pytest.approx(6 * float(stay.cost(up[:, :1], a[:, :1])))  # every step counts
+    down_again = s.clone()
+    down_again[0, 5, 0] = 0.0  # up at steps 3 and 4, hanging again at 5: that step is paid, as every step below the line
+    below = float(stay.cost(torch.zeros(1, 1, 4, dtype=torch.float64), a[:, :1]))
+    assert below > 1.0 and float(stay.cost(s, a)) == pytest.approx(3 * below + 3 * float(stay.cost(s[:, 3:4], a[:, :1])))
+    assert float(stay.cost(down_again, a)) == pytest.approx(float(stay.cost(s, a)) + below - float(stay.cost(s[:, 3:4], a[:, :1])))
     rest = tasks.build("rest", p)
     assert float(rest.cost(torch.zeros(1, 6, 4, dtype=torch.float64), a)) == 0.0  # hanging still: already at rest
     reach = tasks.build("reach", p)
     at = torch.zeros(1, 6, 4, dtype=torch.float64)
     at[..., 0] = 1.5708
     assert float(reach.cost(at, a)) == 0.0
+
+
+def test_an_energy_band_no_start_reaches_is_an_error_not_a_hang(monkeypatch):
+    monkeypatch.setattr(tasks, "START_BATCHES", 3)
+    with pytest.raises(ValueError, match=r"tasks\.rest\.start_energy: no state"):
+        tasks.energetic_start(740.0, 740.001)(0)
 
 
 def test_energetic_starts_lie_in_their_energy_range_and_replay_by_seed():
@@ -126,6 +139,11 @@ def test_energetic_starts_lie_in_their_energy_range_and_replay_by_seed():
     ({"suite": ["rest", "rest"]}, "tasks.suite"),
     ({"tip_height": {"height": 2.0}}, "tasks.tip_height.height"),
     ({"tip_height": {"height": -2.5}}, "tasks.tip_height.height"),
+    ({"tip_height": {"height": -1.95}}, "tasks.tip_height.height"),  # met where Gymnasium's reset starts
+    ({"reach": {"target": [0.1, 0.0]}}, "tasks.reach.target"),  # likewise
+    ({"rest": {"start_energy": [1000.0, 1200.0]}}, "tasks.rest.start_energy"),  # beyond what the box's starts reach
+    ({"controllers": ["node", "random"]}, "tasks.controllers"),  # no oracle to hold the models to
+    ({"episodes": 4001}, "tasks.episodes"),  # seeds 1000..5000 would reach the tuning episodes (5000 on)
     ({"reach": {"tolerance": 0.0}}, "tasks.reach.tolerance"),
     ({"reach": {"tolerance": -0.1}}, "tasks.reach.tolerance"),
     ({"reach": {"target": [1.0]}}, "tasks.reach.target"),

@@ -236,6 +236,9 @@ class MPCParams(_Strict):
 
 TaskName = Literal["swing_up", "tip_height", "reach", "stay_up", "low_effort", "rest"]
 TIP_RANGE = 2.0  # [m] the tip's height lies in [-2, 2]: link lengths 1 + 1
+RESET_TIP = -1.9  # [m] Gymnasium's reset states (angles within 0.1 rad of hanging) have the tip below this
+RESET_ANGLE = 0.1  # [rad] Gymnasium's reset draws each angle uniformly within this of hanging
+MAX_ENERGY_J = 1496.3  # [J] the most mechanical energy in the state box: upright, both velocities at their limits
 UPRIGHT_ENERGY_J = float(UPRIGHT_ENERGY)  # [J] hanging still is its negative
 
 
@@ -259,9 +262,12 @@ class TipHeightTask(_TaskParams):
 
     @model_validator(mode="after")
     def _reachable(self) -> TipHeightTask:
-        if not -TIP_RANGE < self.height < TIP_RANGE:
+        if not self.height < TIP_RANGE:
             raise ValueError(f"tasks.tip_height.height: {self.height:g} m is unreachable: the tip's height lies strictly "
                              f"between -{TIP_RANGE:g} and {TIP_RANGE:g} m (two 1 m links)")
+        if self.height <= RESET_TIP:
+            raise ValueError(f"tasks.tip_height.height: {self.height:g} m is met at or next to Gymnasium's reset (the tip starts "
+                             f"near -1.98 m): choose a height above {RESET_TIP:g} m")
         return self
 
 
@@ -280,6 +286,10 @@ class ReachTask(_TaskParams):
             raise ValueError(f"tasks.reach.target: must be [th1, th2] in rad, got {self.target}")
         if self.tolerance >= math.pi:
             raise ValueError(f"tasks.reach.tolerance: {self.tolerance:g} rad >= pi is met by every configuration")
+        wrapped = [abs(math.remainder(x, 2 * math.pi)) for x in self.target]
+        if max(wrapped) - RESET_ANGLE <= self.tolerance:
+            raise ValueError(f"tasks.reach.target: {self.target} lies within tasks.reach.tolerance ({self.tolerance:g} rad) of "
+                             "Gymnasium's reset states: episodes would start at the goal")
         return self
 
 
@@ -313,6 +323,9 @@ class RestTask(_TaskParams):
         if self.start_energy[0] < -UPRIGHT_ENERGY_J + self.tolerance:
             raise ValueError(f"tasks.rest.start_energy: {self.start_energy[0]:g} J already lies within tasks.rest.tolerance of rest "
                              f"({-UPRIGHT_ENERGY_J:g} J)")
+        if self.start_energy[0] >= MAX_ENERGY_J / 2:
+            raise ValueError(f"tasks.rest.start_energy: {self.start_energy[0]:g} J is out of reach of the state box's starts "
+                             f"(at most {MAX_ENERGY_J:g} J, and rarely above half of it)")
         return self
 
 
@@ -337,6 +350,8 @@ class TasksParams(_Strict):
             values = getattr(self, key)
             if not values or len(set(values)) != len(values):
                 raise ValueError(f"tasks.{key}: must name at least one, each once, got {values}")
+        if "oracle" not in self.controllers:
+            raise ValueError("tasks.controllers: must include oracle, the reference every learned controller is held to")
         return self
 
 
@@ -367,6 +382,11 @@ class Params(_Strict):
         missing = [c for c in self.tasks.controllers if c not in ("oracle", "random") and c not in self.models]
         if missing:
             raise ValueError(f"tasks.controllers: {missing} are not trained; add them to models {list(self.models)}")
+        evaluation = range(self.mpc.seed, self.mpc.seed + self.tasks.episodes)
+        tuning = range(self.mpc.tuning_seed, self.mpc.tuning_seed + self.mpc.tuning_episodes)
+        if evaluation.start < tuning.stop and tuning.start < evaluation.stop:
+            raise ValueError(f"tasks.episodes: episodes {evaluation.start}..{evaluation.stop - 1} overlap the tuning episodes "
+                             f"{tuning.start}..{tuning.stop - 1} (mpc.tuning_seed)")
         if self.tasks.model_seeds > self.train.common.seeds:
             raise ValueError(f"tasks.model_seeds: {self.tasks.model_seeds} is more than the {self.train.common.seeds} trained "
                              "(train.common.seeds)")

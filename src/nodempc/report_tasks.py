@@ -53,7 +53,7 @@ def _definitions(params: Mapping[str, Any]) -> list[list[str]]:
                   f"ends there, cap {t['reach']['max_steps']}, through the line", "1 + angle distance + gap to the target's energy at rest"],
         "stay_up": [f"tip above the line for >= {t['stay_up']['success_fraction']:.0%} of the steps", "reset",
                     f"fixed {t['stay_up']['max_steps']} steps, through the line", "steps below the line + height gap + energy gap"],
-        "low_effort": ["tip above the line", "reset", f"ends at the line, cap {t['low_effort']['max_steps']}",
+        "low_effort": ["tip above the line", f"`{mpc['start']}`", f"ends at the line, cap {t['low_effort']['max_steps']}",
                        f"`{mpc['cost']['kind']}` + {t['low_effort']['effort_weight']:g} x abs(torque) per step"],
         "rest": [f"energy within {t['rest']['tolerance']:g} J of hanging still (-19.6 J)",
                  f"uniform, energy in [{t['rest']['start_energy'][0]:g}, {t['rest']['start_energy'][1]:g}] J",
@@ -89,26 +89,31 @@ def _result_rows(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> tuple[
             elif oracle is not None and c not in BASE:
                 vs = "n/a: the oracle fails"
             pair = d.get("paired_vs_oracle")
-            diff = f"{pair['mean_diff_steps']:+.{2 if task in FIXED_LENGTH else 1}f} [{pair['ci95'][0]:+.2f}, {pair['ci95'][1]:+.2f}]" if pair else ""
-            above = f"{d['share_above_max_energy']:.0%}" if "share_above_max_energy" in d else ""
+            diff = f"{pair['mean_diff']:+.{2 if task in FIXED_LENGTH else 1}f} [{pair['ci95'][0]:+.2f}, {pair['ci95'][1]:+.2f}]" if pair else ""
+            above = f"{d['share_beyond_data']:.0%}" if "share_beyond_data" in d else ""
             rows.append([f"`{task}`", c, _ci(d, "success_rate", ".0%"), steps, f"{d['mean_effort']:.1f}", _figure(task, d), above, diff, vs])
     return rows, misses, unsolved
 
 
 def _beyond_data(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> str:
-    """Which tasks take the oracle beyond the training data's energy (>= ``BEYOND_DATA`` of its states), and which
-    models fall behind it there, episode by episode."""
+    """Which tasks take the oracle beyond the training data (>= ``BEYOND_DATA`` of its states), and which models fall
+    behind it on those tasks, over whole episodes (paired)."""
     parts = []
     for task, by in tasks.items():
-        share = by.get("oracle", {}).get("share_above_max_energy", 0.0)
+        share = by.get("oracle", {}).get("share_beyond_data", 0.0)
         if share < BEYOND_DATA:
             continue
         worse = [c for c, d in by.items() if c not in BASE and "paired_vs_oracle" in d
                  and (d["paired_vs_oracle"]["ci95"][1] < 0 if task in FIXED_LENGTH else d["paired_vs_oracle"]["ci95"][0] > 0)]
         parts.append(f"`{task}` takes the oracle there in {share:.0%} of its states" +
-                     (f", and {', '.join(worse)} do{'es' if len(worse) == 1 else ''} worse than it, episode by episode (paired "
-                      "intervals clear of 0)" if worse else ""))
-    return ("Beyond the training data's energy: " + "; ".join(parts) + ".") if parts else ""
+                     (f", and {', '.join(worse)} do{'es' if len(worse) == 1 else ''} worse than it on that task, over whole episodes "
+                      "(paired intervals clear of 0)" if worse else ""))
+    return ("Beyond the training data: " + "; ".join(parts) + ".") if parts else ""
+
+
+def _data_energy(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> str:
+    values = {d["data_energy_p99"] for by in tasks.values() for d in by.values() if "data_energy_p99" in d}
+    return f"{values.pop():.1f} J" if len(values) == 1 else "n/a"
 
 
 def _dense(params: Mapping[str, Any], task: str) -> int:
@@ -130,9 +135,14 @@ def _cost_rows(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mappi
     return rows
 
 
-def _tradeoff(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[str]:
+def _tradeoff(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[str]:
     if "swing_up" not in tasks or "low_effort" not in tasks:
         return []
+    t, mpc = params["tasks"], params["mpc"]
+    cap = t["swing_up"]["max_steps"] or mpc["max_steps"]
+    horizons = {t[n]["horizon"] or mpc["planner"]["horizon"] for n in ("swing_up", "low_effort")}
+    if cap != t["low_effort"]["max_steps"] or len(horizons) > 1:
+        return ["`swing_up` and `low_effort` run with different caps or horizons here: their effort is not compared.", ""]
     rows = []
     for c, low in tasks["low_effort"].items():
         base = tasks["swing_up"].get(c)
@@ -147,7 +157,7 @@ def _tradeoff(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[str]
             _table(["controller", "success", "mean steps", "mean effort"], rows), ""]
 
 
-def _dqn(dqn: Mapping[str, Any] | None) -> str:
+def _dqn(dqn: Mapping[str, Any] | None, samples: int) -> str:
     if not dqn or "dqn" not in dqn:
         return ""
     d = dqn["dqn"]
@@ -155,8 +165,9 @@ def _dqn(dqn: Mapping[str, Any] | None) -> str:
     return (f" A model-free policy learns one reward: DQN ([`benchmarks/dqn.json`](../benchmarks/dqn.json)) took "
             f"{d['protocol']['steps']:,} env steps and {min(seconds):.0f}-{max(seconds):.0f} s of training (with its checkpoint "
             f"evaluations) per agent seed for the swing-up alone, first reaching 95% success at {d['transitions_to_95']:,} transitions; "
-            "each task above would need a run of its own. The MPC rows above took no env step and no training beyond the one "
-            "model: their cost is the planning below, paid per action.")
+            f"each task above would need a run of its own. The models above were trained once, on {samples:,} random-action "
+            "transitions, and took no further env step or training for any task: their cost per task is the planning below, "
+            "paid per action.")
 
 
 def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[str, Any]]] | None, figures: str,
@@ -169,6 +180,7 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
     mpc = params["mpc"]
     rows, misses, unsolved = _result_rows(tasks)
     seeds = t["model_seeds"]
+    which = f"the seed-{params['seed']} model" if seeds == 1 else f"the first {seeds} model seeds"
     any_files = next((d["model_files"] for by in tasks.values() for d in by.values() if "model_files" in d), {})
     out = [
         "## Other tasks, same models",
@@ -177,7 +189,7 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
         "set in `params.yaml` under `tasks`. The trained checkpoints plan for every task unchanged: no retraining (each learned entry of "
         f"`metrics/tasks.json` names the model files it read with their SHA-256, e.g. `{next(iter(any_files), '')}`). "
         f"{t['episodes']} episodes per task on Acrobot-v1, seeds {mpc['seed']}-{mpc['seed'] + t['episodes'] - 1} for every controller "
-        f"(paired), {'the seed-0 model' if seeds == 1 else f'the first {seeds} model seeds'} of each architecture"
+        f"(paired), {which} of each architecture"
         + (" (the mpc stage carries the statistics over model seeds)" if seeds == 1 else "") + f"; planner `{mpc['planner']['method']}`, "
         f"{mpc['planner']['samples']} samples x {mpc['planner']['iterations']} iterations. Costs and horizons were chosen on the tuning "
         f"episodes (seeds {mpc['tuning_seed']}+), never these. A task whose goal lies beyond the line runs the same Gymnasium environment "
@@ -188,12 +200,11 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
         f"Success with its 95% Wilson interval; mean steps to the goal (the cap where missed) or, for `stay_up`, the mean fraction "
         f"of steps with the tip above the line, with 95% t intervals. vs oracle: success ratio (`stay_up`: fraction-up ratio) and "
         f"steps ratio; ✓ where >= {SUCCESS_TARGET:.0%} and <= {1 + STEPS_TARGET:.2f}. Paired diff: the mean over the episodes of the "
-        "controller's steps (`stay_up`: fraction up) minus the oracle's on the same episode, with its 95% t interval. States > max "
-        f"energy: the share of the states the episodes visit with more mechanical energy than `collect.max_energy` "
-        f"({params['collect']['max_energy']:g} J), the bound of the training data's energetic starts: where the models are "
-        "extrapolating.",
+        "controller's steps (`stay_up`: fraction up) minus the oracle's on the same episode, with its 95% t interval. States beyond the "
+        f"data: the share of the states the episodes visit with more mechanical energy than 99% of the train split's states "
+        f"({_data_energy(tasks)}), where the data thins out and the models extrapolate.",
         "",
-        _table(["task", "controller", "success", "steps / fraction up", "effort", "task figure", "states > max energy", "paired diff vs oracle",
+        _table(["task", "controller", "success", "steps / fraction up", "effort", "task figure", "states beyond the data", "paired diff vs oracle",
                 "vs oracle"], rows),
         "",
         ("Every learned model meets both targets on every task the oracle solves." if not misses else
@@ -202,10 +213,10 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
            if unsolved else ""),
         "",
         *([_beyond_data(tasks), ""] if _beyond_data(tasks) else []),
-        *_tradeoff(tasks),
+        *_tradeoff(params, tasks),
         "Planning cost per action: one-step predictions computed (after sharing action prefixes, `planning/fused.py`) against "
         "the dense count (samples x iterations x horizon), and the model's multiply-accumulates (predictions x MACs per prediction). "
-        "Milliseconds per plan are in `metrics/timings/tasks.json` (wall time, not a pipeline output)." + _dqn(dqn),
+        "Milliseconds per plan are in `metrics/timings/tasks.json` (wall time, not a pipeline output)." + _dqn(dqn, params["collect"]["samples"]),
         "",
         _table(["task", "dense", "oracle", *[f"{m}: predictions x MACs" for m in models]], _cost_rows(params, tasks, models)),
         "",

@@ -10,7 +10,7 @@ swing_up       the tip above the line (Gymnasium's end)     mpc.start           
 tip_height     the tip above ``height``                     Gymnasium's reset                 ends at the height
 reach          both joint angles within ``tolerance``       Gymnasium's reset                 ends there
 stay_up        time up >= ``success_fraction``              Gymnasium's reset                 fixed ``max_steps``, no end
-low_effort     the line, as swing_up (and its effort)       Gymnasium's reset                 ends at the line
+low_effort     the line, as swing_up (and its effort)       mpc.start, as swing_up            ends at the line
 rest           energy within ``tolerance`` of rest          uniform, energy in a range        ends at rest
 =============  ===========================================  ================================  =============================
 
@@ -113,17 +113,22 @@ def potential_at(target: Sequence[float]) -> float:
     return float(acrobot.energy(np.array([target[0], target[1], 0.0, 0.0])))
 
 
+START_BATCHES = 1000  # rejection-sampling batches of 256 before an energy band counts as out of reach
+
+
 def energetic_start(low: float, high: float) -> Callable[[int], np.ndarray]:
     """Starts uniform over the state box, rejection-sampled to mechanical energy in [low, high] J, seeded by the episode."""
 
     def start(seed: int) -> np.ndarray:
         rng = np.random.default_rng(seed)
-        while True:
+        for _ in range(START_BATCHES):
             cand = rng.uniform(-acrobot.STATE_HIGH, acrobot.STATE_HIGH, size=(256, 4))
             e = acrobot.energy(cand)
             ok = np.flatnonzero((e >= low) & (e <= high))
             if ok.size:
                 return cand[ok[0]]
+        raise ValueError(f"tasks.rest.start_energy: no state of the box with energy in [{low:g}, {high:g}] J in "
+                         f"{256 * START_BATCHES:,} draws (episode seed {seed}); widen the band")
 
     return start
 
@@ -154,7 +159,7 @@ def build(name: str, params: Params) -> Task:
         def low_effort_cost(s: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
             return base(s) + w * _torque_paid(s, actions).sum(1)
 
-        return Task(name, low_effort_cost, horizon, t.max_steps, "reset", None, True, tip, tip_label, 1.0)
+        return Task(name, low_effort_cost, horizon, t.max_steps, mpc.start, None, True, tip, tip_label, 1.0)  # swing_up's starts
     if name == "tip_height":
         h, hw, ew = t.height, t.height_weight, t.energy_weight
 
@@ -230,9 +235,10 @@ def summarize(task: Task, by_seed: Sequence[Sequence[Episode]], seeds: Sequence[
         out["per_seed"] = [{"seed": int(s), **{k: v for k, v in _summary(task, eps).items() if k in ("episodes", "success_rate", "mean_steps",
                             "fraction_up")}} for s, eps in zip(seeds, by_seed, strict=True)]
     if reference is not None:
-        if [e.seed for e in reference] != [e.seed for e in by_seed[0]]:
+        if any([e.seed for e in reference] != [e.seed for e in eps] for eps in by_seed):
             raise ValueError("tasks.summarize: the reference ran other episode seeds; a paired comparison needs the same")
         key = merit(task)
         values = np.array([[task.measure(e)[key] for e in eps] for eps in by_seed])
-        out["paired_vs_oracle"] = {"figure": key, **paired_difference(values, np.array([task.measure(e)[key] for e in reference]))}
+        pair = paired_difference(values, np.array([task.measure(e)[key] for e in reference]))
+        out["paired_vs_oracle"] = {"figure": key, "mean_diff": pair.pop("mean_diff_steps"), **pair}  # of steps or fraction up
     return out
