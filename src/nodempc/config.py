@@ -41,6 +41,11 @@ def steps_in(seconds: float, dt: float) -> int:
     return round(seconds / dt)
 
 
+def overlap(a: range, b: range) -> bool:
+    """Whether two ranges of episode seeds share a seed."""
+    return a.start < b.stop and b.start < a.stop
+
+
 class ParamsError(ValueError):
     """params.yaml is missing, unreadable or invalid; the message is one line naming the key."""
 
@@ -220,7 +225,7 @@ class MPCParams(_Strict):
             raise ValueError("mpc.controllers: must name at least one controller")
         evaluation = range(self.seed, self.seed + self.episodes)
         tuning = range(self.tuning_seed, self.tuning_seed + self.tuning_episodes)
-        if evaluation.start < tuning.stop and tuning.start < evaluation.stop:
+        if overlap(evaluation, tuning):
             raise ValueError(f"mpc.tuning_seed: tuning episodes {tuning.start}..{tuning.stop - 1} overlap the evaluation "
                              f"episodes {evaluation.start}..{evaluation.stop - 1}")
         if self.cost.kind in self.extra_costs:
@@ -376,15 +381,13 @@ class Params(_Strict):
             raise ValueError("models: must name at least one model")
         if len(set(self.models)) != len(self.models):
             raise ValueError("models: names must be unique")
-        missing = [c for c in self.mpc.controllers if c not in ("oracle", "oracle_report", "random") and c not in self.models]
-        if missing:
-            raise ValueError(f"mpc.controllers: {missing} are not trained; add them to models {list(self.models)}")
-        missing = [c for c in self.tasks.controllers if c not in ("oracle", "random") and c not in self.models]
-        if missing:
-            raise ValueError(f"tasks.controllers: {missing} are not trained; add them to models {list(self.models)}")
+        for key, controllers in (("mpc.controllers", self.mpc.controllers), ("tasks.controllers", self.tasks.controllers)):
+            missing = [c for c in controllers if c not in ("oracle", "oracle_report", "random") and c not in self.models]
+            if missing:
+                raise ValueError(f"{key}: {missing} are not trained; add them to models {list(self.models)}")
         evaluation = range(self.mpc.seed, self.mpc.seed + self.tasks.episodes)
         tuning = range(self.mpc.tuning_seed, self.mpc.tuning_seed + self.mpc.tuning_episodes)
-        if evaluation.start < tuning.stop and tuning.start < evaluation.stop:
+        if overlap(evaluation, tuning):
             raise ValueError(f"tasks.episodes: episodes {evaluation.start}..{evaluation.stop - 1} overlap the tuning episodes "
                              f"{tuning.start}..{tuning.stop - 1} (mpc.tuning_seed)")
         if self.tasks.model_seeds > self.train.common.seeds:

@@ -202,8 +202,8 @@ def build(name: str, params: Params) -> Task:
                 False, acrobot.energy, "mechanical energy [J]", REST_ENERGY + tol)
 
 
-def _summary(task: Task, episodes: Sequence[Episode]) -> dict[str, Any]:
-    rows = [task.measure(e) for e in episodes]
+def _summary(task: Task, rows: Sequence[dict[str, float]]) -> dict[str, Any]:
+    """Statistics of the measured episodes (``Task.measure`` of each)."""
     n = len(rows)
     succ = int(sum(r["success"] for r in rows))
     out: dict[str, Any] = {"episodes": n, "success_rate": succ / n, "success_rate_ci95": list(wilson_interval(succ, n))}
@@ -230,15 +230,16 @@ def summarize(task: Task, by_seed: Sequence[Sequence[Episode]], seeds: Sequence[
     ``seeds``: ``per_seed`` entries; with the oracle's episodes on the same seeds as ``reference``:
     ``paired_vs_oracle`` on the task's merit (stay_up: fraction up, else steps; see ``stats.paired_difference``).
     """
-    out = _summary(task, [e for eps in by_seed for e in eps])
+    measured = [[task.measure(e) for e in eps] for eps in by_seed]  # each episode once
+    out = _summary(task, [r for rows in measured for r in rows])
     if seeds is not None:
-        out["per_seed"] = [{"seed": int(s), **{k: v for k, v in _summary(task, eps).items() if k in ("episodes", "success_rate", "mean_steps",
-                            "fraction_up")}} for s, eps in zip(seeds, by_seed, strict=True)]
+        out["per_seed"] = [{"seed": int(s), **{k: v for k, v in _summary(task, rows).items() if k in ("episodes", "success_rate", "mean_steps",
+                            "fraction_up")}} for s, rows in zip(seeds, measured, strict=True)]
     if reference is not None:
         if any([e.seed for e in reference] != [e.seed for e in eps] for eps in by_seed):
             raise ValueError("tasks.summarize: the reference ran other episode seeds; a paired comparison needs the same")
         key = merit(task)
-        values = np.array([[task.measure(e)[key] for e in eps] for eps in by_seed])
+        values = np.array([[r[key] for r in rows] for rows in measured])
         pair = paired_difference(values, np.array([task.measure(e)[key] for e in reference]))
         out["paired_vs_oracle"] = {"figure": key, "mean_diff": pair.pop("mean_diff_steps"), **pair}  # of steps or fraction up
     return out
