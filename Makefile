@@ -26,27 +26,27 @@ repro: venv
 # The report's own setup as a DVC experiment (presets/ablation.yaml, step as-reported), exported to
 # presets/results/as-reported; the report then shows its figures beside this run.
 as-reported: venv
-	$(RUN) python -m nodempc.presets run as-reported
+	$(RUN) python -m nodempc.studies.presets run as-reported
 	$(RUN) dvc repro
 
 # Every ablation step from as-reported to the defaults, queued, two at a time; each exported to
 # presets/results/, then the report shows them all (about 1.5 hours on 2 cores).
 ablation: venv
-	$(RUN) python -m nodempc.presets ablation 2
+	$(RUN) python -m nodempc.studies.presets ablation 2
 	$(RUN) dvc repro
 
 # Continuous time: irregular samples (presets/studies.yaml), queued and exported; the report shows it.
 irregular: venv
-	$(RUN) python -m nodempc.presets queue irregular
+	$(RUN) python -m nodempc.studies.presets queue irregular
 	$(RUN) dvc queue start -j 1
 	$(RUN) dvc queue logs --follow irregular > /dev/null
-	$(RUN) python -m nodempc.presets export irregular
+	$(RUN) python -m nodempc.studies.presets export irregular
 	$(RUN) dvc repro
 
 # The data-size study: the pipeline at 100 ... 50,000 random transitions (mixture and reset-only), queued two at a
 # time, exported to presets/results/ with the summary presets/results/datasize.json; the report shows it.
 datasize: venv
-	$(RUN) python -m nodempc.datasize run 2
+	$(RUN) python -m nodempc.studies.datasize run 2
 	$(RUN) dvc repro
 
 # The model-free peer: SB3 DQN with the RL Zoo's Acrobot-v1 hyperparameters -> benchmarks/dqn.json (~8 min per seed).
@@ -56,9 +56,9 @@ dqn: venv
 # The model-based RL loop (NODE, MLP, GRU, 3 seeds), 5-member ensembles over its first rounds, and single models
 # against ensembles on random data alone -> metrics/mbrl.json; the report draws them beside benchmarks/dqn.json.
 mbrl: venv
-	$(RUN) python -m nodempc.mbrl
-	$(RUN) python -m nodempc.mbrl --models node mlp --members 5 --rounds 3
-	$(RUN) python -m nodempc.mbrl --models node mlp --members 1 5 --rounds 0 --initial 500
+	$(RUN) python -m nodempc.studies.mbrl
+	$(RUN) python -m nodempc.studies.mbrl --models node mlp --members 5 --rounds 3
+	$(RUN) python -m nodempc.studies.mbrl --models node mlp --members 1 5 --rounds 0 --initial 500
 	$(RUN) dvc repro
 
 bench: venv
@@ -67,7 +67,7 @@ bench: venv
 # The README's results block, from metrics/, metrics/timings/, benchmarks/results.json and presets/results/
 # (run after `make repro`, `make bench` or `make ablation`; tests/test_readme.py fails while it is stale).
 readme: venv
-	$(RUN) python -m nodempc.readme
+	$(RUN) python -m nodempc.report.readme
 
 test: venv
 	$(RUN) python -m pytest -q

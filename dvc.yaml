@@ -8,7 +8,22 @@ stages:
     deps:
       - stages/validate.py
       - stages/_env.py
+      - src/nodempc/__init__.py
+      - src/nodempc/cli.py
       - src/nodempc/config.py
+      - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/data
+      - src/nodempc/models/__init__.py
+      - src/nodempc/models/base.py
+      - src/nodempc/models/gru.py
+      - src/nodempc/models/mlp.py
+      - src/nodempc/models/node.py
+      - src/nodempc/models/training.py
+      - src/nodempc/plants
+      - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/runs.py
+      - src/nodempc/tracking/timings.py
       - params.yaml
     outs:
       - data/validated:
@@ -17,10 +32,25 @@ stages:
   collect:
     cmd: python3 stages/collect.py --out data/raw/transitions.parquet --metrics metrics/collect.json
     deps:
-      - data/validated
       - stages/collect.py
-      - src/nodempc/acrobot.py
-      - src/nodempc/data.py
+      - stages/_env.py
+      - src/nodempc/__init__.py
+      - src/nodempc/cli.py
+      - src/nodempc/config.py
+      - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/data
+      - src/nodempc/models/__init__.py
+      - src/nodempc/models/base.py
+      - src/nodempc/models/gru.py
+      - src/nodempc/models/mlp.py
+      - src/nodempc/models/node.py
+      - src/nodempc/models/training.py
+      - src/nodempc/plants
+      - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/runs.py
+      - src/nodempc/tracking/timings.py
+      - data/validated
     params:
       - seed
       - collect
@@ -35,7 +65,23 @@ stages:
       --test data/split/test.parquet --metrics metrics/split.json
     deps:
       - stages/split.py
-      - src/nodempc/data.py
+      - stages/_env.py
+      - src/nodempc/__init__.py
+      - src/nodempc/cli.py
+      - src/nodempc/config.py
+      - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/data
+      - src/nodempc/models/__init__.py
+      - src/nodempc/models/base.py
+      - src/nodempc/models/gru.py
+      - src/nodempc/models/mlp.py
+      - src/nodempc/models/node.py
+      - src/nodempc/models/training.py
+      - src/nodempc/plants
+      - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/runs.py
+      - src/nodempc/tracking/timings.py
       - data/raw/transitions.parquet
     params:
       - seed
@@ -54,13 +100,20 @@ stages:
         --metrics metrics/train/${item}.json --curve metrics/train/${item}_loss.csv
       deps:
         - stages/train.py
-        - src/nodempc/acrobot.py
-        - src/nodempc/data.py
-        - src/nodempc/features.py
-        - src/nodempc/fit.py
+        - stages/_env.py
+        - src/nodempc/__init__.py
+        - src/nodempc/cli.py
+        - src/nodempc/config.py
+        - src/nodempc/io.py
+        - src/nodempc/kernels.py
         - src/nodempc/seeding.py
-        - src/nodempc/training.py
+        - src/nodempc/data
         - src/nodempc/models
+        - src/nodempc/plants
+        - src/nodempc/tracking/__init__.py
+        - src/nodempc/tracking/registry.py
+        - src/nodempc/tracking/runs.py
+        - src/nodempc/tracking/timings.py
         - data/split/train.parquet
         - data/split/test.parquet
       params:
@@ -88,15 +141,34 @@ stages:
     cmd: python3 stages/horizon.py --models data/models --metrics metrics/horizon.json --figures metrics/figures/horizon
     deps:
       - stages/horizon.py
-      - src/nodempc/acrobot.py
-      - src/nodempc/data.py
-      - src/nodempc/evaluation.py
-      - src/nodempc/features.py
-      - src/nodempc/models
-      - src/nodempc/training.py
-      - src/nodempc/planning
-      - src/nodempc/control.py
-      - src/nodempc/plotting.py
+      - stages/_env.py
+      - src/nodempc/__init__.py
+      - src/nodempc/cli.py
+      - src/nodempc/config.py
+      - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/stats.py
+      - src/nodempc/data
+      - src/nodempc/evaluation/__init__.py
+      - src/nodempc/evaluation/horizon.py
+      - src/nodempc/models/__init__.py
+      - src/nodempc/models/base.py
+      - src/nodempc/models/gru.py
+      - src/nodempc/models/mlp.py
+      - src/nodempc/models/node.py
+      - src/nodempc/models/training.py
+      - src/nodempc/planning/__init__.py
+      - src/nodempc/planning/costs.py
+      - src/nodempc/planning/episodes.py
+      - src/nodempc/planning/fused.py
+      - src/nodempc/planning/mpc.py
+      - src/nodempc/planning/optimizers.py
+      - src/nodempc/plants
+      - src/nodempc/report/__init__.py
+      - src/nodempc/report/plotting.py
+      - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/runs.py
+      - src/nodempc/tracking/timings.py
       - data/models
     params:
       - seed
@@ -122,16 +194,33 @@ stages:
     cmd: python3 stages/horizon_dt.py --models data/models --metrics metrics/horizon_dt.json --figures metrics/figures/horizon_dt
     deps:
       - stages/horizon_dt.py
-      - src/nodempc/acrobot.py
-      - src/nodempc/continuous.py
-      - src/nodempc/data.py
-      - src/nodempc/evaluation.py
-      - src/nodempc/features.py
-      - src/nodempc/models
-      - src/nodempc/training.py
-      - src/nodempc/planning
-      - src/nodempc/control.py
-      - src/nodempc/plotting.py
+      - stages/_env.py
+      - src/nodempc/__init__.py
+      - src/nodempc/cli.py
+      - src/nodempc/config.py
+      - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/stats.py
+      - src/nodempc/data
+      - src/nodempc/evaluation
+      - src/nodempc/models/__init__.py
+      - src/nodempc/models/base.py
+      - src/nodempc/models/gru.py
+      - src/nodempc/models/mlp.py
+      - src/nodempc/models/node.py
+      - src/nodempc/models/training.py
+      - src/nodempc/planning/__init__.py
+      - src/nodempc/planning/costs.py
+      - src/nodempc/planning/episodes.py
+      - src/nodempc/planning/fused.py
+      - src/nodempc/planning/mpc.py
+      - src/nodempc/planning/optimizers.py
+      - src/nodempc/plants
+      - src/nodempc/report/__init__.py
+      - src/nodempc/report/plotting.py
+      - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/runs.py
+      - src/nodempc/tracking/timings.py
       - data/models
     params:
       - seed
@@ -157,14 +246,33 @@ stages:
     cmd: python3 stages/mpc.py --models data/models --metrics metrics/mpc.json --figures metrics/figures/mpc
     deps:
       - stages/mpc.py
-      - src/nodempc/acrobot.py
-      - src/nodempc/features.py
-      - src/nodempc/models
-      - src/nodempc/training.py
-      - src/nodempc/planning
-      - src/nodempc/control.py
+      - stages/_env.py
+      - src/nodempc/__init__.py
+      - src/nodempc/cli.py
+      - src/nodempc/config.py
+      - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/seeding.py
       - src/nodempc/stats.py
-      - src/nodempc/plotting.py
+      - src/nodempc/data
+      - src/nodempc/models/__init__.py
+      - src/nodempc/models/base.py
+      - src/nodempc/models/gru.py
+      - src/nodempc/models/mlp.py
+      - src/nodempc/models/node.py
+      - src/nodempc/models/training.py
+      - src/nodempc/planning/__init__.py
+      - src/nodempc/planning/costs.py
+      - src/nodempc/planning/episodes.py
+      - src/nodempc/planning/fused.py
+      - src/nodempc/planning/mpc.py
+      - src/nodempc/planning/optimizers.py
+      - src/nodempc/plants
+      - src/nodempc/report/__init__.py
+      - src/nodempc/report/plotting.py
+      - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/runs.py
+      - src/nodempc/tracking/timings.py
       - data/models
     params:
       - seed
@@ -191,14 +299,33 @@ stages:
     cmd: python3 stages/rates.py --models data/models --metrics metrics/rates.json --figures metrics/figures/rates
     deps:
       - stages/rates.py
-      - src/nodempc/acrobot.py
-      - src/nodempc/features.py
-      - src/nodempc/models
-      - src/nodempc/training.py
-      - src/nodempc/planning
-      - src/nodempc/control.py
+      - stages/_env.py
+      - src/nodempc/__init__.py
+      - src/nodempc/cli.py
+      - src/nodempc/config.py
+      - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/seeding.py
       - src/nodempc/stats.py
-      - src/nodempc/plotting.py
+      - src/nodempc/data
+      - src/nodempc/models/__init__.py
+      - src/nodempc/models/base.py
+      - src/nodempc/models/gru.py
+      - src/nodempc/models/mlp.py
+      - src/nodempc/models/node.py
+      - src/nodempc/models/training.py
+      - src/nodempc/planning/__init__.py
+      - src/nodempc/planning/costs.py
+      - src/nodempc/planning/episodes.py
+      - src/nodempc/planning/fused.py
+      - src/nodempc/planning/mpc.py
+      - src/nodempc/planning/optimizers.py
+      - src/nodempc/plants
+      - src/nodempc/report/__init__.py
+      - src/nodempc/report/plotting.py
+      - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/runs.py
+      - src/nodempc/tracking/timings.py
       - data/models
     params:
       - seed
@@ -225,16 +352,34 @@ stages:
       --figures metrics/figures/tasks
     deps:
       - stages/tasks.py
-      - src/nodempc/tasks.py
-      - src/nodempc/acrobot.py
-      - src/nodempc/features.py
-      - src/nodempc/models
-      - src/nodempc/training.py
-      - src/nodempc/planning
-      - src/nodempc/control.py
+      - stages/_env.py
+      - src/nodempc/__init__.py
+      - src/nodempc/cli.py
+      - src/nodempc/config.py
+      - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/seeding.py
       - src/nodempc/stats.py
-      - src/nodempc/plotting.py
-      - src/nodempc/data.py
+      - src/nodempc/data
+      - src/nodempc/models/__init__.py
+      - src/nodempc/models/base.py
+      - src/nodempc/models/gru.py
+      - src/nodempc/models/mlp.py
+      - src/nodempc/models/node.py
+      - src/nodempc/models/training.py
+      - src/nodempc/planning/__init__.py
+      - src/nodempc/planning/costs.py
+      - src/nodempc/planning/episodes.py
+      - src/nodempc/planning/fused.py
+      - src/nodempc/planning/mpc.py
+      - src/nodempc/planning/optimizers.py
+      - src/nodempc/planning/tasks
+      - src/nodempc/plants
+      - src/nodempc/report/__init__.py
+      - src/nodempc/report/plotting.py
+      - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/runs.py
+      - src/nodempc/tracking/timings.py
       - data/models
       - data/split/train.parquet
     params:
@@ -261,17 +406,51 @@ stages:
       --presets-spec presets/ablation.yaml --mbrl metrics/mbrl.json --dqn benchmarks/dqn.json
     deps:
       - stages/report.py
+      - stages/_env.py
+      - src/nodempc/__init__.py
+      - src/nodempc/cli.py
+      - src/nodempc/config.py
+      - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/stats.py
+      - src/nodempc/data
+      - src/nodempc/models/__init__.py
+      - src/nodempc/models/base.py
+      - src/nodempc/models/gru.py
+      - src/nodempc/models/mlp.py
+      - src/nodempc/models/node.py
+      - src/nodempc/models/training.py
+      - src/nodempc/planning/__init__.py
+      - src/nodempc/planning/costs.py
+      - src/nodempc/planning/episodes.py
+      - src/nodempc/planning/fused.py
+      - src/nodempc/planning/mpc.py
+      - src/nodempc/planning/optimizers.py
+      - src/nodempc/planning/tasks/__init__.py
+      - src/nodempc/planning/tasks/base.py
+      - src/nodempc/planning/tasks/low_effort.py
+      - src/nodempc/planning/tasks/reach.py
+      - src/nodempc/planning/tasks/rest.py
+      - src/nodempc/planning/tasks/stay_up.py
+      - src/nodempc/planning/tasks/summary.py
+      - src/nodempc/planning/tasks/swing_up.py
+      - src/nodempc/planning/tasks/tip_height.py
+      - src/nodempc/plants
+      - src/nodempc/report/__init__.py
+      - src/nodempc/report/build.py
+      - src/nodempc/report/continuous.py
+      - src/nodempc/report/datasize.py
+      - src/nodempc/report/plotting.py
+      - src/nodempc/report/results.py
+      - src/nodempc/report/tables.py
+      - src/nodempc/report/tasks.py
+      - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/runs.py
+      - src/nodempc/tracking/timings.py
       - presets/results
       - metrics/mbrl.json
       - benchmarks/dqn.json
       - presets/ablation.yaml
-      - src/nodempc/report.py
-      - src/nodempc/report_continuous.py
-      - src/nodempc/report_data.py
-      - src/nodempc/report_tasks.py
-      - src/nodempc/results.py
-      - src/nodempc/planning
-      - src/nodempc/plotting.py
       - metrics/train
       - metrics/horizon.json
       - metrics/horizon_dt.json

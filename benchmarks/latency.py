@@ -34,10 +34,10 @@ import numpy as np
 import torch
 
 from nodempc.config import PlannerParams, load_params
-from nodempc.control import run_episode, run_episodes
 from nodempc.models import TransitionModel, macs_per_step
+from nodempc.models.training import load_checkpoint
 from nodempc.planning import make_controller
-from nodempc.training import load_checkpoint
+from nodempc.planning.episodes import run_episode, run_episodes
 
 SINGLE_STEPS = 40  # [steps] of each single-episode timing run (the swing-up's first half)
 BATCH_STEPS = 60  # [steps] cap of the batched timing run

@@ -24,10 +24,10 @@ from torch import nn
 from torchdiffeq import odeint
 
 import nodempc.models.node  # noqa: F401  (registers rk4_classic)
-from nodempc import acrobot
 from nodempc.data import sample_starts
-from nodempc.evaluation import angle_error
-from nodempc.training import load_checkpoint
+from nodempc.evaluation.horizon import angle_error
+from nodempc.models.training import load_checkpoint
+from nodempc.plants import acrobot
 
 STARTS = 2000
 SOLVERS = [("rk4_classic", {}), ("rk4", {}), ("midpoint", {}), ("euler", {}), ("dopri5", {"rtol": 1e-7, "atol": 1e-9})]

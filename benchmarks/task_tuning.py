@@ -19,11 +19,10 @@ from typing import Any
 import torch
 import yaml
 
-from nodempc import tasks
 from nodempc.config import parse_params
-from nodempc.control import run_episodes
 from nodempc.io import write_text
-from nodempc.planning import make_controller
+from nodempc.planning import make_controller, tasks
+from nodempc.planning.episodes import run_episodes
 
 # (task, overrides of params.tasks.<task>); the defaults of params.yaml come first for each task.
 VARIANTS: list[tuple[str, dict[str, Any]]] = [

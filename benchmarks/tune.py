@@ -29,9 +29,9 @@ import torch
 
 from nodempc.config import Params, load_params
 from nodempc.data import read_table, split_by_episode, to_windows
-from nodempc.fit import CodecConfig, fit_seeds
 from nodempc.models import TransitionModel
-from nodempc.training import TrainConfig, evaluate_loss, window_length
+from nodempc.models.fit import CodecConfig, fit_seeds
+from nodempc.models.training import TrainConfig, evaluate_loss, window_length
 
 log = logging.getLogger("tune")
 

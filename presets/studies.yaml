@@ -1,6 +1,6 @@
 # Stand-alone experiments: each one's overrides apply to the default params.yaml alone (not cumulative,
-# unlike presets/ablation.yaml). Run: `python -m nodempc.presets queue NAME` (then `dvc queue start`) or
-# `python -m nodempc.presets run NAME` (in a temporary copy), and `python -m nodempc.presets export NAME`.
+# unlike presets/ablation.yaml). Run: `python -m nodempc.studies.presets queue NAME` (then `dvc queue start`) or
+# `python -m nodempc.studies.presets run NAME` (in a temporary copy), and `python -m nodempc.studies.presets export NAME`.
 irregular:
   doc: "Irregular samples: every transition its own step, uniform over 0.05-0.4 s; the NODE integrates each over its dt, the MLP and GRU take dt as an input. Queried from 0.025 to 0.5 s (inside and outside the training range), controlling at 0.2 and 0.1 s"
   set:

@@ -8,11 +8,12 @@ import logging
 import time
 from collections import Counter
 
-from nodempc import timings, tracking
+from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
 from nodempc.data import collect, write_table
 from nodempc.io import write_json
+from nodempc.tracking import timings
 
 log = logging.getLogger("nodempc.collect")
 

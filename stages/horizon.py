@@ -9,14 +9,16 @@ from pathlib import Path
 
 import numpy as np
 
-from nodempc import evaluation, plotting, tracking
+from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
-from nodempc.control import closed_loop_true
 from nodempc.data import sample_starts
+from nodempc.evaluation import horizon as evaluation
 from nodempc.io import write_json
+from nodempc.models.training import load_trained
 from nodempc.planning import make_controller
-from nodempc.training import CheckpointError, load_checkpoint
+from nodempc.planning.episodes import closed_loop_true
+from nodempc.report import plotting
 
 log = logging.getLogger("nodempc.horizon")
 PERTURBATIONS = (1e-2, 1e-4)  # [rad, rad/s] start errors of the exact-dynamics reference rows
@@ -40,11 +42,7 @@ def eval_sets(params: Params, history: int) -> list[evaluation.EvalSet]:
 
 def main(params: Params, args: argparse.Namespace) -> None:
     h = params.horizon
-    paths = {m: sorted((Path(args.models) / m).glob("seed*.pt")) for m in params.models}
-    for m, found in paths.items():
-        if not found:
-            raise CheckpointError(f"{Path(args.models) / m}: no model files (run: dvc repro train@{m})")
-    models = {m: [load_checkpoint(p)[0] for p in found] for m, found in paths.items()}
+    models, _ = load_trained(args.models, params.models)
     with tracking.stage_run("horizon", params.model_dump()) as run:
         run.log_params(flatten({"seed": params.seed, "models": params.models, "horizon": h.model_dump(exclude={"dts", "seconds"}),
                                 "collect": {"max_energy": params.collect.max_energy},

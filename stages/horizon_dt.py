@@ -9,15 +9,18 @@ from pathlib import Path
 
 import numpy as np
 
-from nodempc import acrobot, continuous, plotting, tracking
+from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
-from nodempc.control import closed_loop_true
 from nodempc.data import sample_starts
-from nodempc.evaluation import aggregate_seeds, check_in_box
+from nodempc.evaluation import continuous
+from nodempc.evaluation.horizon import aggregate_seeds, check_in_box
 from nodempc.io import write_json
+from nodempc.models.training import load_trained
 from nodempc.planning import make_controller
-from nodempc.training import CheckpointError, load_checkpoint
+from nodempc.planning.episodes import closed_loop_true
+from nodempc.plants import acrobot
+from nodempc.report import plotting
 
 log = logging.getLogger("nodempc.horizon_dt")
 SWING_UP_OFFSETS = (0, 5, 10, 15)  # [0.2 s steps] starts along each true swing-up, as stage horizon
@@ -44,11 +47,7 @@ def pre_starts(params: Params, history: int) -> dict[str, tuple[np.ndarray, np.n
 
 def main(params: Params, args: argparse.Namespace) -> None:
     h = params.horizon
-    paths = {m: sorted((Path(args.models) / m).glob("seed*.pt")) for m in params.models}
-    for m, found in paths.items():
-        if not found:
-            raise CheckpointError(f"{Path(args.models) / m}: no model files (run: dvc repro train@{m})")
-    models = {m: [load_checkpoint(p)[0] for p in found] for m, found in paths.items()}
+    models, _ = load_trained(args.models, params.models)
     history = max(model.context for seeds in models.values() for model in seeds)
     results: dict[str, dict[str, dict[str, dict]]] = {m: {} for m in [*models, PLANT]}
     curves: dict[str, dict[str, dict[str, np.ndarray]]] = {}  # set -> "<model>@<dt>" -> (2, P)

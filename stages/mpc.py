@@ -11,14 +11,17 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from nodempc import acrobot, plotting, timings, tracking
+from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
-from nodempc.control import latency, render_gif, run_episodes, summarize, summarize_seeds
 from nodempc.io import write_json
+from nodempc.models.training import load_trained
 from nodempc.planning import controller_variants, make_controller, paired_reference
+from nodempc.planning.episodes import latency, render_gif, run_episodes, summarize, summarize_seeds
+from nodempc.plants import acrobot
+from nodempc.report import plotting
 from nodempc.seeding import resolve_device
-from nodempc.training import CheckpointError, load_checkpoint
+from nodempc.tracking import timings
 
 log = logging.getLogger("nodempc.mpc")
 GIF_MAX_FRAMES = 150
@@ -29,10 +32,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
     device = resolve_device(p.device)
     torch.set_num_threads(p.threads)
     learned = [c for c in p.controllers if c in params.models]
-    paths = {c: sorted((Path(args.models) / c).glob("seed*.pt")) for c in learned}
-    if missing := [c for c, found in paths.items() if not found]:
-        raise CheckpointError(f"{Path(args.models) / missing[0]}: no model files (run: dvc repro train@{missing[0]})")
-    models = {c: [load_checkpoint(path, device)[0] for path in found] for c, found in paths.items()}
+    models, _ = load_trained(args.models, learned, device)
     seeds = list(range(p.seed, p.seed + p.episodes))  # the same episode seeds for every controller: paired
     summary, tips, times, runs = {}, {}, {}, {}
     with tracking.stage_run("mpc", params.model_dump()) as run:

@@ -19,15 +19,18 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from nodempc import acrobot, plotting, timings, tracking
+from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten, steps_in
-from nodempc.control import latency, run_episodes
 from nodempc.io import write_json
+from nodempc.models.training import load_trained
 from nodempc.planning import make_controller
+from nodempc.planning.episodes import latency, run_episodes
+from nodempc.plants import acrobot
+from nodempc.report import plotting
 from nodempc.seeding import resolve_device
 from nodempc.stats import mean_ci95, paired_difference, wilson_interval
-from nodempc.training import CheckpointError, load_checkpoint
+from nodempc.tracking import timings
 
 log = logging.getLogger("nodempc.rates")
 
@@ -66,10 +69,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
     device = resolve_device(p.device)
     torch.set_num_threads(p.threads)
     learned = [c for c in p.controllers if c in params.models]
-    paths = {c: sorted((Path(args.models) / c).glob("seed*.pt")) for c in learned}
-    if missing := [c for c, found in paths.items() if not found]:
-        raise CheckpointError(f"{Path(args.models) / missing[0]}: no model files (run: dvc repro train@{missing[0]})")
-    models = {c: [load_checkpoint(path, device)[0] for path in found] for c, found in paths.items()}
+    models, _ = load_trained(args.models, learned, device)
     seeds = list(range(p.seed, p.seed + p.episodes))  # paired: the same episode seeds at every rate
     controllers = ["oracle", *models]
     results: dict[str, dict] = {}

@@ -11,12 +11,16 @@ from pathlib import Path
 
 import yaml
 
-from nodempc import plotting, report_continuous, report_data, report_tasks, tracking
+from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params
 from nodempc.io import write_text
-from nodempc.report import presets_section, render
-from nodempc.results import read_metrics, read_presets, read_study
+from nodempc.report import continuous as report_continuous
+from nodempc.report import datasize as report_data
+from nodempc.report import plotting
+from nodempc.report import tasks as report_tasks
+from nodempc.report.build import presets_section, render
+from nodempc.report.results import read_metrics, read_presets, read_study
 
 log = logging.getLogger("nodempc.report")
 
@@ -66,6 +70,6 @@ if __name__ == "__main__":
     parser.add_argument("--out", default="report/README.md")
     parser.add_argument("--presets", default="presets/results", help="exported preset experiments")
     parser.add_argument("--presets-spec", default="presets/ablation.yaml")
-    parser.add_argument("--mbrl", default="metrics/mbrl.json", help="the model-based RL loop's results (python -m nodempc.mbrl)")
+    parser.add_argument("--mbrl", default="metrics/mbrl.json", help="the model-based RL loop's results (python -m nodempc.studies.mbrl)")
     parser.add_argument("--dqn", default="benchmarks/dqn.json", help="the model-free peer's (python benchmarks/dqn.py)")
     run_stage("report", main, parser)

@@ -10,14 +10,15 @@ import shutil
 from dataclasses import asdict
 from pathlib import Path
 
-from nodempc import registry, timings, tracking
+from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, ParamsError, flatten
 from nodempc.data import read_table
-from nodempc.fit import CodecConfig, curve_table, fit_seeds, summarize, timing
 from nodempc.io import write_csv, write_json
+from nodempc.models.fit import CodecConfig, curve_table, fit_seeds, summarize, timing
+from nodempc.models.training import TrainConfig
 from nodempc.seeding import resolve_device
-from nodempc.training import TrainConfig
+from nodempc.tracking import registry, timings
 
 log = logging.getLogger("nodempc.train")
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from nodempc import acrobot
+from nodempc.plants import acrobot
 
 
 @pytest.fixture

@@ -23,7 +23,7 @@ def test_params_yaml_spells_out_every_key():
 
 
 def test_presets_are_valid_and_end_at_the_defaults():
-    from nodempc import presets
+    from nodempc.studies import presets
 
     steps = presets.load(ROOT / "presets/ablation.yaml")
     for name in steps:
@@ -106,7 +106,7 @@ def test_unreadable_files(tmp_path):
 
 
 def test_queue_status_parsing():
-    from nodempc.presets import parse_queue_status
+    from nodempc.studies.presets import parse_queue_status
 
     out = """Task     Name          Created    Status     Message
 4a5b1c2  as-reported   12:01 AM   Running
@@ -121,7 +121,7 @@ Worker status: 1 active, 0 idle"""
 
 
 def test_preset_variant_command():
-    from nodempc import presets
+    from nodempc.studies import presets
 
     steps = presets.load(ROOT / "presets/ablation.yaml")
     name, cmd = presets.run_command(steps, "as-reported", ["--name", "as-reported-80-20", "split.test_fraction=0.2"])

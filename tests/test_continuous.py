@@ -7,17 +7,18 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from nodempc import acrobot, continuous
 from nodempc.config import ParamsError, parse_params
-from nodempc.control import run_episodes
 from nodempc.data import DataError, collect, read_table, to_windows, write_table
-from nodempc.features import Codec
-from nodempc.fit import CodecConfig, fit_seeds
+from nodempc.data.codec import Codec
+from nodempc.evaluation import continuous
 from nodempc.models import build_model
+from nodempc.models.fit import CodecConfig, fit_seeds
+from nodempc.models.training import TrainConfig, load_checkpoint
 from nodempc.planning import RandomController, make_controller
 from nodempc.planning.costs import alive_mask, height_gap, make_cost
+from nodempc.planning.episodes import run_episodes
 from nodempc.planning.fused import fused_rollout
-from nodempc.training import TrainConfig, load_checkpoint
+from nodempc.plants import acrobot
 
 SMALL = {"mlp": {"hidden": [32, 32]}, "node": {"hidden": [32, 32]}, "gru": {"hidden_size": 16, "head": [16], "window": 4}}
 MIX = {"reset": 0.5, "energy_bounded": 0.5}

@@ -7,7 +7,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from nodempc import acrobot
 from nodempc.data import (
     SCHEMA,
     DataError,
@@ -19,6 +18,7 @@ from nodempc.data import (
     to_windows,
     write_table,
 )
+from nodempc.plants import acrobot
 
 
 def _collect(seed=0, **kw):

@@ -2,9 +2,10 @@
 
 import yaml
 
-from nodempc import datasize, report_data
 from nodempc.config import parse_params
-from nodempc.presets import apply
+from nodempc.report import datasize as report_data
+from nodempc.studies import datasize
+from nodempc.studies.presets import apply
 
 
 def test_every_experiment_gives_valid_params_with_enough_episodes_to_split():

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from nodempc import acrobot
-from nodempc.evaluation import EvalSet, angle_error, check_in_box, first_exit, horizon_metrics, perturbed_truth, valid_horizon, windows_of
+from nodempc.evaluation.horizon import EvalSet, angle_error, check_in_box, first_exit, horizon_metrics, perturbed_truth, valid_horizon, windows_of
+from nodempc.models.training import DivergenceError
 from nodempc.planning.costs import energy_gap, height_gap, make_cost
-from nodempc.training import DivergenceError
+from nodempc.plants import acrobot
 
 
 def test_valid_horizon_known_answers():
@@ -68,7 +68,7 @@ def test_costs_at_known_states():
 
 
 def test_random_sets_start_after_a_true_history():
-    from nodempc.evaluation import random_action_set
+    from nodempc.evaluation.horizon import random_action_set
 
     es = random_action_set("reset", "reset", 5, 10, seed=3, max_energy=20.0, history=4)
     assert es.states.shape == (5, 11, 4) and es.history_states.shape == (5, 4, 4) and es.history_actions.shape == (5, 4)
@@ -79,8 +79,8 @@ def test_random_sets_start_after_a_true_history():
 
 def test_gru_is_evaluated_as_it_plans_warmed_on_its_context():
     """The horizon stage predicts with the GRU as the MPC does: read the last window - 1 true steps, then roll out."""
-    from nodempc.evaluation import predict, random_action_set
-    from nodempc.features import Codec
+    from nodempc.data.codec import Codec
+    from nodempc.evaluation.horizon import predict, random_action_set
     from nodempc.models import build_model
 
     torch.manual_seed(0)

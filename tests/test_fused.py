@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from nodempc import acrobot
 from nodempc.config import CostParams, PlannerParams
-from nodempc.control import run_episodes
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
 from nodempc.models import build_model
 from nodempc.planning import make_controller
+from nodempc.planning.episodes import run_episodes
 from nodempc.planning.fused import FusedGRU, FusedMLP, FusedNODE, fused_rollout, prefix_tree_rollout, true_rollout
 from nodempc.planning.mpc import ModelDynamics, TrueDynamics
+from nodempc.plants import acrobot
 
 # One float32 step rounds differently when the codec's standardisation is folded into the weights
 # (~1e-7 relative per operation). Over a short horizon the chaos of the dynamics amplifies that, so the

@@ -3,12 +3,13 @@
 import numpy as np
 import torch
 
-from nodempc import acrobot, report_data
 from nodempc.config import CostParams, PlannerParams
-from nodempc.control import run_episodes
 from nodempc.data import to_windows
-from nodempc.mbrl import EpsilonGreedy, LoopConfig, episodes_table, fit_members, run_loop
 from nodempc.planning import RandomController
+from nodempc.planning.episodes import run_episodes
+from nodempc.plants import acrobot
+from nodempc.report import datasize as report_data
+from nodempc.studies.mbrl import EpsilonGreedy, LoopConfig, episodes_table, fit_members, run_loop
 
 
 class _Zero:

@@ -5,12 +5,11 @@ import pytest
 import torch
 from torch import nn
 
-from nodempc import acrobot
 from nodempc.data import collect, to_windows
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
 from nodempc.models import MODELS, build_model, macs_per_step
 from nodempc.models.node import NODEModel
-from nodempc.training import (
+from nodempc.models.training import (
     CheckpointError,
     DivergenceError,
     TrainConfig,
@@ -19,6 +18,7 @@ from nodempc.training import (
     save_checkpoint,
     train_model,
 )
+from nodempc.plants import acrobot
 
 SMALL = {"mlp": {"hidden": [32, 32]}, "node": {"hidden": [32, 32]}, "gru": {"hidden_size": 16, "head": [16], "window": 4}}
 
@@ -205,7 +205,7 @@ def test_planning_step_equals_the_training_step(method, data):
 
 def test_seeds_in_worker_processes_match_serial_training(data, tmp_path):
     from nodempc.data import split_by_episode
-    from nodempc.fit import CodecConfig, fit_seeds
+    from nodempc.models.fit import CodecConfig, fit_seeds
 
     table, _ = data
     train, test = split_by_episode(table, 0.2, seed=0)

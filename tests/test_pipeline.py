@@ -24,7 +24,7 @@ from mlflow.tracking import MlflowClient
 from test_interrupts import default_sigint
 
 from nodempc.models import macs_per_step
-from nodempc.training import load_checkpoint
+from nodempc.models.training import load_checkpoint
 
 MODELS = ("gru", "mlp", "node")
 STAGES = {"validate", "collect", "split", "train@gru", "train@mlp", "train@node", "horizon", "horizon_dt", "mpc", "rates", "tasks", "report"}
@@ -387,8 +387,8 @@ def test_force_rerun_reproduces_every_output(pipeline_repo, forced_rerun):
 
 CHAMPION_CHECK = """
 import sys, numpy as np, mlflow, torch
-from nodempc import registry
-from nodempc.training import load_checkpoint
+from nodempc.tracking import registry
+from nodempc.models.training import load_checkpoint
 from mlflow.tracking import MlflowClient
 name, models = sys.argv[1], sys.argv[2]
 version = MlflowClient().get_model_version_by_alias(f"nodempc-{name}", "champion")

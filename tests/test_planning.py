@@ -5,14 +5,14 @@ import numpy as np
 import pytest
 import torch
 
-from nodempc import acrobot
 from nodempc.config import CostParams, PlannerParams
-from nodempc.control import latency, run_episode, run_episodes, summarize, summarize_seeds
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
 from nodempc.models import build_model
 from nodempc.planning import CEM, MPCController, RandomShooting, TrueDynamics, controller_variants, make_controller, make_cost
 from nodempc.planning.costs import alive_mask, energy_gap, tip_energy_gap
+from nodempc.planning.episodes import latency, run_episode, run_episodes, summarize, summarize_seeds
 from nodempc.planning.optimizers import OptimResult, sample_categorical
+from nodempc.plants import acrobot
 from nodempc.stats import mean_ci95, paired_difference, wilson_interval
 
 GENS = [torch.Generator().manual_seed(0)]

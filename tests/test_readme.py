@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from nodempc import readme, timings
+from nodempc.report import readme
+from nodempc.tracking import timings
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = {"single_episode": [{"controller": c, "threads": t, "ms_per_action": ms} for c, t, ms in
@@ -68,7 +69,7 @@ def test_a_changed_source_is_detected_and_rewritten(repo):
     mpc = json.loads((repo / "metrics/mpc.json").read_text())
     mpc["mlp"].update(mean_steps=71.25, paired_vs_oracle={"mean_diff_steps": 5.2, "ci95": [2.0, 8.4], "n": 20})
     (repo / "metrics/mpc.json").write_text(json.dumps(mpc))
-    check = [sys.executable, "-m", "nodempc.readme", "--check", "--readme", str(repo / "README.md"), "--root", str(repo)]
+    check = [sys.executable, "-m", "nodempc.report.readme", "--check", "--readme", str(repo / "README.md"), "--root", str(repo)]
     out = subprocess.run(check, capture_output=True, text=True)
     assert out.returncode == 1 and "71.2" in out.stdout
     before = (repo / "README.md").read_text()

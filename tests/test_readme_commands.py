@@ -29,15 +29,15 @@ STAND_INS = {
     # the suite itself
     "make test": "make -n test",
     # hours: 50,000 box samples and a dopri5 NODE at full size; queued, not run
-    "make as-reported": f"make -n as-reported && {ON_PATH} python -m nodempc.presets queue as-reported",
-    "python -m nodempc.presets run as-reported --name as-reported-80-20 split.test_fraction=0.2":
-        "python -m nodempc.presets queue as-reported --name as-reported-80-20 split.test_fraction=0.2",
+    "make as-reported": f"make -n as-reported && {ON_PATH} python -m nodempc.studies.presets queue as-reported",
+    "python -m nodempc.studies.presets run as-reported --name as-reported-80-20 split.test_fraction=0.2":
+        "python -m nodempc.studies.presets queue as-reported --name as-reported-80-20 split.test_fraction=0.2",
     # 1.5 hours: every ablation step queued and run two at a time
     "make ablation": "make -n ablation",
     # 50 minutes: 11 queued experiments; the study's sizes and budgets are listed
-    "make datasize": f"make -n datasize && {ON_PATH} python -m nodempc.datasize list",
+    "make datasize": f"make -n datasize && {ON_PATH} python -m nodempc.studies.datasize list",
     # 40 minutes: the loop on tiny settings (one MLP seed, round 0)
-    "make mbrl": f"make -n mbrl && {ON_PATH} python -m nodempc.mbrl --models mlp --seeds 0 --rounds 0 --jobs 1 --out metrics/mbrl-tiny.json",
+    "make mbrl": f"make -n mbrl && {ON_PATH} python -m nodempc.studies.mbrl --models mlp --seeds 0 --rounds 0 --jobs 1 --out metrics/mbrl-tiny.json",
     # a server that runs until stopped: a dry run here (tests/test_sharing.py starts it for real)
     "make server &": "make -n server",
     # 16 minutes: DQN for 600 env steps (one evaluation)

@@ -4,10 +4,10 @@ import copy
 
 import pytest
 
-from nodempc import report
 from nodempc.config import Params, PlannerParams
-from nodempc.report import findings, presets_section, render
-from nodempc.results import paired_verdict
+from nodempc.report import build as report
+from nodempc.report.build import findings, presets_section, render
+from nodempc.report.results import paired_verdict
 
 
 def _metrics():
@@ -140,7 +140,7 @@ def _continuous():
 
 
 def test_continuous_section_marks_na_and_states_what_breaks_first():
-    from nodempc import report_continuous
+    from nodempc.report import continuous as report_continuous
 
     hdt, rates = _continuous()
     text = "\n".join(report_continuous.section(Params().model_dump(), hdt, rates, "../metrics/figures"))
@@ -168,7 +168,7 @@ def _task_entry(success: float, steps: float, **extra):
 
 
 def test_task_section_holds_models_to_the_oracle_and_names_each_miss():
-    from nodempc import report_tasks
+    from nodempc.report import tasks as report_tasks
 
     params = Params().model_dump()
     params["tasks"]["suite"] = ["swing_up", "stay_up", "low_effort", "rest"]

@@ -8,10 +8,10 @@ import torch
 from torch import nn
 from torchdiffeq import odeint
 
-from nodempc import acrobot
 from nodempc.data import sample_starts
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
 from nodempc.models import build_model
+from nodempc.plants import acrobot
 
 
 class ExactField(nn.Module):

@@ -1,4 +1,4 @@
-"""Tasks (src/nodempc/tasks.py): the plant through the line, goals that end episodes, task costs, params errors, summaries."""
+"""Tasks (src/nodempc/planning/tasks/): the plant through the line, goals that end episodes, task costs, params errors, summaries."""
 
 import copy
 
@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from nodempc import acrobot, tasks
 from nodempc.config import ParamsError, parse_params
-from nodempc.control import run_episodes
-from nodempc.planning import PlannerParams, make_controller, make_cost
+from nodempc.planning import PlannerParams, make_controller, make_cost, tasks
 from nodempc.planning.costs import alive_mask
+from nodempc.planning.episodes import run_episodes
+from nodempc.plants import acrobot
 
 SMALL = PlannerParams(horizon=6, samples=30, iterations=2)
 
@@ -119,7 +119,7 @@ def test_goal_costs_are_absorbing_and_stay_up_is_not():
 
 
 def test_an_energy_band_no_start_reaches_is_an_error_not_a_hang(monkeypatch):
-    monkeypatch.setattr(tasks, "START_BATCHES", 3)
+    monkeypatch.setattr(tasks.rest, "START_BATCHES", 3)
     with pytest.raises(ValueError, match=r"tasks\.rest\.start_energy: no state"):
         tasks.energetic_start(740.0, 740.001)(0)
 
@@ -181,10 +181,10 @@ def test_the_oracle_meets_each_goal_and_the_summary_reads_it():
         measured = [task.measure(e) for e in eps]
         assert ref["success_rate"] == np.mean([m["success"] for m in measured])
         assert ref["mean_effort"] == pytest.approx(np.mean([np.sum(e.actions != 1) for e in eps]))
-        assert s["paired_vs_oracle"]["figure"] == tasks.merit(task) and s["per_seed"][0]["episodes"] == 2
+        assert s["paired_vs_oracle"]["figure"] == task.merit and s["per_seed"][0]["episodes"] == 2
         if name == "stay_up":
             assert all(e.steps == task.max_steps for e in eps) and ref["fraction_up"] >= 0.3
-            assert ref["success_rate"] == np.mean([m["fraction_up"] >= task.success_fraction for m in measured])
+            assert ref["success_rate"] == np.mean([m["fraction_up"] >= task.settings.success_fraction for m in measured])
         else:
             assert ref["success_rate"] == 1.0, name  # the oracle solves every task, even with a small planner
             if name == "rest":

@@ -7,8 +7,9 @@ import sys
 import pytest
 import yaml
 
-from nodempc import cli, timings
+from nodempc import cli
 from nodempc.config import Params
+from nodempc.tracking import timings
 
 
 @pytest.fixture

@@ -66,6 +66,30 @@ def test_failed_stage_run_ends_failed_and_experiments_group_apart(existing_store
     assert tracking.artifact_root("sqlite:////tmp/x/mlflow.db") == "file:///tmp/x/mlartifacts"
 
 
+def test_the_pipeline_run_fails_while_a_stage_run_under_it_failed(existing_store):
+    client = MlflowClient(existing_store)
+
+    def parent() -> str:
+        exp = client.get_experiment_by_name(tracking.EXPERIMENT)
+        found = client.search_runs([exp.experiment_id], "tags.`nodempc.role` = 'pipeline' and tags.`nodempc.pipeline` LIKE '%'",
+                                   order_by=["attributes.start_time DESC"], max_results=1)
+        return found[0].info.status
+
+    params = {"parent-status": 1}
+    with tracking.stage_run("first", params):
+        pass
+    assert parent() == "FINISHED"
+    with pytest.raises(ValueError, match="boom"), tracking.stage_run("second", params):
+        raise ValueError("boom")
+    assert parent() == "FAILED"
+    with tracking.stage_run("first", params):  # another stage succeeding does not hide the failure
+        pass
+    assert parent() == "FAILED"
+    with tracking.stage_run("second", params):  # its rerun succeeding does
+        pass
+    assert parent() == "FINISHED"
+
+
 def test_child_runs_nest_under_their_run_with_its_tags(existing_store):
     with tracking.stage_run("loop", {"a": 1}, tags={"nodempc.model": "node"}) as run:
         for r in range(2):

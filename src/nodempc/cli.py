@@ -11,10 +11,10 @@ import time
 from collections.abc import Callable
 from types import FrameType
 
-from nodempc import timings
 from nodempc.config import Params, ParamsError, load_params
 from nodempc.data import DataError
-from nodempc.training import CheckpointError, DivergenceError
+from nodempc.models.training import CheckpointError, DivergenceError
+from nodempc.tracking import timings
 
 log = logging.getLogger("nodempc")
 

@@ -13,8 +13,8 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from nodempc.acrobot import DT, UPRIGHT_ENERGY
 from nodempc.models.node import ADAPTIVE_METHODS, FIXED_STEP_METHODS
+from nodempc.plants.acrobot import DT, UPRIGHT_ENERGY
 
 PosInt = Annotated[int, Field(gt=0)]
 PosFloat = Annotated[float, Field(gt=0)]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
 from nodempc.models.base import TransitionModel, macs_per_step
 from nodempc.models.gru import GRUModel
 from nodempc.models.mlp import MLPModel

@@ -8,8 +8,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from nodempc import acrobot
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
+from nodempc.plants import acrobot
 
 Hidden = torch.Tensor | None
 Step = float | torch.Tensor | None  # [s] the prediction's step: None (the model's own), one for all rows, or (B,) one per row

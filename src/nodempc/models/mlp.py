@@ -6,9 +6,9 @@ from collections.abc import Sequence
 
 import torch
 
-from nodempc import acrobot
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
 from nodempc.models.base import Hidden, Step, TransitionModel, mlp
+from nodempc.plants import acrobot
 
 
 class MLPModel(TransitionModel):

@@ -12,9 +12,9 @@ from torchdiffeq import odeint
 from torchdiffeq._impl.rk_common import rk4_step_func
 from torchdiffeq._impl.solvers import FixedGridODESolver
 
-from nodempc import acrobot
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
 from nodempc.models.base import Hidden, Step, TransitionModel, mlp
+from nodempc.plants import acrobot
 
 
 class ClassicRK4(FixedGridODESolver):

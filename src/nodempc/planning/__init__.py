@@ -6,12 +6,12 @@ from collections.abc import Sequence
 
 import torch
 
-from nodempc import acrobot
 from nodempc.config import CostParams, PlannerParams, steps_in
 from nodempc.models import TransitionModel
 from nodempc.planning.costs import COSTS, CostFn, make_cost
 from nodempc.planning.mpc import EnsembleDynamics, ModelDynamics, MPCController, RandomController, TrueDynamics
 from nodempc.planning.optimizers import CEM, RandomShooting
+from nodempc.plants import acrobot
 
 # The report's MPC (its Algorithm 1 as its code ran it): random shooting, 4 candidates x 5 iterations over
 # 50 steps, L2 of (tip height - 1), no warm start, and a best cost never reset between steps.
@@ -65,7 +65,7 @@ def make_controller(
     step for the oracle, the prediction step for a model (refused where it cannot answer). The planning
     horizon stays in seconds (``planner.horizon`` counts 0.2 s steps) and the cost counts time in seconds.
 
-    ``cost`` is the swing-up cost's params or a cost function itself (a task's, nodempc.tasks, at Acrobot-v1's step).
+    ``cost`` is the swing-up cost's params or a cost function itself (a task's, nodempc.planning.tasks, at Acrobot-v1's step).
 
     ``model`` may be a sequence of memoryless models: an ensemble (``EnsembleDynamics``), whose plans are scored by
     the members' mean cost plus ``disagreement`` times their spread."""

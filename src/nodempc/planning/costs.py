@@ -2,7 +2,7 @@
 
 A cost maps predicted states (M, H, 4) and the action sequences (M, H) that produced them to (M,)
 costs; the swing-up costs read the states only (their ``actions`` may be omitted), a task's cost
-(nodempc.tasks) may charge the actions too. All but ``report`` treat reaching the line as absorbing:
+(nodempc.planning.tasks) may charge the actions too. All but ``report`` treat reaching the line as absorbing:
 a sequence pays nothing from the first predicted state above the line on, as the episode would have
 ended there.
 """
@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 import torch
 
-from nodempc import acrobot
+from nodempc.plants import acrobot
 
 CostFn = Callable[..., torch.Tensor]  # (states (M, H, 4), actions (M, H) int64) -> (M,)
 COSTS = ("height", "energy", "hybrid", "tip_energy", "time", "report")

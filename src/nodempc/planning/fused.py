@@ -26,10 +26,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from nodempc import acrobot
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
 from nodempc.models import GRUModel, MLPModel, NODEModel, TransitionModel
 from nodempc.models.base import Hidden
+from nodempc.plants import acrobot
 
 # Butcher tableaux (stage coefficients, weights) of the NODE's fused schemes.
 _TABLEAUX = {

@@ -16,12 +16,12 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from nodempc import acrobot
 from nodempc.models import TransitionModel
 from nodempc.models.base import Hidden
 from nodempc.planning.costs import CostFn
 from nodempc.planning.fused import fused_rollout, prefix_tree_rollout, true_rollout, true_step
 from nodempc.planning.optimizers import CEM, RandomShooting
+from nodempc.plants import acrobot
 
 SHARE_MIN_ROWS_NUMPY = 400  # rows per plan below which the NumPy oracle rolls out densely (measured)
 MIN_ROWS = 8  # smallest batch for which CPU kernels round each row as they do in any larger batch

@@ -7,13 +7,10 @@ import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from nodempc.report.tables import table
+
 TRAIN_DT = 0.2  # [s] Acrobot-v1's step, at which fixed-step models are trained
 PLANT = "plant"
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
 
 
 def _dts(horizon_dt: Mapping[str, Any]) -> list[str]:
@@ -54,7 +51,7 @@ def horizon_tables(horizon_dt: Mapping[str, Mapping[str, Mapping[str, Any]]], tr
             rows.append([m, *[f"{_vh(by_dt.get(d))} / {_vh(by_dt.get(d), 'valid_horizon_s_held')}" if (by_dt.get(d) or {}).get("answers")
                               else "n/a" for d in dts]])
         out += [f"Set `{set_name}`, valid horizon [s] (random action every step / the 0.2 s signal held; mean ± sd over model seeds):", "",
-                _table(["model", *[head(d) for d in dts]], rows), ""]
+                table(["model", *[head(d) for d in dts]], rows), ""]
     return out
 
 
@@ -73,7 +70,7 @@ def _paired(d: Mapping[str, Any] | None, key: str) -> str:
     return f"{p['mean_diff_seconds']:+.2f} s [{lo:+.2f}, {hi:+.2f}]" + (" (tie)" if p["tie"] else "")
 
 
-def rates_table(rates: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[str]:
+def ratestable(rates: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[str]:
     """Success [95% Wilson] and mean seconds to the line of each controller at each rate, with the paired differences."""
     keys = list(rates)
     names = list(dict.fromkeys(n for by in rates.values() for n in by))
@@ -86,7 +83,7 @@ def rates_table(rates: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[st
         rows.append(row)
     header = ["controller", *[f"{k} s: success, mean time" for k in keys], *[f"{k} s: vs oracle at {k} s" for k in keys],
               *[f"{k} s: vs itself at {first} s" for k in keys[1:]]]
-    return [_table(header, rows), ""]
+    return [table(header, rows), ""]
 
 
 def _get(horizon_dt: Mapping[str, Any], m: str, set_name: str, dt: float, key: str = "valid_horizon_s") -> float | None:
@@ -215,7 +212,7 @@ def section(params: Mapping[str, Any], horizon_dt: Mapping[str, Any] | None, rat
         "seconds. Time to the line in seconds (never reached: the cap); paired differences over episode seeds, each "
         "controller's model seeds averaged first.",
         "",
-        *rates_table(rates),
+        *ratestable(rates),
         f"![control at each rate]({os.path.join(figures, 'rates/summary.png')})",
         "",
     ]
@@ -236,7 +233,7 @@ def section(params: Mapping[str, Any], horizon_dt: Mapping[str, Any] | None, rat
             "",
         ]
         if study.get("rates"):
-            out += ["Control at each rate with the irregular-data models:", "", *rates_table(study["rates"])]
+            out += ["Control at each rate with the irregular-data models:", "", *ratestable(study["rates"])]
         if study_root:
             out += [f"![irregular: valid horizon against the query step]({study_root}/metrics/figures/horizon_dt/valid_horizon.png)", ""]
     return out

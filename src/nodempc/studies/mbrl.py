@@ -19,9 +19,9 @@ windows (its own initialisation and batches), warm-started member by member; pla
 sampling over the members (``EnsembleDynamics``: a plan's cost is the members' mean cost, plus
 ``--disagreement`` times their spread). Their key in the output is ``<model>_x<K>``.
 
-    python -m nodempc.mbrl                     # NODE, MLP, GRU, seeds 0-2, 8 rounds, two loops at a time
-    python -m nodempc.mbrl --models node mlp --members 5 --rounds 3
-    python -m nodempc.mbrl --models node mlp --members 1 5 --rounds 0 --initial 500   # random data alone: keys <controller>@500
+    python -m nodempc.studies.mbrl                     # NODE, MLP, GRU, seeds 0-2, 8 rounds, two loops at a time
+    python -m nodempc.studies.mbrl --models node mlp --members 5 --rounds 3
+    python -m nodempc.studies.mbrl --models node mlp --members 1 5 --rounds 0 --initial 500   # random data alone: keys <controller>@500
     make mbrl                                  # all three, then the report
 
 The output file is updated by key: controllers run now replace their entries, others are kept. With
@@ -46,14 +46,14 @@ import numpy as np
 import pyarrow as pa
 import torch
 
-from nodempc import acrobot
 from nodempc.config import CostParams, PlannerParams
-from nodempc.control import Episode, run_episodes, summarize
 from nodempc.data import NEXT_COLUMNS, SCHEMA, STATE_COLUMNS, split_by_episode, to_windows
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
 from nodempc.models import TransitionModel, build_model
+from nodempc.models.training import TrainConfig, train_model, window_length
 from nodempc.planning import RandomController, make_controller
-from nodempc.training import TrainConfig, train_model, window_length
+from nodempc.planning.episodes import Episode, run_episodes, summarize
+from nodempc.plants import acrobot
 
 
 @dataclass(frozen=True)

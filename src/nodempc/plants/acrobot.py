@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 import torch
 
+NAME = "acrobot"
+ENV_ID = "Acrobot-v1"  # the Gymnasium environment this module mirrors
 DT = 0.2  # [s] control period, one RK4 step
 LINK_LENGTH_1 = 1.0  # [m]
 LINK_LENGTH_2 = 1.0  # [m]

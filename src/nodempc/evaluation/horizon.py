@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from nodempc import acrobot
 from nodempc.data import rollout_true, sample_starts
 from nodempc.models import TransitionModel
-from nodempc.training import DivergenceError
+from nodempc.models.training import DivergenceError
+from nodempc.plants import acrobot
 
 
 @dataclass

@@ -7,12 +7,9 @@ import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from nodempc.report.tables import table
+
 MODELS = ("gru", "mlp", "node")
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
 
 
 def _cell(rows: Sequence[Mapping[str, Any]]) -> str:
@@ -29,30 +26,30 @@ def _cell(rows: Sequence[Mapping[str, Any]]) -> str:
 def datasize_section(summary: Mapping[str, Any] | None, figure: str | None) -> list[str]:
     if not summary or not summary.get("rows"):
         return []
-    table = summary["rows"]
+    study = summary["rows"]
     out = [
         "## Data efficiency: how few random transitions each model needs",
         "",
-        "The data-size study (`python -m nodempc.datasize run`): the whole pipeline at each dataset size as a DVC experiment, "
+        "The data-size study (`python -m nodempc.studies.datasize run`): the whole pipeline at each dataset size as a DVC experiment, "
         f"every model with its seeds, episode length {summary['rules']['episode_length']} and "
         f"{summary['rules']['iterations']} iterations (validation picks the checkpoint), evaluated by the pipeline's own "
         "horizon and MPC stages (20 Gymnasium episodes from reset with each model seed). Each cell: MPC success pooled over "
         "the seeds (their range), mean steps, and the valid horizon [steps] on `energy_bounded` / `swing_up` (mean over seeds).",
         "",
     ]
-    for start in sorted({r["start"] for r in table}):
-        sizes = sorted({r["transitions"] for r in table if r["start"] == start})
+    for start in sorted({r["start"] for r in study}):
+        sizes = sorted({r["transitions"] for r in study if r["start"] == start})
         rows = []
         for n in sizes:
-            mine = [r for r in table if r["start"] == start and r["transitions"] == n]
+            mine = [r for r in study if r["start"] == start and r["transitions"] == n]
             oracle = mine[0]["oracle_mean_steps"]
             rows.append([str(n), f"{oracle:.0f} st", *[_cell([r for r in mine if r["model"] == m]) for m in MODELS]])
-        out += [f"`{start}` random data:", "", _table(["transitions", "oracle", *MODELS], rows), ""]
+        out += [f"`{start}` random data:", "", table(["transitions", "oracle", *MODELS], rows), ""]
         paired = summary.get("vs_oracle", {}).get(start, {})
         if paired:
             out += ["Mean steps against the oracle's, paired over the same episode seeds (each model's seeds averaged first; 95% t "
                     "interval): the interval-based answer to which model needs fewer transitions for near-oracle control.", "",
-                    _table(["transitions", *MODELS], [[f"{int(n):,}", *[_diff(by.get(m)) for m in MODELS]] for n, by in paired.items()]), ""]
+                    table(["transitions", *MODELS], [[f"{int(n):,}", *[_diff(by.get(m)) for m in MODELS]] for n, by in paired.items()]), ""]
         small = summary["smallest"].get(start, {})
         out += ["Smallest dataset at which every seed swings up in all 20 episodes / mean steps within 10% of the oracle's: "
                 + "; ".join(f"{m} {_n(small.get(m, {}).get('all_seeds_100pct'))} / {_n(small.get(m, {}).get('steps_within_10pct'))}"
@@ -88,7 +85,7 @@ def dqn_section(dqn: Mapping[str, Any] | None) -> list[str]:
         f"episode seeds {lo}-{hi} (the MPC evaluation's), mean over agent seeds. First checkpoint at >= 95% success: "
         f"{_n(d['transitions_to_95'])} env transitions.",
         "",
-        _table(["env transitions", "success", "mean return", "mean steps"], rows),
+        table(["env transitions", "success", "mean return", "mean steps"], rows),
         "",
     ]
 
@@ -139,7 +136,7 @@ def mbrl_section(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, 
     out = [
         "## The model-based RL loop beside DQN",
         "",
-        "`python -m nodempc.mbrl` ([`metrics/mbrl.json`](../metrics/mbrl.json)): each loop gets only what an agent on Acrobot-v1 gets, "
+        "`python -m nodempc.studies.mbrl` ([`metrics/mbrl.json`](../metrics/mbrl.json)): each loop gets only what an agent on Acrobot-v1 gets, "
         f"episodes from Gymnasium's reset and its own actions. It starts from {any_cfg['initial_transitions']} random transitions "
         f"(episodes of {any_cfg['initial_episode_length']} steps); each round trains on everything so far (warm-started), is evaluated "
         f"with MPC on the {any_cfg['eval_episodes']} episode seeds from {any_cfg['eval_seed']} (the mpc stage's and DQN's, never used to "
@@ -152,7 +149,7 @@ def mbrl_section(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, 
         "then, per seed, the env transitions of its first evaluation with >= 95% success and mean "
         "return >= -80 (the target: <= 1,000), and with >= -70 (target: <= 2,000).",
         "",
-        _table(["controller", "seeds", *[f"<= {b:,}" for b in BUDGETS], ">= 95% and >= -80 at", ">= 95% and >= -70 at"], rows),
+        table(["controller", "seeds", *[f"<= {b:,}" for b in BUDGETS], ">= 95% and >= -80 at", ">= 95% and >= -70 at"], rows),
         "",
     ]
     if figure:
@@ -165,7 +162,7 @@ def mbrl_section(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, 
         out += ["Random data alone (the loop's round 0 at other sizes, `--rounds 0 --initial N`): the ensemble against the single "
                 "model on the same reset-only random transitions (the same seed draws the same data), mean over seeds. Last column: "
                 "the ensemble's steps minus the single model's, paired over the same seeds and episode seeds, 95% t interval.", "",
-                _table(["random transitions", "controller", "seeds", "success", "mean return", "mean steps", "vs single [steps]"], cells), ""]
+                table(["random transitions", "controller", "seeds", "success", "mean return", "mean steps", "vs single [steps]"], cells), ""]
     return out
 
 

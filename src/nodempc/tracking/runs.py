@@ -197,16 +197,33 @@ def _parent_run(client: MlflowClient, experiment_id: str, key: str, tags: dict[s
     if found:
         return found[0].info.run_id
     note = (f"One execution of the DVC pipeline (params digest and DVC experiment: {key}). It spans its stage runs, nested "
-            "beneath: each stage run extends its end. A stage DVC skipped (its inputs unchanged) logs no run here; its "
+            "beneath: each stage run extends its end, and its status is that of its stages' latest runs (FAILED while one "
+            "of them failed, KILLED while one was interrupted). A stage DVC skipped (its inputs unchanged) logs no run here; its "
             "last run is under the pipeline run that ran it (`dvc repro -f -s <stage>` reruns one).")
     run = client.create_run(experiment_id, run_name=f"pipeline {key}", tags={**tags, "nodempc.role": "pipeline", "mlflow.note.content": note})
     client.set_terminated(run.info.run_id, "FINISHED")
     return run.info.run_id
 
 
-def _extend_parent(client: MlflowClient, parent: str) -> None:
-    """Move the pipeline run's end to now: it spans every stage run logged under it."""
-    client.set_terminated(parent, RunStatus.to_string(RunStatus.FINISHED), end_time=int(time.time() * 1000))
+def pipeline_status(client: MlflowClient, parent: str) -> str:
+    """The pipeline run's status from the latest run of each of its stages: FAILED if one of them failed, else KILLED
+    if one was interrupted, else FINISHED (a stage rerun that succeeds clears its earlier failure)."""
+    runs = client.search_runs([client.get_run(parent).info.experiment_id], f"tags.`mlflow.parentRunId` = '{parent}'", max_results=5000)
+    latest: dict[str, Any] = {}
+    for r in sorted(runs, key=lambda r: r.info.start_time):
+        latest[r.info.run_name] = r
+    statuses = {r.info.status for r in latest.values()}
+    for status in (RunStatus.FAILED, RunStatus.KILLED):
+        if RunStatus.to_string(status) in statuses:
+            return RunStatus.to_string(status)
+    return RunStatus.to_string(RunStatus.FINISHED)
+
+
+def _end_parent(client: MlflowClient, parent: str, moved: bool) -> None:
+    """Give the pipeline run its status (``pipeline_status``) and, when ``moved``, move its end to now: it spans every
+    stage run logged under it (an interrupted stage does not move it)."""
+    end = int(time.time() * 1000) if moved else client.get_run(parent).info.end_time
+    client.set_terminated(parent, pipeline_status(client, parent), end_time=end)
 
 
 def parquet_dataset(path: str | Path, name: str | None = None) -> Any:
@@ -320,8 +337,7 @@ def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, t
         try:  # never let bookkeeping replace the stage's own error
             live.flush()
             _retry(client.set_terminated, live.run_id, status)
-            if status != RunStatus.to_string(RunStatus.KILLED):
-                _retry(_extend_parent, client, parent)
+            _retry(_end_parent, client, parent, status != RunStatus.to_string(RunStatus.KILLED))
         except Exception as err:  # noqa: BLE001
             log.warning("could not finish MLflow run %s: %s", live.run_id[:8], err)
         log.info("MLflow run %s (%s) ended %s in %s", run_name or stage, live.run_id[:8], status, tracking_uri())

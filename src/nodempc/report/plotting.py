@@ -11,8 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from nodempc import acrobot  # noqa: E402
 from nodempc.io import atomic_path  # noqa: E402
+from nodempc.plants import acrobot  # noqa: E402
 
 COLORS = {"true": "black", "oracle": "black", "gru": "tab:orange", "mlp": "tab:blue", "node": "tab:green", "random": "tab:gray",
           "oracle_report": "tab:brown", "exact_0.01": "tab:purple", "exact_0.0001": "tab:pink"}

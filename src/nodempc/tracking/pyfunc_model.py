@@ -1,8 +1,8 @@
 """What MLflow stores as each registered model's code ("models from code", no pickled object): the pyfunc
-wrapper of a nodempc checkpoint (``nodempc.registry``)."""
+wrapper of a nodempc checkpoint (``nodempc.tracking.registry``)."""
 
 import mlflow
 
-from nodempc.registry import TransitionPyfunc
+from nodempc.tracking.registry import TransitionPyfunc
 
 mlflow.models.set_model(TransitionPyfunc())

@@ -11,7 +11,7 @@ import yaml
 from nodempc.config import PlannerParams
 from nodempc.models.node import ADAPTIVE_METHODS
 from nodempc.planning import REPORT_COST, REPORT_PLANNER, paired_reference
-from nodempc.results import (
+from nodempc.report.results import (
     COST_DOC,
     PLANT_COSTS,
     cost_variants,
@@ -19,6 +19,7 @@ from nodempc.results import (
     paired_verdict,
     seed_spread,
 )
+from nodempc.report.tables import ci_cell, table
 
 # Published Acrobot-v1 mean returns (RL Baselines3 Zoo benchmark), for scale.
 RL_ZOO = {"QR-DQN": (-69.1, 10.0), "PPO": (-73.5, 18.2), "DQN": (-76.6, 11.8), "A2C": (-83.4, None)}
@@ -34,12 +35,6 @@ def _f(x: Any, digits: int = 3) -> str:
 def _pm(d: Mapping[str, Any], key: str, digits: int = 3) -> str:
     std = d.get(f"{key}_std")
     return f"{_f(d.get(key), digits)} ± {_f(std, 2)}" if std else _f(d.get(key), digits)
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines)
 
 
 def _img(rel: str, alt: str) -> str:
@@ -191,7 +186,7 @@ def _step_effects(runs: Mapping[str, Mapping[str, Any]], models: Sequence[str]) 
             row.append(" / ".join(delta(a["mpc"].get(c, {}).get(key), b["mpc"].get(c, {}).get(key), scale, fmt) for c in ("oracle", *models)))
         rows.append(row)
     who = " / ".join(models)
-    return [_table(["step", f"valid horizon, reset ({who})", f"valid horizon, energy-bounded ({who})",
+    return [table(["step", f"valid horizon, reset ({who})", f"valid horizon, energy-bounded ({who})",
                     f"MPC success [pp] (oracle / {who})", f"MPC mean steps (oracle / {who})"], rows)]
 
 
@@ -214,7 +209,7 @@ def presets_section(runs: Mapping[str, Mapping[str, Any]], docs: Mapping[str, st
         "## The report's setup, and the steps from it to this one",
         "",
         "Each row is a DVC experiment of `presets/ablation.yaml` (its changes add to those above it), exported with",
-        "`python -m nodempc.presets export`; the last row is this run. " + " ".join(f"`{n}`: {d}." for n, d in docs.items() if n in runs),
+        "`python -m nodempc.studies.presets export`; the last row is this run. " + " ".join(f"`{n}`: {d}." for n, d in docs.items() if n in runs),
         "",
         "Where each row comes from (its `SOURCE`; an experiment's ref names the commit it ran from). Two rows from different "
         "commits also differ in code, so the change between them mixes the step with that code change: "
@@ -222,11 +217,11 @@ def presets_section(runs: Mapping[str, Mapping[str, Any]], docs: Mapping[str, st
         "",
         "Valid horizon [steps] (mean ± sd over seeds):",
         "",
-        _table(["step", *[f"{m} {s}" for s in ("reset", "energy-bounded") for m in models]], rows_h),
+        table(["step", *[f"{m} {s}" for s in ("reset", "energy-bounded") for m in models]], rows_h),
         "",
         "MPC success rate / mean steps per episode:",
         "",
-        _table(["step", *controllers, "episodes"], rows_c),
+        table(["step", *controllers, "episodes"], rows_c),
         "",
         "What each step changed, against the row above it:",
         "",
@@ -252,11 +247,6 @@ def presets_section(runs: Mapping[str, Mapping[str, Any]], docs: Mapping[str, st
             "",
         ]
     return out
-
-
-def _ci(d: Mapping[str, Any], key: str, fmt: str) -> str:
-    lo, hi = d[f"{key}_ci95"]
-    return f"{d[key]:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]"
 
 
 def _over_seeds(d: Mapping[str, Any]) -> str:
@@ -296,11 +286,11 @@ def mpc_section(m: Mapping[str, Any], mpc: Mapping[str, Mapping[str, Any]]) -> l
         " mean over paired episode seeds of (the controller's steps, averaged over its model seeds) - (the oracle's steps,"
         " under the same cost), with its t interval: a tie only when that interval contains 0.",
         "",
-        _table(
+        table(
             ["controller", "episodes", "success", "over model seeds: success, mean steps", "mean steps", "median steps",
              "mean return", "vs oracle (paired steps)"],
-            [[n, str(d["episodes"]), _ci(d, "success_rate", ".0%"), _over_seeds(d), _ci(d, "mean_steps", ".1f"),
-              _f(d["median_steps"]), _ci(d, "mean_return", ".1f"), _vs_oracle(n, d)] for n, d in mpc.items()],
+            [[n, str(d["episodes"]), ci_cell(d, "success_rate", ".0%"), _over_seeds(d), ci_cell(d, "mean_steps", ".1f"),
+              _f(d["median_steps"]), ci_cell(d, "mean_return", ".1f"), _vs_oracle(n, d)] for n, d in mpc.items()],
         ),
         "",
     ]
@@ -313,7 +303,7 @@ def mpc_section(m: Mapping[str, Any], mpc: Mapping[str, Mapping[str, Any]]) -> l
     if bases:
         out += [f"The same controllers under each cost of `mpc.extra_costs` ({', '.join(f'`{c}`' for c in costs)}), side by side"
                 " (success, mean steps; and against the oracle under the same cost):", "",
-                _table(["controller", *[h for c in (co, *costs) for h in (f"`{c}`", f"`{c}` vs oracle")]],
+                table(["controller", *[h for c in (co, *costs) for h in (f"`{c}`", f"`{c}` vs oracle")]],
                        [[b, *[cell for key in (b, *[f"{b}@{c}" for c in costs])
                               for cell in (_success_steps(mpc.get(key)), _vs_oracle(key, mpc.get(key, {})))]] for b in bases]),
                 ""]
@@ -374,7 +364,7 @@ def render(
         "ranked on the validation episodes (never on this test split), are compared in",
         "[`benchmarks/tuning.md`](../benchmarks/tuning.md) (`python benchmarks/tune.py`).",
         "",
-        _table(
+        table(
             ["model", "parameters", "MACs per step", "test MSE (mean ± sd over seeds)", "reset starts", "energy-bounded starts", "best iteration"],
             [[m, _f(d["parameters"]), _f(d.get("macs_per_step")), _pm(d, "test_mse"), _f(d.get("test_mse_reset")),
               _f(d.get("test_mse_energy_bounded")), ", ".join(map(str, d["best_iteration"]))] for m, d in train.items()],
@@ -398,7 +388,7 @@ def render(
             if set_name in by_set:
                 d = by_set[set_name]
                 rows.append([m, _pm(d, "valid_horizon"), *[_pm(d, f"angle_err_{k}", 2) for k in steps]])
-        out += [f"### Set `{set_name}`", "", _table(["model", "valid horizon [steps]", *[f"error @{k}" for k in steps]], rows), "",
+        out += [f"### Set `{set_name}`", "", table(["model", "valid horizon [steps]", *[f"error @{k}" for k in steps]], rows), "",
                 _img(fig(f"horizon/traj_{set_name}.png"), f"trajectories {set_name}"), ""]
     out += [_img(fig("horizon/error.png"), "error against step"), "", *mpc_section(params["mpc"], mpc), ""]
     out += [

@@ -7,79 +7,47 @@ import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from nodempc.planning.tasks import task_class
+from nodempc.report.tables import ci_cell, table
+
 SUCCESS_TARGET = 0.9  # a learned model's success (stay_up: fraction up) against the oracle's
 STEPS_TARGET = 0.15  # its mean steps at most this much above the oracle's
-FIXED_LENGTH = ("stay_up",)  # tasks whose episodes all run the whole cap: compared on fraction up, not steps
 BASE = ("oracle", "random")
 BEYOND_DATA = 0.01  # a task takes the oracle beyond the training data's energy when at least this share of its states are
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    return "\n".join([*lines, *("| " + " | ".join(r) + " |" for r in rows)])
-
-
-def _ci(d: Mapping[str, Any], key: str, fmt: str, ci: str | None = None) -> str:
-    lo, hi = d.get(ci or f"{key}_ci95", (None, None))
-    return f"{d[key]:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]" if lo is not None else f"{d[key]:{fmt}}"
-
-
-def merit(task: str) -> str:
-    """The figure a learned controller is held to the oracle's on: fraction up (stay_up) or the success rate."""
-    return "fraction_up" if task in FIXED_LENGTH else "success_rate"
 
 
 def verdict(task: str, d: Mapping[str, Any], oracle: Mapping[str, Any]) -> dict[str, Any] | None:
     """A learned controller against the oracle on one task: its success (or fraction-up) ratio and steps ratio, and
     whether both meet the target (>= 90% of the oracle's; <= 15% more steps, not asked of fixed-length tasks).
     None where the oracle itself never succeeds: a task or planner problem, no yardstick for a model."""
-    key = merit(task)
+    cls = task_class(task)
+    key = cls.score
     if oracle[key] <= 0:
         return None
     ratio = d[key] / oracle[key]
-    steps = None if task in FIXED_LENGTH else d["mean_steps"] / oracle["mean_steps"]
+    steps = None if key == "fraction_up" else d["mean_steps"] / oracle["mean_steps"]
     return {"ratio": ratio, "steps_ratio": steps, "met": ratio >= SUCCESS_TARGET and (steps is None or steps <= 1 + STEPS_TARGET)}
 
 
 def _definitions(params: Mapping[str, Any]) -> list[list[str]]:
     t, mpc = params["tasks"], params["mpc"]
-    h = lambda name: str(t[name]["horizon"] or mpc["planner"]["horizon"])  # noqa: E731
-    rows = {
-        "swing_up": ["tip above the line (Acrobot-v1's termination)", f"`{mpc['start']}`",
-                     f"ends at the line, cap {t['swing_up']['max_steps'] or mpc['max_steps']}", f"the mpc stage's `{mpc['cost']['kind']}`"],
-        "tip_height": [f"tip above {t['tip_height']['height']:g} m", "reset", f"ends there, cap {t['tip_height']['max_steps']}, through the line",
-                       "1 + height gap + energy gap per step until there"],
-        "reach": [f"(th1, th2) within {t['reach']['tolerance']:g} rad of ({', '.join(f'{x:g}' for x in t['reach']['target'])})", "reset",
-                  f"ends there, cap {t['reach']['max_steps']}, through the line", "1 + angle distance + gap to the target's energy at rest"],
-        "stay_up": [f"tip above the line for >= {t['stay_up']['success_fraction']:.0%} of the steps", "reset",
-                    f"fixed {t['stay_up']['max_steps']} steps, through the line", "steps below the line + height gap + energy gap"],
-        "low_effort": ["tip above the line", f"`{mpc['start']}`", f"ends at the line, cap {t['low_effort']['max_steps']}",
-                       f"`{mpc['cost']['kind']}` + {t['low_effort']['effort_weight']:g} x abs(torque) per step"],
-        "rest": [f"energy within {t['rest']['tolerance']:g} J of hanging still (-19.6 J)",
-                 f"uniform, energy in [{t['rest']['start_energy'][0]:g}, {t['rest']['start_energy'][1]:g}] J",
-                 f"ends there, cap {t['rest']['max_steps']}, through the line", "1 + energy gap to rest per step until there"],
-    }
-    return [[f"`{n}`", *rows[n][:3], h(n), rows[n][3]] for n in t["suite"]]
-
-
-def _figure(task: str, d: Mapping[str, Any]) -> str:
-    if task == "tip_height":
-        return f"max tip {d['mean_max_tip_height']:.2f} m"
-    if task == "reach":
-        return f"closest {d['mean_min_distance']:.2f} rad"
-    if task == "rest":
-        return f"final energy {d['mean_final_energy']:.1f} J"
-    return ""
+    rows = []
+    for name in t["suite"]:
+        success, start, episode, cost = task_class(name).describe(t[name], mpc)
+        rows.append([f"`{name}`", success, start, episode, str(t[name]["horizon"] or mpc["planner"]["horizon"]), cost])
+    return rows
 
 
 def _result_rows(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> tuple[list[list[str]], list[str], list[str]]:
     rows, misses, unsolved = [], [], []
     for task, by_ctrl in tasks.items():
         oracle = by_ctrl.get("oracle")
-        if oracle is not None and oracle[merit(task)] <= 0:
+        cls = task_class(task)
+        if oracle is not None and oracle[cls.score] <= 0:
             unsolved.append(f"`{task}`")
         for c, d in by_ctrl.items():
-            steps = _ci(d, "fraction_up", ".2f") + " up" if task in FIXED_LENGTH else _ci(d, "mean_steps", ".1f")
+            fixed = cls.score == "fraction_up"
+            steps = ci_cell(d, "fraction_up", ".2f") + " up" if fixed else ci_cell(d, "mean_steps", ".1f")
             vs = ""
             v = verdict(task, d, oracle) if oracle is not None and c not in BASE else None
             if v is not None:
@@ -89,9 +57,9 @@ def _result_rows(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> tuple[
             elif oracle is not None and c not in BASE:
                 vs = "n/a: the oracle fails"
             pair = d.get("paired_vs_oracle")
-            diff = f"{pair['mean_diff']:+.{2 if task in FIXED_LENGTH else 1}f} [{pair['ci95'][0]:+.2f}, {pair['ci95'][1]:+.2f}]" if pair else ""
+            diff = f"{pair['mean_diff']:+.{2 if fixed else 1}f} [{pair['ci95'][0]:+.2f}, {pair['ci95'][1]:+.2f}]" if pair else ""
             above = f"{d['share_beyond_data']:.0%}" if "share_beyond_data" in d else ""
-            rows.append([f"`{task}`", c, _ci(d, "success_rate", ".0%"), steps, f"{d['mean_effort']:.1f}", _figure(task, d), above, diff, vs])
+            rows.append([f"`{task}`", c, ci_cell(d, "success_rate", ".0%"), steps, f"{d['mean_effort']:.1f}", cls.figure_text(d), above, diff, vs])
     return rows, misses, unsolved
 
 
@@ -104,7 +72,7 @@ def _beyond_data(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> str:
         if share < BEYOND_DATA:
             continue
         worse = [c for c, d in by.items() if c not in BASE and "paired_vs_oracle" in d
-                 and (d["paired_vs_oracle"]["ci95"][1] < 0 if task in FIXED_LENGTH else d["paired_vs_oracle"]["ci95"][0] > 0)]
+                 and (d["paired_vs_oracle"]["ci95"][1] < 0 if task_class(task).merit == "fraction_up" else d["paired_vs_oracle"]["ci95"][0] > 0)]
         parts.append(f"`{task}` takes the oracle there in {share:.0%} of its states" +
                      (f", and {', '.join(worse)} do{'es' if len(worse) == 1 else ''} worse than it on that task, over whole episodes "
                       "(paired intervals clear of 0)" if worse else ""))
@@ -154,7 +122,7 @@ def _tradeoff(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mappin
                      f"{base['mean_effort']:.1f} / {low['mean_effort']:.1f} ({de:+.0%})"])
     return ["Effort against time (`swing_up` / `low_effort`, same episodes): effort is the summed |torque| [N m x steps], "
             "the steps with torque -1 or +1.", "",
-            _table(["controller", "success", "mean steps", "mean effort"], rows), ""]
+            table(["controller", "success", "mean steps", "mean effort"], rows), ""]
 
 
 def _dqn(dqn: Mapping[str, Any] | None, samples: int) -> str:
@@ -185,7 +153,7 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
     out = [
         "## Other tasks, same models",
         "",
-        "Stage `tasks` (`src/nodempc/tasks.py`): each task is a cost, a success test, a start distribution and an episode length, "
+        "Stage `tasks` (`src/nodempc/planning/tasks/`): each task is a cost, a success test, a start distribution and an episode length, "
         "set in `params.yaml` under `tasks`. The trained checkpoints plan for every task unchanged: no retraining (each learned entry of "
         f"`metrics/tasks.json` names the model files it read with their SHA-256, e.g. `{next(iter(any_files), '')}`). "
         f"{t['episodes']} episodes per task on Acrobot-v1, seeds {mpc['seed']}-{mpc['seed'] + t['episodes'] - 1} for every controller "
@@ -195,7 +163,7 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
         f"episodes (seeds {mpc['tuning_seed']}+), never these. A task whose goal lies beyond the line runs the same Gymnasium environment "
         "through it (its step is a function of the state; tests/test_tasks.py checks it equals `acrobot.step` there).",
         "",
-        _table(["task", "success test", "start", "episode [steps]", "horizon", "cost"], _definitions(params)),
+        table(["task", "success test", "start", "episode [steps]", "horizon", "cost"], _definitions(params)),
         "",
         f"Success with its 95% Wilson interval; mean steps to the goal (the cap where missed) or, for `stay_up`, the mean fraction "
         f"of steps with the tip above the line, with 95% t intervals. vs oracle: success ratio (`stay_up`: fraction-up ratio) and "
@@ -204,7 +172,7 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
         f"data: the share of the states the episodes visit with more mechanical energy than 99% of the train split's states "
         f"({_data_energy(tasks)}), where the data thins out and the models extrapolate.",
         "",
-        _table(["task", "controller", "success", "steps / fraction up", "effort", "task figure", "states beyond the data", "paired diff vs oracle",
+        table(["task", "controller", "success", "steps / fraction up", "effort", "task figure", "states beyond the data", "paired diff vs oracle",
                 "vs oracle"], rows),
         "",
         ("Every learned model meets both targets on every task the oracle solves." if not misses else
@@ -218,7 +186,7 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
         "the dense count (samples x iterations x horizon), and the model's multiply-accumulates (predictions x MACs per prediction). "
         "Milliseconds per plan are in `metrics/timings/tasks.json` (wall time, not a pipeline output)." + _dqn(dqn, params["collect"]["samples"]),
         "",
-        _table(["task", "dense", "oracle", *[f"{m}: predictions x MACs" for m in models]], _cost_rows(params, tasks, models)),
+        table(["task", "dense", "oracle", *[f"{m}: predictions x MACs" for m in models]], _cost_rows(params, tasks, models)),
         "",
         f"![task traces]({os.path.join(figures, 'tasks/traces.png')})",
         "",

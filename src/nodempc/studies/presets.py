@@ -1,14 +1,14 @@
 """Named params presets as `dvc exp run -S` overrides: the ablation steps (presets/ablation.yaml, cumulative)
 and stand-alone studies (presets/studies.yaml, each on the defaults alone).
 
-    python -m nodempc.presets list
-    python -m nodempc.presets args as-reported     # the -S flags of one step (cumulative)
-    python -m nodempc.presets check                # every step gives valid params; the last = defaults
-    python -m nodempc.presets run as-reported      # dvc exp run --temp -n as-reported <its -S flags>, then export
-    python -m nodempc.presets run as-reported --name as-reported-80-20 split.test_fraction=0.2   # a variant
-    python -m nodempc.presets queue irregular      # dvc exp run --queue -n irregular <its -S flags> (then: dvc queue start)
-    python -m nodempc.presets ablation [JOBS] [STEP...]   # queue every step (or these), run JOBS at once, wait, export each
-    python -m nodempc.presets export NAME...       # copy an experiment's metrics/figures to presets/results/NAME
+    python -m nodempc.studies.presets list
+    python -m nodempc.studies.presets args as-reported     # the -S flags of one step (cumulative)
+    python -m nodempc.studies.presets check                # every step gives valid params; the last = defaults
+    python -m nodempc.studies.presets run as-reported      # dvc exp run --temp -n as-reported <its -S flags>, then export
+    python -m nodempc.studies.presets run as-reported --name as-reported-80-20 split.test_fraction=0.2   # a variant
+    python -m nodempc.studies.presets queue irregular      # dvc exp run --queue -n irregular <its -S flags> (then: dvc queue start)
+    python -m nodempc.studies.presets ablation [JOBS] [STEP...]   # queue every step (or these), run JOBS at once, wait, export each
+    python -m nodempc.studies.presets export NAME...       # copy an experiment's metrics/figures to presets/results/NAME
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def export(name: str, results: Path = RESULTS) -> Path:
     ).stdout.split()
     ref = next((r for r in refs if r.rsplit("/", 1)[-1] == name), None)
     if ref is None:
-        raise SystemExit(f"no DVC experiment named {name!r}; run it first (python -m nodempc.presets run {name})")
+        raise SystemExit(f"no DVC experiment named {name!r}; run it first (python -m nodempc.studies.presets run {name})")
     out = results / name
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)

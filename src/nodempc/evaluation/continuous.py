@@ -24,10 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from nodempc import acrobot
 from nodempc.data import rollout_true
-from nodempc.evaluation import angle_error, valid_horizon
+from nodempc.evaluation.horizon import angle_error, valid_horizon
 from nodempc.models import TransitionModel
+from nodempc.plants import acrobot
 
 SIGNALS = ("random", "held")
 CURVE_POINTS = 200  # error-against-time curves are kept at most this many points (every k-th step)

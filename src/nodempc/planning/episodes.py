@@ -12,11 +12,11 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
-from nodempc import acrobot
 from nodempc.io import atomic_path
+from nodempc.plants import acrobot
 from nodempc.stats import mean_ci95, paired_difference, wilson_interval
 
-ENV_ID = "Acrobot-v1"
+ENV_ID = acrobot.ENV_ID
 
 
 class Controller(Protocol):
@@ -81,7 +81,7 @@ def run_episodes(
     ``start="box"`` overwrites the reset state with a uniform draw over the whole state box (the
     report's MPC experiment), seeded by the episode's seed; a function of the seed gives the start itself.
 
-    Another goal than the swing-up (a task, nodempc.tasks): ``until`` ends an episode at the first plant
+    Another goal than the swing-up (a task, nodempc.planning.tasks): ``until`` ends an episode at the first plant
     state that meets it (``Episode.reached``), and ``line_ends=False`` runs the plant through the line:
     the same Gymnasium environment, stepped on after its ``terminated`` (Acrobot-v1's step is a function
     of the state alone, so it goes on with the same equations: tests/test_tasks.py), up to its TimeLimit.
@@ -173,7 +173,7 @@ def summarize_seeds(by_seed: Sequence[list[Episode]], seeds: Sequence[int], refe
 
 
 def latency(episodes: list[Episode]) -> dict[str, float]:
-    """Median and p95 milliseconds per planning call (not a DVC output: see nodempc.timings).
+    """Median and p95 milliseconds per planning call (not a DVC output: see nodempc.tracking.timings).
 
     For episodes planned together a call plans the whole batch: the real-time figure per action is that
     of an episode alone (``benchmarks/latency.py``)."""

@@ -1,7 +1,7 @@
 """The README's results block, generated from the files that measured each of its numbers.
 
-    python -m nodempc.readme            # rewrite the block in README.md (`make readme`)
-    python -m nodempc.readme --check    # exit 1 with a diff when the block disagrees with its sources
+    python -m nodempc.report.readme            # rewrite the block in README.md (`make readme`)
+    python -m nodempc.report.readme --check    # exit 1 with a diff when the block disagrees with its sources
 
 The block sits between ``BEGIN`` and ``END`` in README.md; nothing outside it is touched. Its sources,
 relative to the repository root: ``metrics/train/<model>.json``, ``metrics/horizon.json``,
@@ -23,9 +23,12 @@ from typing import Any
 
 import yaml
 
-from nodempc import acrobot, report_tasks, timings
 from nodempc.planning import paired_reference
-from nodempc.results import paired_verdict, read_metrics, read_presets, read_study
+from nodempc.planning.tasks import task_class
+from nodempc.plants import acrobot
+from nodempc.report.results import paired_verdict, read_metrics, read_presets, read_study
+from nodempc.report.tables import table
+from nodempc.tracking import timings
 
 BEGIN = "<!-- generated:results -->"
 END = "<!-- /generated:results -->"
@@ -78,8 +81,8 @@ def load_sources(root: Path) -> Sources:
     )
 
 
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *["| " + " | ".join(r) + " |" for r in rows]]
+def _lines(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    return table(header, rows).split("\n")
 
 
 def _g(x: float | None, fmt: str = ".3g") -> str:
@@ -122,7 +125,7 @@ def stage_times(files: Mapping[str, Mapping[str, Any]]) -> list[str]:
     walls = [files[s].get(timings.STAGE_SECONDS) for s in stems]
     if walls and None not in walls:
         rows.append(["all of them", _duration(sum(walls)), "-"])
-    return _table(["stage", "wall time", "measured inside it"], rows)
+    return _lines(["stage", "wall time", "measured inside it"], rows)
 
 
 def prediction(train: Mapping[str, Mapping[str, Any]], horizon: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[str]:
@@ -133,7 +136,7 @@ def prediction(train: Mapping[str, Mapping[str, Any]], horizon: Mapping[str, Map
     kinds = sorted(kinds, key=lambda k: (sets.index(k) if k in sets else len(sets), k))  # the sets' order, then the rest
     rows = [[f"`{m}`", *[_g(train.get(m, {}).get(f"test_mse_{k}"), ".1e") for k in kinds],
              *[_g(by_set.get(s, {}).get("valid_horizon")) for s in sets]] for m, by_set in horizon.items()]
-    return _table(["model", *[f"test MSE, `{k}` starts" for k in kinds], *[f"valid horizon, `{s}`" for s in sets]], rows)
+    return _lines(["model", *[f"test MSE, `{k}` starts" for k in kinds], *[f"valid horizon, `{s}`" for s in sets]], rows)
 
 
 def swing_up(mpc: Mapping[str, Mapping[str, Any]]) -> list[str]:
@@ -141,7 +144,7 @@ def swing_up(mpc: Mapping[str, Mapping[str, Any]]) -> list[str]:
     rows = [[f"`{c}`", str(d["episodes"]), f"{d['success_rate']:.0%}", f"{d['mean_steps']:.1f}", _g(d.get("median_steps")),
              f"{d['mean_return']:.1f}",
              paired_verdict(d["paired_vs_oracle"], paired_reference(c)) if "paired_vs_oracle" in d else "-"] for c, d in mpc.items()]
-    return _table(["controller", "episodes", "success", "mean steps", "median steps", "mean return", "steps vs the oracle (paired, 95% t)"],
+    return _lines(["controller", "episodes", "success", "mean steps", "median steps", "mean return", "steps vs the oracle (paired, 95% t)"],
                   rows)
 
 
@@ -177,7 +180,7 @@ def continuous_time(horizon_dt: Mapping[str, Any] | None, rates: Mapping[str, An
                 for m, by_set in hdt.items() if m != "plant"]
         out += [f"Valid horizon [s] at each query step, {label}, random actions every step"
                 " ([`metrics/horizon_dt.json`](metrics/horizon_dt.json) or the study's export; n/a: the model does not answer there):", "",
-                *_table(["model", *[f"`{s}` {d} s" for s in ("energy_bounded", "swing_up") for d in dts]], rows), ""]
+                *_lines(["model", *[f"`{s}` {d} s" for s in ("energy_bounded", "swing_up") for d in dts]], rows), ""]
     keys = list(rates)
     names = list(dict.fromkeys(n for by in rates.values() for n in by))
 
@@ -185,7 +188,7 @@ def continuous_time(horizon_dt: Mapping[str, Any] | None, rates: Mapping[str, An
         return f"{d['success_rate']:.0%}, {d['mean_seconds']:.2f} s" if d and d.get("answers") else "n/a"
 
     out += ["Swing-up at each control step ([`metrics/rates.json`](metrics/rates.json); success, mean seconds to the line):", "",
-            *_table(["controller", *[f"{k} s" for k in keys]], [[f"`{n}`", *[cell(rates[k].get(n)) for k in keys]] for n in names]), ""]
+            *_lines(["controller", *[f"{k} s" for k in keys]], [[f"`{n}`", *[cell(rates[k].get(n)) for k in keys]] for n in names]), ""]
     return out
 
 
@@ -206,7 +209,7 @@ def data_efficiency(datasize: Mapping[str, Any] | None, dqn: Mapping[str, Any] |
             oracle = {n: next(r["oracle_mean_steps"] for r in rows if r["start"] == start and r["transitions"] == n) for n in sizes}
             out += [f"Data-size study, `{start}` random data ([`presets/results/datasize.json`](presets/results/datasize.json); MPC"
                     " success and mean steps over 3 model seeds x 20 episodes; the oracle's steps for scale):", "",
-                    *_table(["transitions", "oracle steps", "gru", "mlp", "node"],
+                    *_lines(["transitions", "oracle steps", "gru", "mlp", "node"],
                             [[f"{n:,}", f"{oracle[n]:.0f}", *[cell(n, m) for m in ("gru", "mlp", "node")]] for n in sizes]), ""]
     if dqn and "dqn" in dqn:
         d = dqn["dqn"]
@@ -237,7 +240,7 @@ def ablation(presets: Mapping[str, Mapping[str, Any]], docs: Mapping[str, str]) 
     who = " / ".join(models)
     return ["The ablation (`make ablation`; [`presets/results/<step>/metrics/`](presets/results/README.md), each step adding"
             " to those above it):", "",
-            *_table(["step", "change", f"valid horizon, `reset` ({who})", f"valid horizon, `energy_bounded` ({who})",
+            *_lines(["step", "change", f"valid horizon, `reset` ({who})", f"valid horizon, `energy_bounded` ({who})",
                      "MPC episodes (its params.yaml)", f"MPC success ({' / '.join(ABLATION_CONTROLLERS)})"], rows), ""]
 
 
@@ -245,7 +248,7 @@ def model_based_loop(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | No
     """The loop beside DQN at the issue's budgets of env transitions (the report's table, from the same helpers)."""
     if not mbrl:
         return []
-    from nodempc import report_data
+    from nodempc.report import datasize as report_data
 
     curves = report_data.loop_curves(mbrl, dqn)
     rows = [[k, str(len(c)), *[report_data.budget_cell(c, b) for b in report_data.BUDGETS], report_data.firsts(c, 0.95, -80)]
@@ -254,7 +257,7 @@ def model_based_loop(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | No
             " success and mean return on the 20 evaluation episodes at the last evaluation within each budget of env transitions"
             " and the transitions it was taken at, mean over seeds (the ensembles ran 3 rounds); then each seed's first evaluation"
             " with >= 95% success and return >= -80):", "",
-            *_table(["controller", "seeds", *[f"<= {b:,}" for b in report_data.BUDGETS], ">= 95% and >= -80 at"], rows), ""]
+            *_lines(["controller", "seeds", *[f"<= {b:,}" for b in report_data.BUDGETS], ">= 95% and >= -80 at"], rows), ""]
 
 
 def task_suite(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]] | None) -> list[str]:
@@ -266,14 +269,14 @@ def task_suite(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]] | None) -> l
     def cell(task: str, d: Mapping[str, Any] | None) -> str:
         if d is None:
             return ""
-        if task in report_tasks.FIXED_LENGTH:
+        if task_class(task).score == "fraction_up":
             return f"{d['fraction_up']:.2f} up, {d['success_rate']:.0%}"
         return f"{d['success_rate']:.0%}, {d['mean_steps']:.1f}"
 
     rows = [[f"`{t}`", *[cell(t, by.get(c)) for c in controllers]] for t, by in tasks.items()]
     return ["Other tasks with the same models ([`metrics/tasks.json`](metrics/tasks.json), stage `tasks`; success and mean steps, "
             "`stay_up`: fraction of steps up; definitions and intervals: [`report/README.md`](report/README.md)):", "",
-            *_table(["task", *controllers], rows), ""]
+            *_lines(["task", *controllers], rows), ""]
 
 
 def render_block(src: Sources) -> str:
@@ -281,7 +284,7 @@ def render_block(src: Sources) -> str:
     seeds = max((len(d.get("seeds", [])) for d in src.train.values()), default=0)
     lines = [
         BEGIN,
-        "<!-- written by `make readme` (python -m nodempc.readme) from the files named below; edit those, not this -->",
+        "<!-- written by `make readme` (python -m nodempc.report.readme) from the files named below; edit those, not this -->",
         "",
         f"Prediction ([`metrics/train/<model>.json`](metrics/train), [`metrics/horizon.json`](metrics/horizon.json); mean over"
         f" {seeds} model seeds): standardised one-step test MSE by start distribution, and the valid horizon [steps] of"

@@ -6,7 +6,7 @@ import copy
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
 from nodempc.io import atomic_path
 from nodempc.models import MODELS, TransitionModel, build_model
 
@@ -235,3 +235,25 @@ def load_checkpoint(path: str | Path, device: torch.device | str = "cpu") -> tup
     except (KeyError, TypeError, RuntimeError, ValueError) as err:
         raise CheckpointError(f"{path}: does not match its recorded configuration ({err})") from None
     return model.to(device).eval(), payload
+
+
+def seed_files(folder: str | Path, name: str, count: int | None = None, why: str = "") -> list[Path]:
+    """The train stage's model files of one architecture, ``<folder>/<name>/seed<k>.pt`` in seed order (the first ``count``).
+
+    Raises ``CheckpointError`` naming the folder when it holds none, or fewer than ``count`` (``why`` names the params key that asks).
+    """
+    found = sorted((Path(folder) / name).glob("seed*.pt"), key=lambda f: int(f.stem.removeprefix("seed")))[:count]
+    if not found or (count is not None and len(found) < count):
+        need = "no model files" if not found else f"{len(found)} model files, fewer than {why or count}"
+        raise CheckpointError(f"{Path(folder) / name}: {need} (run: dvc repro train@{name})")
+    return found
+
+
+def load_trained(folder: str | Path, names: Sequence[str], device: torch.device | str = "cpu", count: int | None = None,
+                 why: str = "") -> tuple[dict[str, list[TransitionModel]], dict[str, list[Path]]]:
+    """Every seed's model of each architecture in ``names`` from the train stage's folder (see ``seed_files``), in eval mode on ``device``.
+
+    Returns (models, files): per architecture, its models and the files they came from, in seed order.
+    """
+    files = {name: seed_files(folder, name, count, why) for name in names}
+    return {name: [load_checkpoint(path, device)[0] for path in found] for name, found in files.items()}, files

@@ -15,10 +15,10 @@ import torch
 from tqdm import tqdm
 
 from nodempc.data import DataError, split_by_episode, to_windows
-from nodempc.features import Codec
+from nodempc.data.codec import Codec
 from nodempc.models import MODELS, build_model, macs_per_step
+from nodempc.models.training import TrainConfig, TrainResult, evaluate_loss, regular_steps, save_checkpoint, train_model, window_length
 from nodempc.seeding import seed_everything
-from nodempc.training import TrainConfig, TrainResult, evaluate_loss, regular_steps, save_checkpoint, train_model, window_length
 
 log = logging.getLogger(__name__)
 
@@ -187,7 +187,7 @@ def summarize(results: list[SeedResult], cfg: TrainConfig, device: torch.device)
 
 
 def timing(results: list[SeedResult]) -> dict[str, Any]:
-    """Wall-clock seconds of each seed's training (not a DVC output: see nodempc.timings)."""
+    """Wall-clock seconds of each seed's training (not a DVC output: see nodempc.tracking.timings)."""
     return {"train_seconds": sum(r.result.seconds for r in results), "train_seconds_per_seed": [r.result.seconds for r in results]}
 
 

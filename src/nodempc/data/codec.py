@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from nodempc import acrobot
+from nodempc.plants import acrobot
 
 FeatureKind = Literal["trig", "raw"]
 TargetKind = Literal["delta", "next"]

@@ -5,9 +5,9 @@ two at a time by DVC's queue (never inside the default ``dvc repro``), then expo
 (``presets/results/datasize-<start>-<size>/``). ``rows`` flattens the exports into one row per
 (start, size, model, seed): the pipeline's own horizon and MPC metrics of each model seed.
 
-    python -m nodempc.datasize list                 # the experiments and their overrides
-    python -m nodempc.datasize run [JOBS] [START...]   # queue every one (of these starts), run JOBS at once (default 2), export each
-    python -m nodempc.datasize export               # export those that finished; write presets/results/datasize.json
+    python -m nodempc.studies.datasize list                 # the experiments and their overrides
+    python -m nodempc.studies.datasize run [JOBS] [START...]   # queue every one (of these starts), run JOBS at once (default 2), export each
+    python -m nodempc.studies.datasize export               # export those that finished; write presets/results/datasize.json
 
 Budget rules (the same for every model, as in the default):
 
@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from nodempc import presets
+from nodempc.studies import presets
 
 SIZES = (100, 200, 500, 1000, 2000, 5000)  # run as experiments; 50,000 mixture transitions are the default run itself
 STARTS = ("mixture", "reset")  # the default mixture of reset and energy-bounded starts; Gymnasium's reset only
@@ -157,7 +157,7 @@ def figure(table: list[dict[str, Any]], path: Path) -> None:
     its band over seeds (success: min to max of the seeds; horizon: mean +- sd), one row of panels per start."""
     import numpy as np
 
-    from nodempc.plotting import _color, _save, plt
+    from nodempc.report.plotting import _color, _save, plt
 
     panels = (("valid_horizon_energy_bounded", "valid horizon, energy_bounded [steps]"),
               ("valid_horizon_swing_up", "valid horizon, swing_up [steps]"), ("success_rate", "MPC success"),

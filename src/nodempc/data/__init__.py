@@ -1,0 +1,20 @@
+"""Data: random-action transitions of the plant (``collect``), their Parquet layout, validated io, the split and
+windows (``table``), and the codec between states and the models' features (``codec``)."""
+
+from nodempc.data.collect import collect, episodes_per_start, rollout_true, sample_starts
+from nodempc.data.table import (
+    NEXT_COLUMNS,
+    SCHEMA,
+    START_KINDS,
+    STATE_COLUMNS,
+    DataError,
+    read_table,
+    split_by_episode,
+    to_windows,
+    write_table,
+)
+
+__all__ = [
+    "NEXT_COLUMNS", "SCHEMA", "START_KINDS", "STATE_COLUMNS", "DataError", "collect", "episodes_per_start", "read_table", "rollout_true",
+    "sample_starts", "split_by_episode", "to_windows", "write_table",
+]

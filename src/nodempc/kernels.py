@@ -1,0 +1,53 @@
+"""The same arithmetic on every x86-64 CPU: torch's and MKL's kernels pinned instead of picked per chip.
+
+torch picks its vectorised kernels at run time by the CPU's capability (AVX2 or AVX-512), and MKL, its
+BLAS, picks a code path per chip (and another on AMD than on Intel). Either choice moves the last digits
+of a matrix product, so a model trained on one machine differed from the same params trained on another,
+and DVC then reran every stage downstream. ``pin`` fixes both before torch computes anything:
+
+=======================  ==============  ==========================================================
+variable                 value           what it fixes
+=======================  ==============  ==========================================================
+``ATEN_CPU_CAPABILITY``  ``avx2``        torch's kernels: the AVX2 build on every CPU that has AVX2
+``MKL_CBWR``             ``COMPATIBLE``  MKL's branch: its SSE2 code path, the same on Intel and AMD
+=======================  ==============  ==========================================================
+
+(MKL's ``AVX2`` branch would be faster but holds only across Intel CPUs: on others MKL falls back to its
+own dispatch.) What the pins cost is measured in ``benchmarks/cpu_kernels.md``. Thread counts are fixed
+by the params (``mpc.threads``; training runs one thread per worker). ``NODEMPC_NATIVE_KERNELS=1``
+leaves both libraries to their own choice (faster on some chips; weights then match only on the same CPU
+model). Off x86-64 (e.g. aarch64, no MKL) nothing is pinned.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+import sys
+
+PINS = {"ATEN_CPU_CAPABILITY": "avx2", "MKL_CBWR": "COMPATIBLE"}
+OPT_OUT = "NODEMPC_NATIVE_KERNELS"
+X86_64 = ("x86_64", "amd64")
+
+log = logging.getLogger(__name__)
+
+
+def pinned() -> bool:
+    """Whether this process pins the kernels (x86-64 and no ``NODEMPC_NATIVE_KERNELS=1``)."""
+    return platform.machine().lower() in X86_64 and os.environ.get(OPT_OUT, "") != "1"
+
+
+def pin() -> None:
+    """Set ``PINS`` in this process's environment (child processes inherit it), unless opted out.
+
+    Both libraries read their variable once, at their first computation: a torch that has already run
+    a kernel in this process keeps its choice, which is reported as a warning.
+    """
+    if not pinned():
+        return
+    os.environ.update(PINS)
+    if "torch" in sys.modules:
+        capability = sys.modules["torch"].backends.cpu.get_cpu_capability()
+        if capability not in ("AVX2", "DEFAULT"):
+            log.warning("torch chose its %s kernels before nodempc was imported: import nodempc first for the pinned AVX2 kernels", capability)

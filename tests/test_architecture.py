@@ -1,0 +1,159 @@
+"""The house's shape: wings that import only downwards, no cycles, dvc.yaml deps that are the stages' real imports,
+one plant interface and one task registry (docs/architecture.md describes them)."""
+
+from __future__ import annotations
+
+import ast
+from functools import cache
+from pathlib import Path
+from typing import get_args
+
+import pytest
+import yaml
+from conftest import ROOT
+
+import nodempc.config as config
+from nodempc.planning.tasks import TASKS
+from nodempc.plants import PLANTS, Plant
+
+SRC = ROOT / "src"
+PACKAGE = SRC / "nodempc"
+# Each wing's rank: a module imports from wings of a lower rank, or its own, never upwards. The top-level utilities
+# (rank 0) read nothing of ours (the package itself only pins the kernels); config validates names of the plant and the
+# models; cli runs the stages; the registry shim only forwards to its new home.
+RANKS = {
+    "plants": 0, "io": 0, "stats": 0, "seeding": 0, "kernels": 0, "__init__": 1,
+    "data": 1, "models": 2, "config": 3, "planning": 4, "evaluation": 5, "tracking": 5, "report": 6, "studies": 7, "cli": 8, "registry": 9,
+}
+
+
+def _module(path: Path) -> str:
+    parts = path.relative_to(SRC).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+@cache
+def modules() -> dict[str, Path]:
+    return {_module(p): p for p in PACKAGE.rglob("*.py")}
+
+
+def _type_checking(node: ast.AST) -> bool:
+    return isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+
+
+def imports_of(path: Path) -> set[str]:
+    """The nodempc modules a file imports (at any depth of the file, outside ``if TYPE_CHECKING:``)."""
+    found: set[str] = set()
+    known = modules()
+
+    def visit(node: ast.AST) -> None:
+        if _type_checking(node):
+            return
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "nodempc" and node.level == 0:
+            found.add(node.module)
+            found.update(f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in known)
+        elif isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.split(".")[0] == "nodempc")
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(ast.parse(path.read_text()))
+    return {m for m in found if m in known}
+
+
+def closure(path: Path) -> set[str]:
+    """Every nodempc module that importing ``path`` runs: its imports, their packages' ``__init__``, recursively."""
+    seen: set[str] = set()
+    todo = list(imports_of(path))
+    while todo:
+        mod = todo.pop()
+        parts = mod.split(".")
+        for k in range(1, len(parts) + 1):  # importing a.b.c runs a, a.b and a.b.c
+            name = ".".join(parts[:k])
+            if name not in seen:
+                seen.add(name)
+                todo.extend(imports_of(modules()[name]))
+    return seen
+
+
+def _wing(mod: str) -> str:
+    parts = mod.split(".")
+    return parts[1] if len(parts) > 1 else "__init__"
+
+
+def test_the_package_has_few_top_level_modules_and_wings_by_responsibility():
+    top = sorted(p.stem for p in PACKAGE.glob("*.py") if p.stem != "__init__")
+    wings = sorted(p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file())
+    assert len(top) <= 8, top
+    assert len(wings) >= 6 and {"plants", "data", "models", "evaluation", "planning", "studies", "report", "tracking"} <= set(wings)
+    assert set(top) | set(wings) <= set(RANKS), f"give each new module or wing its rank in RANKS: {set(top) | set(wings) - set(RANKS)}"
+
+
+def test_imports_run_only_downwards_and_the_plant_reads_nothing_of_ours():
+    upward = []
+    for mod, path in modules().items():
+        for dep in imports_of(path):
+            if _wing(dep) != _wing(mod) and RANKS[_wing(dep)] >= RANKS[_wing(mod)]:
+                upward.append(f"{mod} -> {dep}")
+        if _wing(mod) == "plants":
+            assert all(_wing(d) == "plants" for d in imports_of(path)), f"{mod} imports {imports_of(path)}"
+    assert not upward, "imports that run up or sideways between wings:\n" + "\n".join(sorted(upward))
+
+
+def test_the_import_graph_has_no_cycle():
+    graph = {mod: imports_of(path) - {mod} for mod, path in modules().items()}
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+
+    def visit(mod: str, path: list[str]) -> None:
+        state[mod] = 1
+        for dep in graph[mod]:
+            if state.get(dep) == 1:
+                raise AssertionError("import cycle: " + " -> ".join([*path[path.index(dep):], dep]))
+            if dep not in state:
+                visit(dep, [*path, dep])
+        state[mod] = 2
+
+    for mod in graph:
+        if mod not in state:
+            visit(mod, [mod])
+
+
+def _expand(dep: str) -> set[str]:
+    path = ROOT / dep
+    files = sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    return {_module(f) for f in files if f.suffix == ".py"}
+
+
+@cache
+def _stages() -> dict[str, dict]:
+    spec = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    return {name: stage.get("do", stage) for name, stage in spec.items()}
+
+
+@pytest.mark.parametrize("stage", list(yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]))
+def test_each_stage_depends_on_exactly_the_library_code_it_runs(stage):
+    """A module a stage imports but does not list would not rerun it when changed (stale results); one it lists
+    but never imports reruns it for nothing."""
+    spec = _stages()[stage]
+    script = next(d for d in spec["deps"] if d.startswith("stages/") and d != "stages/_env.py")
+    listed = set().union(*(_expand(d) for d in spec["deps"] if d.startswith("src/")))
+    runs = closure(ROOT / script)
+    assert not runs - listed, f"{stage}: add to its deps in dvc.yaml: {sorted(modules()[m].relative_to(ROOT).as_posix() for m in runs - listed)}"
+    assert not listed - runs, f"{stage}: its deps in dvc.yaml list code it never imports: {sorted(listed - runs)}"
+
+
+def test_every_plant_fulfils_the_plant_interface():
+    for name, plant in PLANTS.items():
+        assert isinstance(plant, Plant) and plant.NAME == name
+
+
+def test_the_task_registry_params_and_params_yaml_name_the_same_tasks():
+    names = list(TASKS)
+    assert names == list(get_args(config.TaskName))
+    sections = [k for k, f in config.TasksParams.model_fields.items() if isinstance(f.default, config._TaskParams)]
+    assert names == sections
+    for name, cls in TASKS.items():
+        assert cls.name == name and cls.params is type(getattr(config.TasksParams(), name))
+        assert cls.merit in ("steps", "fraction_up") and cls.score in ("success_rate", "fraction_up")
+        if cls.figure not in (None, "fraction_up"):  # the report words the task's own figure
+            assert cls.figure_text({f"mean_{cls.figure}": 1.0})
