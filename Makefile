@@ -77,6 +77,7 @@ lint: venv
 
 UI_PORT ?= 5000
 ui: venv
+	$(BIN)/python -m nodempc.tracking.ui --port $(UI_PORT) --store $(CURDIR)/mlflow.db
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow ui --host 127.0.0.1 --port $(UI_PORT) --workers 1 \
 		--backend-store-uri sqlite:///$(CURDIR)/mlflow.db --default-artifact-root $(CURDIR)/mlartifacts
 

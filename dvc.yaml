@@ -12,7 +12,6 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
-      - src/nodempc/kernels.py
       - src/nodempc/data
       - src/nodempc/models/__init__.py
       - src/nodempc/models/base.py
@@ -38,7 +37,6 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
-      - src/nodempc/kernels.py
       - src/nodempc/data
       - src/nodempc/models/__init__.py
       - src/nodempc/models/base.py
@@ -70,7 +68,6 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
-      - src/nodempc/kernels.py
       - src/nodempc/data
       - src/nodempc/models/__init__.py
       - src/nodempc/models/base.py
@@ -146,7 +143,6 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
-      - src/nodempc/kernels.py
       - src/nodempc/stats.py
       - src/nodempc/data
       - src/nodempc/evaluation/__init__.py
@@ -199,7 +195,6 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
-      - src/nodempc/kernels.py
       - src/nodempc/stats.py
       - src/nodempc/data
       - src/nodempc/evaluation
@@ -251,7 +246,6 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
-      - src/nodempc/kernels.py
       - src/nodempc/seeding.py
       - src/nodempc/stats.py
       - src/nodempc/data
@@ -304,7 +298,6 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
-      - src/nodempc/kernels.py
       - src/nodempc/seeding.py
       - src/nodempc/stats.py
       - src/nodempc/data
@@ -357,7 +350,6 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
-      - src/nodempc/kernels.py
       - src/nodempc/seeding.py
       - src/nodempc/stats.py
       - src/nodempc/data
@@ -411,7 +403,6 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
-      - src/nodempc/kernels.py
       - src/nodempc/stats.py
       - src/nodempc/data
       - src/nodempc/models/__init__.py

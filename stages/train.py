@@ -3,6 +3,11 @@
 import _env  # noqa: F401
 
 # isort: split
+from nodempc import kernels
+
+kernels.pin()  # before torch computes anything: the same weights on every x86-64 CPU (src/nodempc/kernels.py)
+
+# isort: split
 import argparse
 import logging
 import os

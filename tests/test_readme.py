@@ -1,4 +1,4 @@
-"""The README's results block is generated from the files that measured its numbers, and a stale or edited one fails."""
+"""The README's headline and docs/results.md are generated from the files that measured their numbers; a stale or edited one fails."""
 
 import json
 import re
@@ -17,14 +17,21 @@ BENCH = {"single_episode": [{"controller": c, "threads": t, "ms_per_action": ms}
          "batched": [], "matmul_peak_gflops": {"1": 138.2, "2": 267.2}}
 
 
+RESULTS = "docs/results.md"
+
+
 def _block(text: str) -> str:
     return text[text.index(readme.BEGIN):text.index(readme.END)]
 
 
-def test_the_committed_block_agrees_with_the_committed_files():
-    """Fails whenever a number in README.md's block differs from the file it comes from: run `make readme`."""
-    diff = readme.stale_lines((ROOT / "README.md").read_text(), readme.load_sources(ROOT))
-    assert not diff, "README.md's results block is stale (run `make readme`):\n" + "\n".join(diff)
+def test_the_committed_blocks_agree_with_the_committed_files():
+    """Fails whenever a number in README.md's or docs/results.md's block differs from the file it comes from: run `make readme`."""
+    diff = readme.check(ROOT)
+    assert not diff, "a generated block is stale (run `make readme`):\n" + "\n".join(diff)
+
+
+def _fresh(root: Path) -> str:
+    return dict((name, render) for name, _, _, render in readme.BLOCKS)[RESULTS](readme.load_sources(root))
 
 
 def _write(path: Path, data: object) -> None:
@@ -50,17 +57,18 @@ def repo(tmp_path: Path) -> Path:
     _write(step / "metrics/mpc.json", {"oracle": dict(run, success_rate=0.4)})
     _write(tmp_path / "presets/ablation.yaml", "as-reported: {doc: the report's code, set: {}}\n")
     (tmp_path / "benchmarks").mkdir()
-    _write(tmp_path / "README.md", f"# title\n\nprose 66.05\n\n{readme.BEGIN}\n{readme.END}\n\n## after\n")
-    assert readme.main(["--readme", str(tmp_path / "README.md"), "--root", str(tmp_path)]) == 0
+    _write(tmp_path / "README.md", f"# title\n\nprose 66.05\n\n{readme.HEADLINE_BEGIN}\n{readme.HEADLINE_END}\n\n## after\n")
+    _write(tmp_path / RESULTS, f"# results\n\n{readme.BEGIN}\n{readme.END}\n\n## after\n")
+    assert readme.main(["--root", str(tmp_path)]) == 0
     return tmp_path
 
 
 def test_an_edited_number_in_the_block_is_detected(repo):
-    text = (repo / "README.md").read_text()
+    text = (repo / RESULTS).read_text()
     block = _block(text)
     number = re.search(r"\| `mlp` \| \d+ \| \d+% \| (\d+\.\d)", block)  # mlp's mean steps in the swing-up table
     edited = block[:number.start(1)] + "12.3" + block[number.end(1):]
-    diff = readme.stale_lines(text.replace(block, edited), readme.load_sources(repo))
+    diff = readme.stale_lines(text.replace(block, edited), _fresh(repo))
     assert any(line.startswith("-") and "12.3" in line for line in diff)
     assert any(line.startswith("+") and number.group(1) in line for line in diff)
 
@@ -69,20 +77,21 @@ def test_a_changed_source_is_detected_and_rewritten(repo):
     mpc = json.loads((repo / "metrics/mpc.json").read_text())
     mpc["mlp"].update(mean_steps=71.25, paired_vs_oracle={"mean_diff_steps": 5.2, "ci95": [2.0, 8.4], "n": 20})
     (repo / "metrics/mpc.json").write_text(json.dumps(mpc))
-    check = [sys.executable, "-m", "nodempc.report.readme", "--check", "--readme", str(repo / "README.md"), "--root", str(repo)]
+    check = [sys.executable, "-m", "nodempc.report.readme", "--check", "--root", str(repo)]
     out = subprocess.run(check, capture_output=True, text=True)
     assert out.returncode == 1 and "71.2" in out.stdout
-    before = (repo / "README.md").read_text()
-    assert readme.main(["--readme", str(repo / "README.md"), "--root", str(repo)]) == 0
-    after = (repo / "README.md").read_text()
-    assert "| `mlp` | 20 | 100% | 71.2 |" in after and "slower than `oracle` by 5.2 steps [2.0, 8.4]" in after
-    assert after[:after.index(readme.BEGIN)] == before[:before.index(readme.BEGIN)]  # nothing outside the block changes
-    assert after[after.index(readme.END):] == before[before.index(readme.END):]
+    before = {name: (repo / name).read_text() for name, *_ in readme.BLOCKS}
+    assert readme.main(["--root", str(repo)]) == 0
+    for name, begin, end, _ in readme.BLOCKS:  # the swing-up table is in both blocks
+        after = (repo / name).read_text()
+        assert "| `mlp` | 20 | 100% | 71.2 |" in after and "slower than `oracle` by 5.2 steps [2.0, 8.4]" in after
+        assert after[:after.index(begin)] == before[name][:before[name].index(begin)]  # nothing outside the block changes
+        assert after[after.index(end):] == before[name][before[name].index(end):]
     assert subprocess.run(check, capture_output=True, text=True).returncode == 0
 
 
 def test_latency_line_only_with_the_benchmark_json(repo):
-    assert "Planning time per action" not in _block((repo / "README.md").read_text())
+    assert "Planning time per action" not in _block((repo / RESULTS).read_text())
     (repo / "benchmarks/results.json").write_text(json.dumps(BENCH))
     block = readme.render_block(readme.load_sources(repo))
     assert "1 thread: oracle 19.4 ms, mlp 33.8 ms; 2 threads: oracle 22.1 ms, mlp 20.2 ms; the control period is 200 ms." in block
@@ -105,3 +114,9 @@ def test_stage_times_come_from_the_timing_files():
 def test_a_readme_without_markers_is_an_error():
     with pytest.raises(ValueError, match="generated:results"):
         readme.replace_block("# no block here\n", "x")
+
+
+def test_the_docs_block_links_from_docs_and_the_headline_from_the_root(repo):
+    results, headline = (repo / RESULTS).read_text(), (repo / "README.md").read_text()
+    assert "[`metrics/mpc.json`](../metrics/mpc.json)" in results and "](metrics/" not in _block(results)
+    assert "[`metrics/mpc.json`](metrics/mpc.json)" in headline and f"]({readme.HEADLINE_FIGURE})" in headline

@@ -1,7 +1,7 @@
-"""Every command in the README's code blocks, typed as a user types it.
+"""Every command in the code blocks of the README and of docs/*.md, typed as a user types it.
 
-Each ``sh`` block runs as one shell session (``set -e``, so a failing line fails the block) from a PATH
-without the project's venv, in a copy of the tiny pipeline after its `dvc repro` (with the project's
+Each ``sh`` block (the README's first, then each page's in name order) runs as one shell session (``set -e``,
+so a failing line fails the block) from a PATH without the project's venv, in a copy of the tiny pipeline after its `dvc repro` (with the project's
 README, Makefile and lock file, and the venv linked in as `make venv` would leave it). The ``python``
 block runs with the venv's interpreter. The commands that run for an hour or more have stand-ins, named
 in ``STAND_INS`` with the reason: a dry run of their make target (`make -n`: what it would run, and that
@@ -22,6 +22,7 @@ import pytest
 from conftest import ROOT, Repo, copy_repo, free_port
 
 README = ROOT / "README.md"
+PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
 VENV_BIN = Path(sys.executable).parent
 ON_PATH = "PATH=$PWD/.venv/bin:$PATH"  # what the Makefile's targets do for their commands
 
@@ -46,7 +47,7 @@ STAND_INS = {
 
 
 def blocks(kind: str) -> list[str]:
-    return re.findall(rf"^```{kind}\n(.*?)^```", README.read_text(), re.S | re.M)
+    return [b for page in PAGES for b in re.findall(rf"^```{kind}\n(.*?)^```", page.read_text(), re.S | re.M)]
 
 
 def commands(block: str) -> list[str]:
@@ -109,14 +110,40 @@ def test_every_readme_command_works_as_typed(user_copy):
         assert out.stdout.count("next_th1") == 2
 
 
+CHROMIUM = shutil.which("chromium")  # Debian's package (.ci/run installs it); without it the page's DOM is not read
+# A fresh profile, headless, and none of the background requests that a closed network refuses.
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync", "--virtual-time-budget=20000", "--dump-dom"]
+TOGGLE = re.compile(r'<span class="[^"]*?(css-[a-z0-9]+)">(GenAI|Model training)</span>')
+
+
+def _dom(url: str, profile: Path) -> str:
+    out = subprocess.run([CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", url], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out.stdout
+
+
+def _the_page_lands_on_the_runs(printed: str, tmp_path: Path) -> None:
+    """What a new browser shows: at the bare experiment, MLflow 3.18's GenAI chrome and its traces onboarding; at the
+    printed address, the runs table (the pipeline run) with the sidebar's toggle on "Model training"."""
+    bare = _dom(printed.split("/runs?")[0], tmp_path / "profile-bare")
+    ours = _dom(printed, tmp_path / "profile-ours")
+    assert "Send your first trace" in bare and "Send your first trace" not in ours
+    assert re.search(r"pipeline [0-9a-f]{8}", ours)
+    labels = {page: {label: cls for cls, label in TOGGLE.findall(dom)} for page, dom in (("bare", bare), ("ours", ours))}
+    active = labels["bare"]["GenAI"]  # the style of the chosen label, GenAI being MLflow's default
+    assert labels["ours"]["Model training"] == active and labels["ours"]["GenAI"] != active, labels
+
+
 @pytest.mark.slow
 @pytest.mark.integration
-def test_make_ui_serves_the_pipeline_runs_and_the_registered_models(user_copy):
+def test_make_ui_serves_the_pipeline_runs_and_the_registered_models(user_copy, tmp_path):
     """`make ui` (the README's), a real MLflow server on the copy's store: what its pages read, through its REST API."""
     repo, env = user_copy
     port = free_port()
-    server = subprocess.Popen(["make", "ui", f"UI_PORT={port}"], cwd=repo.root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              start_new_session=True)
+    server = subprocess.Popen(["make", "ui", f"UI_PORT={port}"], cwd=repo.root, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                              text=True, start_new_session=True)
+    printed = next(line for line in server.stdout if line.startswith("nodempc's training runs: ")).split(": ", 1)[1].strip()
     base = f"http://127.0.0.1:{port}/api/2.0/mlflow"
 
     def get(path: str, body: dict | None = None) -> dict:
@@ -144,6 +171,11 @@ def test_make_ui_serves_the_pipeline_runs_and_the_registered_models(user_copy):
         models = get("/registered-models/search?max_results=10")["registered_models"]
         assert {m["name"] for m in models} == {"nodempc-gru", "nodempc-mlp", "nodempc-node"}
         assert all(any(a["alias"] == "champion" for a in m.get("aliases", [])) for m in models)
+        # The address make ui prints (and the README links, on its default port) is the experiment's runs.
+        assert printed == f"http://127.0.0.1:{port}/#/experiments/{exp['experiment_id']}/runs?workflowType=machine_learning"
+        assert printed.replace(f":{port}/", ":5000/") in README.read_text()
+        if CHROMIUM:
+            _the_page_lands_on_the_runs(printed, tmp_path)
     finally:
         os.killpg(server.pid, 15)
         server.wait(timeout=30)

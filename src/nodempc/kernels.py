@@ -13,10 +13,14 @@ variable                 value           what it fixes
 =======================  ==============  ==========================================================
 
 (MKL's ``AVX2`` branch would be faster but holds only across Intel CPUs: on others MKL falls back to its
-own dispatch.) What the pins cost is measured in ``benchmarks/cpu_kernels.md``. Thread counts are fixed
-by the params (``mpc.threads``; training runs one thread per worker). ``NODEMPC_NATIVE_KERNELS=1``
-leaves both libraries to their own choice (faster on some chips; weights then match only on the same CPU
-model). Off x86-64 (e.g. aarch64, no MKL) nothing is pinned.
+own dispatch.) The entry points that train call ``pin`` first: ``stages/train.py`` and the MBRL loop's command
+(``benchmarks/cpu_kernels.py`` measures, through the train stage, what the pins cost (MKL's COMPATIBLE branch trains
+about 1.5-2x slower than its native one here)). The stages that plan and evaluate keep the native kernels:
+they are faster there, and MKL's COMPATIBLE branch makes a row's product depend on how many rows share
+the call, which would break the prefix-shared rollout's bit-for-bit equality with the dense one
+(tests/test_fused.py). Their results may differ in the last digits between CPUs; with byte-identical
+models DVC does not rerun them. ``NODEMPC_NATIVE_KERNELS=1`` leaves both libraries to their own choice
+(weights then match only on the same CPU model). Off x86-64 (e.g. aarch64, no MKL) nothing is pinned.
 """
 
 from __future__ import annotations
@@ -41,8 +45,9 @@ def pinned() -> bool:
 def pin() -> None:
     """Set ``PINS`` in this process's environment (child processes inherit it), unless opted out.
 
-    Both libraries read their variable once, at their first computation: a torch that has already run
-    a kernel in this process keeps its choice, which is reported as a warning.
+    Call it before torch computes anything: both libraries read their variable once, at their first
+    computation (importing torch is fine). A torch that has already chosen keeps its choice, which is
+    reported as a warning.
     """
     if not pinned():
         return
@@ -50,4 +55,4 @@ def pin() -> None:
     if "torch" in sys.modules:
         capability = sys.modules["torch"].backends.cpu.get_cpu_capability()
         if capability not in ("AVX2", "DEFAULT"):
-            log.warning("torch chose its %s kernels before nodempc was imported: import nodempc first for the pinned AVX2 kernels", capability)
+            log.warning("torch chose its %s kernels before kernels.pin(): call it before torch computes, for the AVX2 kernels", capability)

@@ -1,13 +1,15 @@
-"""The README's results block, generated from the files that measured each of its numbers.
+"""The README's headline and docs/results.md's results, generated from the files that measured each of their numbers.
 
-    python -m nodempc.report.readme            # rewrite the block in README.md (`make readme`)
-    python -m nodempc.report.readme --check    # exit 1 with a diff when the block disagrees with its sources
+    python -m nodempc.report.readme            # rewrite both blocks (`make readme`)
+    python -m nodempc.report.readme --check    # exit 1 with a diff when a block disagrees with its sources
 
-The block sits between ``BEGIN`` and ``END`` in README.md; nothing outside it is touched. Its sources,
-relative to the repository root: ``metrics/train/<model>.json``, ``metrics/horizon.json``,
-``metrics/mpc.json``, ``metrics/timings/*.json``, ``benchmarks/results.json`` (optional: without it
-the latency line is left out) and the exported ablation steps ``presets/results/<step>/`` in the
-order of ``presets/ablation.yaml``. ``tests/test_readme.py`` regenerates it from the committed files.
+Each block sits between its two markers (``BLOCKS``); nothing outside them is touched. README.md holds the
+headline (the swing-up table and its figure); docs/results.md holds every result, its links made relative
+to docs/. Their sources, relative to the repository root: ``metrics/train/<model>.json``,
+``metrics/horizon.json``, ``metrics/mpc.json``, ``metrics/timings/*.json``, ``benchmarks/results.json``
+(optional: without it the latency line is left out) and the exported ablation steps
+``presets/results/<step>/`` in the order of ``presets/ablation.yaml``. ``tests/test_readme.py``
+regenerates them from the committed files.
 """
 
 from __future__ import annotations
@@ -15,8 +17,9 @@ from __future__ import annotations
 import argparse
 import difflib
 import json
+import re
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +35,10 @@ from nodempc.tracking import timings
 
 BEGIN = "<!-- generated:results -->"
 END = "<!-- /generated:results -->"
+HEADLINE_BEGIN = "<!-- generated:headline -->"
+HEADLINE_END = "<!-- /generated:headline -->"
+HEADLINE_FIGURE = "metrics/figures/mpc/tip_height.png"
+WRITTEN = "<!-- written by `make readme` (python -m nodempc.report.readme) from the files named below; edit those, not this -->"
 STAGE_ORDER = ("collect", "split", "train", "horizon", "horizon_dt", "mpc", "rates", "tasks", "report")  # dvc.yaml's order; timing files by prefix
 ABLATION_CONTROLLERS = ("oracle", "gru", "mlp", "node", "oracle_report")
 
@@ -284,7 +291,7 @@ def render_block(src: Sources) -> str:
     seeds = max((len(d.get("seeds", [])) for d in src.train.values()), default=0)
     lines = [
         BEGIN,
-        "<!-- written by `make readme` (python -m nodempc.report.readme) from the files named below; edit those, not this -->",
+        WRITTEN,
         "",
         f"Prediction ([`metrics/train/<model>.json`](metrics/train), [`metrics/horizon.json`](metrics/horizon.json); mean over"
         f" {seeds} model seeds): standardised one-step test MSE by start distribution, and the valid horizon [steps] of"
@@ -313,38 +320,75 @@ def render_block(src: Sources) -> str:
     return "\n".join(lines)
 
 
-def replace_block(text: str, block: str) -> str:
-    """``text`` with the part from ``BEGIN`` to ``END`` (inclusive) replaced by ``block``."""
-    start, end = text.find(BEGIN), text.find(END)
-    if start < 0 or end < start:
-        raise ValueError(f"README: no {BEGIN} ... {END} block to replace")
-    return text[:start] + block + text[end + len(END):]
+def render_headline(src: Sources) -> str:
+    """README.md's block, markers included: the swing-up table and the tip-height figure of its episodes."""
+    return "\n".join([
+        HEADLINE_BEGIN,
+        WRITTEN,
+        "",
+        "Swing-up on Gymnasium's Acrobot-v1 ([`metrics/mpc.json`](metrics/mpc.json); success and steps pooled over model"
+        " seeds and episodes; every other result: [docs/results.md](docs/results.md)):",
+        "",
+        *swing_up(src.mpc),
+        "",
+        f"![tip height over time in the swing-up episodes]({HEADLINE_FIGURE})",
+        "",
+        HEADLINE_END,
+    ])
 
 
-def stale_lines(text: str, src: Sources) -> list[str]:
-    """A unified diff of the README's block against the one its sources give; empty when they agree."""
-    current = text[text.find(BEGIN):text.find(END) + len(END)] if BEGIN in text and END in text else ""
-    fresh = render_block(src)
-    return list(difflib.unified_diff(current.splitlines(), fresh.splitlines(), "README.md", "from the sources", lineterm=""))
+def _from_docs(block: str) -> str:
+    """``block`` with its links to repository files made relative to docs/ (web links and anchors unchanged)."""
+    return re.sub(r"\]\((?!https?://|#|\.\./)([^)]+)\)", r"](../\1)", block)
+
+
+# Where each block lives: (file, begin marker, end marker, how it is rendered from the sources).
+BLOCKS: tuple[tuple[str, str, str, Callable[[Sources], str]], ...] = (
+    ("README.md", HEADLINE_BEGIN, HEADLINE_END, render_headline),
+    ("docs/results.md", BEGIN, END, lambda src: _from_docs(render_block(src))),
+)
+
+
+def replace_block(text: str, block: str, begin: str = BEGIN, end: str = END) -> str:
+    """``text`` with the part from ``begin`` to ``end`` (inclusive) replaced by ``block``."""
+    start, stop = text.find(begin), text.find(end)
+    if start < 0 or stop < start:
+        raise ValueError(f"no {begin} ... {end} block to replace")
+    return text[:start] + block + text[stop + len(end):]
+
+
+def stale_lines(text: str, fresh: str, begin: str = BEGIN, end: str = END, name: str = "docs/results.md") -> list[str]:
+    """A unified diff of the block in ``text`` against ``fresh`` (the one its sources give); empty when they agree."""
+    current = text[text.find(begin):text.find(end) + len(end)] if begin in text and end in text else ""
+    return list(difflib.unified_diff(current.splitlines(), fresh.splitlines(), name, "from the sources", lineterm=""))
+
+
+def check(root: Path) -> list[str]:
+    """The diff of every block under ``root`` against its sources; empty when all agree."""
+    src = load_sources(root)
+    return [line for name, begin, end, render in BLOCKS
+            for line in stale_lines((root / name).read_text(), render(src), begin, end, name)]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Rewrite (or with ``--check`` compare) the README's results block; exit status 1 when a check fails."""
+    """Rewrite (or with ``--check`` compare) every block; exit status 1 when a check fails."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--readme", default="README.md")
-    parser.add_argument("--root", default=".", help="repository root the sources are read from")
+    parser.add_argument("--root", default=".", help="repository root: the sources are read from it and its README.md and docs/ rewritten")
     parser.add_argument("--check", action="store_true", help="compare only; print a diff and exit 1 when stale")
     args = parser.parse_args(argv)
-    path, src = Path(args.readme), load_sources(Path(args.root))
-    text = path.read_text()
+    root = Path(args.root)
     if args.check:
-        diff = stale_lines(text, src)
-        print("\n".join(diff) if diff else f"{path}: the results block agrees with its sources")
+        diff = check(root)
+        print("\n".join(diff) if diff else "README.md and docs/results.md agree with their sources")
         return 1 if diff else 0
-    new = replace_block(text, render_block(src))
-    if new != text:
-        path.write_text(new)
-    print(f"{path}: results block {'rewritten' if new != text else 'already up to date'}")
+    src = load_sources(root)
+    for name, begin, end, render in BLOCKS:
+        path = root / name
+        text = path.read_text()
+        new = replace_block(text, render(src), begin, end)
+        if new != text:
+            path.write_text(new)
+        print(f"{path}: block {'rewritten' if new != text else 'already up to date'}")
     return 0
 
 

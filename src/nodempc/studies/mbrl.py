@@ -279,4 +279,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
+    from nodempc import kernels
+
+    kernels.pin()  # before torch computes anything: the same weights on every x86-64 CPU
     main()
