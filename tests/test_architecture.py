@@ -157,3 +157,17 @@ def test_the_task_registry_params_and_params_yaml_name_the_same_tasks():
         assert cls.merit in ("steps", "fraction_up") and cls.score in ("success_rate", "fraction_up")
         if cls.figure not in (None, "fraction_up"):  # the report words the task's own figure
             assert cls.figure_text({f"mean_{cls.figure}": 1.0})
+
+
+def test_dvc_hashes_the_library_without_its_bytecode():
+    """A folder dep's hash in dvc.lock covers its source files only: Python's __pycache__ (written by any import) would
+    otherwise change it, and DVC would rerun every stage of a clone after its first import (.dvcignore)."""
+    lock = yaml.safe_load((ROOT / "dvc.lock").read_text())["stages"]
+    for name, stage in lock.items():
+        for dep in stage.get("deps", []):
+            path = ROOT / dep["path"]
+            if dep["path"].startswith("src/") and path.is_dir():
+                sources = [p for p in path.rglob("*") if p.is_file() and "__pycache__" not in p.parts]
+                assert dep["nfiles"] == len(sources), f"{name}: {dep['path']} hashed over {dep['nfiles']} files, holds {len(sources)}"
+    ignored = (ROOT / ".dvcignore").read_text().split()
+    assert "__pycache__/" in ignored and "*.pyc" in ignored

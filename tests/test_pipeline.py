@@ -343,38 +343,7 @@ def test_bad_params_stop_a_stage_and_keep_outputs(repo_copy):
 
 
 @pytest.mark.slow
-@pytest.mark.integration
-def test_two_queue_workers_share_one_store(repo_copy):
-    """Two `dvc exp run --queue` experiments run by two workers at once: every run lands, none fails on a lock."""
-    names = ["q-one", "q-two"]
-    for name, episodes in zip(names, (1, 2), strict=True):
-        repo_copy.run(["dvc", "exp", "run", "--queue", "-n", name, "-S", f"mpc.episodes={episodes}", "-S", "mpc.seed=7", "-S", "mpc.max_steps=10"])
-    repo_copy.run(["dvc", "queue", "start", "-j", "2"])
-    try:
-        deadline = time.monotonic() + 120
-        while "Queued" in repo_copy.run(["dvc", "queue", "status"]).stdout and time.monotonic() < deadline:
-            time.sleep(1)
-        # `logs --follow` returns when its task ends (it fails on a task still queued).
-        logs = {n: repo_copy.run(["dvc", "queue", "logs", "--follow", n]).stdout for n in names}
-        status = repo_copy.run(["dvc", "queue", "status"]).stdout
-    finally:
-        repo_copy.run(["dvc", "queue", "stop", "--kill"], check=False)
-    assert status.count("Success") == 2, status
-    for log in logs.values():
-        assert "locked" not in log.lower() and "Running stage 'mpc'" in log and "Running stage 'report'" in log
-        assert "Running stage 'train" not in log and "Running stage 'collect'" not in log  # an mpc param reruns no training
-    client = MlflowClient(repo_copy.uri)
-    runs = client.search_runs([client.get_experiment_by_name("nodempc").experiment_id], max_results=500)
-    for name in names:
-        mine = [r for r in runs if r.data.tags.get("nodempc.pipeline", "").startswith(f"{name}-")]
-        kinds = {"pipeline" if r.data.tags.get("nodempc.role") == "pipeline" else r.info.run_name: r.info.status for r in mine}
-        assert {"pipeline", "mpc", "report"} <= set(kinds) and set(kinds.values()) == {"FINISHED"}, (name, kinds)
-    episodes = {r.data.tags["nodempc.pipeline"].split("-")[1]: r.data.metrics["mpc/oracle/episodes"] for r in runs
-                if r.info.run_name == "mpc" and r.data.tags.get("nodempc.pipeline", "").startswith("q-")}
-    assert episodes == {"one": 1, "two": 2}
-
-
-@pytest.mark.slow
+@pytest.mark.integration  # a second whole pipeline run: in the full suite, not the quick loop
 def test_force_rerun_reproduces_every_output(pipeline_repo, forced_rerun):
     """`dvc repro --force` in a copy of the session's repo (run beside the other tests: conftest.py)."""
     repo, out = forced_rerun

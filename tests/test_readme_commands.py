@@ -27,8 +27,9 @@ VENV_BIN = Path(sys.executable).parent
 ON_PATH = "PATH=$PWD/.venv/bin:$PATH"  # what the Makefile's targets do for their commands
 
 STAND_INS = {
-    # the suite itself
+    # the suite itself, and its quick loop: what they would run (one file's tests collected, not run)
     "make test": "make -n test",
+    '.venv/bin/python -m pytest -m "not integration"': '.venv/bin/python -m pytest -m "not integration" --collect-only -q tests/test_config.py',
     # hours: 50,000 box samples and a dopri5 NODE at full size; queued, not run
     "make as-reported": f"make -n as-reported && {ON_PATH} python -m nodempc.studies.presets queue as-reported",
     "python -m nodempc.studies.presets run as-reported --name as-reported-80-20 split.test_fraction=0.2":
@@ -73,7 +74,7 @@ def user_copy(pipeline_repo: Repo, tmp_path: Path) -> tuple[Repo, dict[str, str]
     store = Path(pipeline_repo.uri.removeprefix("sqlite:///"))
     repo = copy_repo(pipeline_repo, tmp_path, store)
     shutil.copy(store, repo.root / "mlflow.db")  # the project's default store: <repo>/mlflow.db
-    for name in ("README.md", "Makefile", "requirements.lock", "requirements.in", "benchmarks"):
+    for name in ("README.md", "docs", "Makefile", "requirements.lock", "requirements.in", "benchmarks", "tests"):
         src = ROOT / name
         if src.is_dir():
             shutil.copytree(src, repo.root / name, dirs_exist_ok=True, ignore=shutil.ignore_patterns("__pycache__"))

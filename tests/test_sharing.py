@@ -123,11 +123,45 @@ def test_the_pipeline_logs_to_the_server_and_two_writers_lose_nothing(server, pi
     assert "(2, 4)" in out.stdout
 
 
+def run_queue(repo: Repo, experiments: dict[str, int], jobs: int) -> dict[str, str]:
+    """Queue one experiment per (name, mpc.episodes), run them with ``jobs`` workers at once; their logs, once all succeeded."""
+    for name, episodes in experiments.items():
+        repo.run(["dvc", "exp", "run", "--queue", "-n", name, "-S", f"mpc.episodes={episodes}", "-S", "mpc.seed=7", "-S", "mpc.max_steps=10"])
+    repo.run(["dvc", "queue", "start", "-j", str(jobs)])
+    try:
+        deadline = time.monotonic() + 180
+        while "Queued" in repo.run(["dvc", "queue", "status"]).stdout and time.monotonic() < deadline:
+            time.sleep(1)
+        # `logs --follow` returns when its task ends (it fails on a task still queued).
+        logs = {n: repo.run(["dvc", "queue", "logs", "--follow", n]).stdout for n in experiments}
+        status = repo.run(["dvc", "queue", "status"]).stdout
+    finally:
+        repo.run(["dvc", "queue", "stop", "--kill"], check=False)
+    assert status.count("Success") == len(experiments), status
+    for log in logs.values():
+        assert "locked" not in log.lower() and "Running stage 'mpc'" in log and "Running stage 'report'" in log
+        assert "Running stage 'train" not in log and "Running stage 'collect'" not in log  # an mpc param reruns no training
+    return logs
+
+
+def experiment_runs(uri: str, name: str, episodes: int) -> None:
+    """The store at ``uri`` holds the experiment's runs, FINISHED, in a group of their own, with its number of episodes."""
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name(tracking.EXPERIMENT)
+    runs = client.search_runs([exp.experiment_id], f"tags.`nodempc.dvc_experiment` = '{name}'", max_results=50)
+    kinds = {"pipeline" if r.data.tags.get("nodempc.role") == "pipeline" else r.info.run_name: r.info.status for r in runs}
+    assert {"pipeline", "mpc", "report"} <= set(kinds) and set(kinds.values()) == {"FINISHED"}, (name, kinds)
+    mpc = [r for r in runs if r.info.run_name == "mpc"]
+    assert len(mpc) == 1 and mpc[0].data.metrics["mpc/oracle/episodes"] == episodes
+
+
 @pytest.mark.slow
 @pytest.mark.integration
-def test_clones_share_git_the_dvc_remote_and_the_server(pipeline_repo, tmp_path):
-    """Machine A pushes data and models; B and C clone, pull (nothing to rerun), run their own experiments and push
-    them; D pulls both: `dvc exp show` lists both and the server holds both, grouped by experiment."""
+def test_clones_share_git_the_dvc_remote_and_the_server_and_queue_workers_log_to_either(pipeline_repo, tmp_path):
+    """Machine A pushes data and models; B, C and D clone and pull (nothing to rerun). B runs two queued experiments
+    with two workers at once, both logging to the tracking server; C runs one queued experiment logging to its own
+    sqlite store (the worker, in a temporary copy, finds it through DVC_ROOT); both push them, D pulls both and
+    `dvc exp show` lists both."""
     proc, uri = start_server(f"sqlite:///{tmp_path / 'server.db'}", tmp_path / "artifacts")
     try:
         a = copy_repo(pipeline_repo, tmp_path / "a", Path(pipeline_repo.uri.removeprefix("sqlite:///")))
@@ -143,24 +177,25 @@ def test_clones_share_git_the_dvc_remote_and_the_server(pipeline_repo, tmp_path)
             clones[name] = Repo(tmp_path / name, env, uri)
             clones[name].run(["dvc", "remote", "modify", "--local", "shared", "url", str(remote)])
             clones[name].run(["dvc", "pull"])
-        b, c, d = clones["b"], clones["c"], clones["d"]
+        b, d = clones["b"], clones["d"]
+        local = {k: v for k, v in env.items() if k != "MLFLOW_TRACKING_URI"}  # C: the default store, <repo>/mlflow.db
+        c = Repo(clones["c"].root, local, f"sqlite:///{clones['c'].root / 'mlflow.db'}")
         assert "Running stage" not in b.run(["dvc", "repro"]).stdout  # pulled: nothing to rerun, no training
         forced = b.run(["dvc", "repro", "-f", "-s", "mpc"]).stdout
         assert "Running stage 'mpc'" in forced and "Running stage 'train" not in forced  # plans with the pulled models
         b.run(["git", "checkout", "--", "."])
-        for repo, name, episodes in ((b, "exp-b", 1), (c, "exp-c", 3)):
-            repo.run(["dvc", "exp", "run", "-n", name, "-S", f"mpc.episodes={episodes}"])
+        run_queue(b, {"exp-b": 1, "exp-b2": 2}, jobs=2)
+        run_queue(c, {"exp-c": 3}, jobs=1)
+        for repo, name in ((b, "exp-b"), (c, "exp-c")):
             repo.run(["dvc", "exp", "push", "origin", name])
-        for name in ("exp-b", "exp-c"):
             d.run(["dvc", "exp", "pull", "origin", name])
         shown = d.run(["dvc", "exp", "show", "--csv"]).stdout
         assert "exp-b" in shown and "exp-c" in shown
+        for name, episodes in (("exp-b", 1), ("exp-b2", 2)):
+            experiment_runs(uri, name, episodes)  # on the server
+        experiment_runs(c.uri, "exp-c", 3)  # in C's own store, not the server's
         client = MlflowClient(uri)
-        exp = client.get_experiment_by_name(tracking.EXPERIMENT)
-        for name, episodes in (("exp-b", 1), ("exp-c", 3)):
-            runs = client.search_runs([exp.experiment_id], f"tags.`nodempc.dvc_experiment` = '{name}'", max_results=50)
-            mpc = [r for r in runs if r.info.run_name == "mpc"]
-            assert len(mpc) == 1 and mpc[0].data.metrics["mpc/oracle/episodes"] == episodes
-            assert any(r.data.tags.get("nodempc.role") == "pipeline" for r in runs)  # its own group
+        assert not client.search_runs([client.get_experiment_by_name(tracking.EXPERIMENT).experiment_id],
+                                      "tags.`nodempc.dvc_experiment` = 'exp-c'")
     finally:
         stop_server(proc)
