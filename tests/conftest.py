@@ -13,10 +13,11 @@ import shutil
 import socket
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -139,6 +140,22 @@ def copy_repo(repo: Repo, dest: Path, store: Path) -> Repo:
 
 
 _PIPELINE_FIXTURES = ("pipeline_repo", "forced_rerun")
+# Long scenarios on copies of the session's pipeline, each run in a thread of its own as soon as the pipeline is done
+# (so that the slowest integration tests run beside each other and the rest, not one after another): {name: function of
+# (pipeline repo, a temporary folder) -> what its test asserts on}. A test takes the result through the fixture of the
+# same name (``scenario_fixture``); a scenario starts only when a selected test asks for it.
+SCENARIOS: dict[str, Callable[[Repo, Path], Any]] = {}
+
+
+def scenario(fn: Callable[[Repo, Path], Any]) -> Any:
+    """Register ``fn`` as a background scenario and return the fixture (named after it) that waits for its result."""
+    SCENARIOS[fn.__name__] = fn
+
+    def result(_session_pipelines: _SessionPipelines) -> Any:
+        return _session_pipelines.scenarios[fn.__name__].result()
+
+    result.__name__ = fn.__name__
+    return pytest.fixture(name=fn.__name__, scope="session")(result)
 
 
 class _SessionPipelines:
@@ -150,13 +167,18 @@ class _SessionPipelines:
     ``pytest_collection_modifyitems``) leave, instead of minutes after them.
     """
 
-    def __init__(self, tmp_path_factory: pytest.TempPathFactory, force: bool) -> None:
+    def __init__(self, tmp_path_factory: pytest.TempPathFactory, force: bool, scenarios: Sequence[str] = ()) -> None:
         blank, root, forced = (tmp_path_factory.mktemp(name) for name in ("blank", "pipeline", "forced"))
         self._procs: list[subprocess.Popen] = []
         self._pool = ThreadPoolExecutor(max_workers=1)  # one job after the other, in order
         self.blank_store = self._pool.submit(_new_store, blank / "mlflow.db")
         self.repo = self._pool.submit(self._repro, root / "repo")
         self.forced = self._pool.submit(self._force, forced) if force else None
+        self._side = ThreadPoolExecutor(max_workers=max(1, len(scenarios)))  # the scenarios, side by side
+        self.scenarios = {name: self._side.submit(self._scenario, name, tmp_path_factory.mktemp(name)) for name in scenarios}
+
+    def _scenario(self, name: str, tmp: Path) -> Any:
+        return SCENARIOS[name](self.repo.result(), tmp)
 
     def _run(self, cmd: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess:
         proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -180,13 +202,14 @@ class _SessionPipelines:
 
     def close(self) -> None:
         """Stop what still runs (the session ended before a test needed it)."""
-        for future in (self.blank_store, self.repo, self.forced):
+        for future in (self.blank_store, self.repo, self.forced, *self.scenarios.values()):
             if future is not None:
                 future.cancel()
         for proc in self._procs:
             if proc.poll() is None:
                 proc.terminate()
         self._pool.shutdown(wait=True)
+        self._side.shutdown(wait=True)
 
 
 def _needs(items: list[pytest.Item], *fixtures: str) -> bool:
@@ -194,15 +217,19 @@ def _needs(items: list[pytest.Item], *fixtures: str) -> bool:
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Run the tests on the session's pipelines last, so that the pipelines run beside the other tests."""
-    items.sort(key=lambda item: _needs([item], *_PIPELINE_FIXTURES))  # stable: the order within each group stays
+    """Run the tests on the session's pipelines last, so that the pipelines run beside the other tests, and the test of
+    the forced rerun after all of them, so that the rerun (started once the first pipeline is done) runs beside them too."""
+    late = ("forced_rerun", *SCENARIOS)
+    items.sort(key=lambda item: (_needs([item], *_PIPELINE_FIXTURES, *SCENARIOS), _needs([item], *late)))  # stable within each group
 
 
 @pytest.fixture(scope="session", autouse=True)
 def _session_pipelines(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[_SessionPipelines | None]:
     """Start the session's pipeline runs before the first test, if a selected test needs them."""
     items = request.session.items
-    pipelines = _SessionPipelines(tmp_path_factory, _needs(items, "forced_rerun")) if _needs(items, *_PIPELINE_FIXTURES) else None
+    scenarios = [name for name in SCENARIOS if _needs(items, name)]
+    needed = _needs(items, *_PIPELINE_FIXTURES) or scenarios
+    pipelines = _SessionPipelines(tmp_path_factory, _needs(items, "forced_rerun"), scenarios) if needed else None
     yield pipelines
     if pipelines is not None:
         pipelines.close()

@@ -10,6 +10,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -359,40 +360,42 @@ import sys, numpy as np, mlflow, torch
 from nodempc.tracking import registry
 from nodempc.models.training import load_checkpoint
 from mlflow.tracking import MlflowClient
-name, models = sys.argv[1], sys.argv[2]
-version = MlflowClient().get_model_version_by_alias(f"nodempc-{name}", "champion")
-seed = int(version.tags["nodempc.seed"])
-loaded = mlflow.pyfunc.load_model(f"models:/nodempc-{name}@champion")
-ckpt, _ = load_checkpoint(f"{models}/{name}/seed{seed}.pt")
-frame = registry.example(ckpt.recurrent, ckpt.context)
-got = loaded.predict(frame)
-s = torch.tensor(frame[["th1", "th2", "dth1", "dth2"]].to_numpy(), dtype=torch.float32)
-a = torch.tensor(frame["action"].to_numpy())
-hidden = None
-if ckpt.recurrent:
-    hidden = ckpt.filter(torch.tensor(np.stack([np.array(x) for x in frame["context_states"]]), dtype=torch.float32),
-                         torch.tensor(np.stack([np.array(x) for x in frame["context_actions"]])))
-with torch.no_grad():
-    want = ckpt.step(s, a, hidden)[0].double().numpy()
-assert list(got.columns) == ["next_th1", "next_th2", "next_dth1", "next_dth2"], got.columns
-assert np.array_equal(got.to_numpy(), want), (got, want)
-for bad in (frame.drop(columns=["action"]), frame.assign(action=[0, 7])):
-    try:
-        loaded.predict(bad)
-    except Exception as err:
-        print("refused:", type(err).__name__, " ".join(str(err).split())[-300:])
-    else:
-        raise AssertionError("a wrong frame was accepted")
-print("ok", name, seed)
+names, models = sys.argv[1].split(","), sys.argv[2]
+for name in names:
+    version = MlflowClient().get_model_version_by_alias(f"nodempc-{name}", "champion")
+    seed = int(version.tags["nodempc.seed"])
+    loaded = mlflow.pyfunc.load_model(f"models:/nodempc-{name}@champion")
+    ckpt, _ = load_checkpoint(f"{models}/{name}/seed{seed}.pt")
+    frame = registry.example(ckpt.recurrent, ckpt.context)
+    got = loaded.predict(frame)
+    s = torch.tensor(frame[["th1", "th2", "dth1", "dth2"]].to_numpy(), dtype=torch.float32)
+    a = torch.tensor(frame["action"].to_numpy())
+    hidden = None
+    if ckpt.recurrent:
+        hidden = ckpt.filter(torch.tensor(np.stack([np.array(x) for x in frame["context_states"]]), dtype=torch.float32),
+                             torch.tensor(np.stack([np.array(x) for x in frame["context_actions"]])))
+    with torch.no_grad():
+        want = ckpt.step(s, a, hidden)[0].double().numpy()
+    assert list(got.columns) == ["next_th1", "next_th2", "next_dth1", "next_dth2"], got.columns
+    assert np.array_equal(got.to_numpy(), want), (got, want)
+    for bad in (frame.drop(columns=["action"]), frame.assign(action=[0, 7])):
+        try:
+            loaded.predict(bad)
+        except Exception as err:
+            print("refused:", type(err).__name__, " ".join(str(err).split())[-300:])
+        else:
+            raise AssertionError("a wrong frame was accepted")
+    print("ok", name, seed)
 """
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", MODELS)
-def test_the_champion_loads_by_name_in_a_fresh_process_and_predicts_as_its_checkpoint(pipeline_repo, name):
-    out = pipeline_repo.run([sys.executable, "-c", CHAMPION_CHECK, name, str(pipeline_repo.root / "data/models")])
-    assert f"ok {name}" in out.stdout and out.stdout.count("refused:") == 2
-    assert "action must be an integer" in out.stdout and "missing inputs ['action']" in out.stdout, out.stdout
+def test_each_champion_loads_by_name_in_a_fresh_process_and_predicts_as_its_checkpoint(pipeline_repo):
+    out = pipeline_repo.run([sys.executable, "-c", CHAMPION_CHECK, ",".join(MODELS), str(pipeline_repo.root / "data/models")])
+    for name in MODELS:
+        assert re.search(rf"^ok {name} \d+$", out.stdout, re.M), out.stdout
+    assert out.stdout.count("refused:") == 2 * len(MODELS)
+    assert out.stdout.count("action must be an integer") == len(MODELS) and out.stdout.count("missing inputs ['action']") == len(MODELS), out.stdout
 
 
 def _snapshot(root: Path) -> dict[str, bytes]:

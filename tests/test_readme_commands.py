@@ -19,7 +19,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, Repo, copy_repo, free_port
+from conftest import ROOT, Repo, copy_repo, free_port, scenario
 
 README = ROOT / "README.md"
 PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
@@ -68,8 +68,7 @@ def test_the_readme_has_command_blocks_and_every_stand_in_is_still_in_it():
     assert blocks("python") and not blocks("bash"), "command blocks are sh (tested), others text"
 
 
-@pytest.fixture
-def user_copy(pipeline_repo: Repo, tmp_path: Path) -> tuple[Repo, dict[str, str]]:
+def make_user_copy(pipeline_repo: Repo, tmp_path: Path) -> tuple[Repo, dict[str, str]]:
     """A copy of the tiny pipeline as a user's clone after `make repro`, and a shell environment without the venv."""
     store = Path(pipeline_repo.uri.removeprefix("sqlite:///"))
     repo = copy_repo(pipeline_repo, tmp_path, store)
@@ -92,22 +91,57 @@ def user_copy(pipeline_repo: Repo, tmp_path: Path) -> tuple[Repo, dict[str, str]
     return repo, env
 
 
+@pytest.fixture
+def user_copy(pipeline_repo: Repo, tmp_path: Path) -> tuple[Repo, dict[str, str]]:
+    return make_user_copy(pipeline_repo, tmp_path)
+
+
+def _beside(commands: list[str]) -> bool:
+    """Whether a block runs no DVC command and no make target but dry runs (`make -n`): it takes none of DVC's locks,
+    so it runs beside the other blocks instead of after them."""
+    for part in (p.split() for c in commands for p in re.split(r"&&|;|\|", c)):
+        if "dvc" in part or (part[:1] == ["make"] and "-n" not in part):
+            return False
+    return True
+
+
+@scenario
+def readme_blocks(pipeline_repo: Repo, tmp_path: Path) -> dict:
+    """Every block run in a user's copy (in the background: conftest.SCENARIOS): what the test asserts on."""
+    repo, env = make_user_copy(pipeline_repo, tmp_path)
+    ran, beside, failed = [], [], []
+    for block in blocks("sh"):
+        typed = [STAND_INS.get(c, c) for c in commands(block)]
+        script = "\n".join(["set -e", *typed])
+        if _beside(typed):
+            beside.append((script, subprocess.Popen(["bash", "-c", script], cwd=repo.root, env=env, stdout=subprocess.PIPE,
+                                                    stderr=subprocess.PIPE, text=True)))
+        else:
+            out = subprocess.run(["bash", "-c", script], cwd=repo.root, env=env, capture_output=True, text=True, timeout=900)
+            if out.returncode != 0:
+                failed.append(f"{script}\n--- stdout\n{out.stdout[-3000:]}\n--- stderr\n{out.stderr[-3000:]}")
+        ran += commands(block)
+    for script, proc in beside:
+        stdout, stderr = proc.communicate(timeout=900)
+        if proc.returncode != 0:
+            failed.append(f"{script}\n--- stdout\n{stdout[-3000:]}\n--- stderr\n{stderr[-3000:]}")
+    exps = subprocess.run([str(VENV_BIN / "dvc"), "exp", "list", "--name-only"], cwd=repo.root, env=env, capture_output=True, text=True)
+    python = [subprocess.run([str(VENV_BIN / "python"), "-c", block], cwd=repo.root, env=env, capture_output=True, text=True, timeout=300)
+              for block in blocks("python")]
+    return {"ran": ran, "beside": len(beside), "failed": failed, "experiments": exps, "python": python}
+
+
 @pytest.mark.slow
 @pytest.mark.integration
-def test_every_readme_command_works_as_typed(user_copy):
-    repo, env = user_copy
-    ran = []
-    for block in blocks("sh"):
-        script = "\n".join(["set -e", *(STAND_INS.get(c, c) for c in commands(block))])
-        out = subprocess.run(["bash", "-c", script], cwd=repo.root, env=env, capture_output=True, text=True, timeout=900)
-        assert out.returncode == 0, f"README block failed:\n{script}\n--- stdout\n{out.stdout[-3000:]}\n--- stderr\n{out.stderr[-3000:]}"
-        ran += commands(block)
-    assert "dvc exp run -S mpc.episodes=3" in ran
-    exps = subprocess.run([str(VENV_BIN / "dvc"), "exp", "list", "--name-only"], cwd=repo.root, env=env, capture_output=True, text=True)
+def test_every_readme_command_works_as_typed(readme_blocks):
+    assert not readme_blocks["failed"], "blocks failed:\n" + "\n\n".join(readme_blocks["failed"])
+    assert readme_blocks["beside"], "no block ran beside the others: check _beside"
+    assert "dvc exp run -S mpc.episodes=3" in readme_blocks["ran"]
+    exps = readme_blocks["experiments"]
     assert exps.returncode == 0 and len(exps.stdout.split()) == 2, exps  # the two experiments of the params block
-    for block in blocks("python"):
-        out = subprocess.run([str(VENV_BIN / "python"), "-c", block], cwd=repo.root, env=env, capture_output=True, text=True, timeout=300)
-        assert out.returncode == 0, f"README python block failed:\n{out.stderr[-3000:]}"
+    assert readme_blocks["python"]
+    for out in readme_blocks["python"]:
+        assert out.returncode == 0, f"python block failed:\n{out.stderr[-3000:]}"
         assert out.stdout.count("next_th1") == 2
 
 

@@ -19,7 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, Repo, copy_repo, free_port
+from conftest import ROOT, Repo, copy_repo, free_port, scenario
 from mlflow.tracking import MlflowClient
 from test_tracking import start_writers, writers_landed
 
@@ -108,13 +108,12 @@ def test_the_pipeline_logs_to_the_server_and_two_writers_lose_nothing(server, pi
     env = {**repo.env, "MLFLOW_TRACKING_URI": server}
     served = Repo(repo.root, env, server)
     writers = start_writers(tmp_path, env)
-    served.run(["dvc", "repro", "-f", "-s", "collect"])  # beside the writers
-    served.run(["dvc", "repro", "-f", "-s", "train@mlp"])
+    served.run(["dvc", "repro", "-f", "-s", "train@mlp"])  # beside the writers
     writers_landed(writers, server)
     client = MlflowClient(server)
     exp = client.get_experiment_by_name(tracking.EXPERIMENT)
     stages = {r.info.run_name: r for r in client.search_runs([exp.experiment_id], "tags.`nodempc.stage` != 'bench'", max_results=100)}
-    assert {"collect", "train@mlp"} <= set(stages) and stages["collect"].inputs.dataset_inputs
+    assert "train@mlp" in stages and len(stages["train@mlp"].inputs.dataset_inputs) == 2  # its training and evaluation splits
     artifacts = {a.path for a in client.list_artifacts(stages["train@mlp"].info.run_id, "model")}
     assert "model/seed0.pt" in artifacts  # proxied through the server (--serve-artifacts)
     load = ("import mlflow; from nodempc import registry; m = mlflow.pyfunc.load_model('models:/nodempc-mlp@champion'); "
@@ -123,45 +122,43 @@ def test_the_pipeline_logs_to_the_server_and_two_writers_lose_nothing(server, pi
     assert "(2, 4)" in out.stdout
 
 
-def run_queue(repo: Repo, experiments: dict[str, int], jobs: int) -> dict[str, str]:
-    """Queue one experiment per (name, mpc.episodes), run them with ``jobs`` workers at once; their logs, once all succeeded."""
+def queue(repo: Repo, experiments: dict[str, int]) -> None:
+    """Queue one experiment per (name, mpc.episodes): a param of the mpc stage only."""
     for name, episodes in experiments.items():
-        repo.run(["dvc", "exp", "run", "--queue", "-n", name, "-S", f"mpc.episodes={episodes}", "-S", "mpc.seed=7", "-S", "mpc.max_steps=10"])
-    repo.run(["dvc", "queue", "start", "-j", str(jobs)])
+        repo.run(["dvc", "exp", "run", "--queue", "-n", name, "-S", f"mpc.episodes={episodes}"])
+
+
+def finish_queue(repo: Repo, experiments: dict[str, int]) -> tuple[str, dict[str, str]]:
+    """Wait for a started queue: its status and its tasks' logs."""
     try:
-        deadline = time.monotonic() + 180
+        deadline = time.monotonic() + 300
         while "Queued" in repo.run(["dvc", "queue", "status"]).stdout and time.monotonic() < deadline:
             time.sleep(1)
         # `logs --follow` returns when its task ends (it fails on a task still queued).
         logs = {n: repo.run(["dvc", "queue", "logs", "--follow", n]).stdout for n in experiments}
-        status = repo.run(["dvc", "queue", "status"]).stdout
+        return repo.run(["dvc", "queue", "status"]).stdout, logs
     finally:
         repo.run(["dvc", "queue", "stop", "--kill"], check=False)
-    assert status.count("Success") == len(experiments), status
-    for log in logs.values():
-        assert "locked" not in log.lower() and "Running stage 'mpc'" in log and "Running stage 'report'" in log
-        assert "Running stage 'train" not in log and "Running stage 'collect'" not in log  # an mpc param reruns no training
-    return logs
 
 
-def experiment_runs(uri: str, name: str, episodes: int) -> None:
-    """The store at ``uri`` holds the experiment's runs, FINISHED, in a group of their own, with its number of episodes."""
+def experiment_runs(uri: str, name: str) -> tuple[dict[str, str], list[float]]:
+    """The runs of a DVC experiment in the store at ``uri``: {stage run or "pipeline": status}, and its mpc runs' episodes."""
     client = MlflowClient(uri)
     exp = client.get_experiment_by_name(tracking.EXPERIMENT)
     runs = client.search_runs([exp.experiment_id], f"tags.`nodempc.dvc_experiment` = '{name}'", max_results=50)
     kinds = {"pipeline" if r.data.tags.get("nodempc.role") == "pipeline" else r.info.run_name: r.info.status for r in runs}
-    assert {"pipeline", "mpc", "report"} <= set(kinds) and set(kinds.values()) == {"FINISHED"}, (name, kinds)
-    mpc = [r for r in runs if r.info.run_name == "mpc"]
-    assert len(mpc) == 1 and mpc[0].data.metrics["mpc/oracle/episodes"] == episodes
+    return kinds, [r.data.metrics["mpc/oracle/episodes"] for r in runs if r.info.run_name == "mpc"]
 
 
-@pytest.mark.slow
-@pytest.mark.integration
-def test_clones_share_git_the_dvc_remote_and_the_server_and_queue_workers_log_to_either(pipeline_repo, tmp_path):
-    """Machine A pushes data and models; B, C and D clone and pull (nothing to rerun). B runs two queued experiments
-    with two workers at once, both logging to the tracking server; C runs one queued experiment logging to its own
-    sqlite store (the worker, in a temporary copy, finds it through DVC_ROOT); both push them, D pulls both and
-    `dvc exp show` lists both."""
+QUEUED = {"b": {"exp-b": 1, "exp-b2": 3}, "c": {"exp-c": 4}}  # the tiny params run 2 episodes: each changes mpc.episodes
+
+
+@scenario
+def clones_share(pipeline_repo: Repo, tmp_path: Path) -> dict:
+    """Machine A pushes data and models; B, C and D clone and pull. B runs two queued experiments with two workers at
+    once, logging to the tracking server; C runs one queued experiment logging to its own sqlite store (the worker, in a
+    temporary copy, finds it through DVC_ROOT); both push them and D pulls both. Runs in the background
+    (conftest.SCENARIOS); returns what the test asserts on."""
     proc, uri = start_server(f"sqlite:///{tmp_path / 'server.db'}", tmp_path / "artifacts")
     try:
         a = copy_repo(pipeline_repo, tmp_path / "a", Path(pipeline_repo.uri.removeprefix("sqlite:///")))
@@ -177,25 +174,44 @@ def test_clones_share_git_the_dvc_remote_and_the_server_and_queue_workers_log_to
             clones[name] = Repo(tmp_path / name, env, uri)
             clones[name].run(["dvc", "remote", "modify", "--local", "shared", "url", str(remote)])
             clones[name].run(["dvc", "pull"])
-        b, d = clones["b"], clones["d"]
         local = {k: v for k, v in env.items() if k != "MLFLOW_TRACKING_URI"}  # C: the default store, <repo>/mlflow.db
-        c = Repo(clones["c"].root, local, f"sqlite:///{clones['c'].root / 'mlflow.db'}")
-        assert "Running stage" not in b.run(["dvc", "repro"]).stdout  # pulled: nothing to rerun, no training
-        forced = b.run(["dvc", "repro", "-f", "-s", "mpc"]).stdout
-        assert "Running stage 'mpc'" in forced and "Running stage 'train" not in forced  # plans with the pulled models
+        clones["c"] = Repo(clones["c"].root, local, f"sqlite:///{clones['c'].root / 'mlflow.db'}")
+        b, d = clones["b"], clones["d"]
+        out = {"pulled_repro": b.run(["dvc", "repro"]).stdout, "forced_mpc": b.run(["dvc", "repro", "-f", "-s", "mpc"]).stdout}
         b.run(["git", "checkout", "--", "."])
-        run_queue(b, {"exp-b": 1, "exp-b2": 2}, jobs=2)
-        run_queue(c, {"exp-c": 3}, jobs=1)
-        for repo, name in ((b, "exp-b"), (c, "exp-c")):
-            repo.run(["dvc", "exp", "push", "origin", name])
-            d.run(["dvc", "exp", "pull", "origin", name])
-        shown = d.run(["dvc", "exp", "show", "--csv"]).stdout
-        assert "exp-b" in shown and "exp-c" in shown
-        for name, episodes in (("exp-b", 1), ("exp-b2", 2)):
-            experiment_runs(uri, name, episodes)  # on the server
-        experiment_runs(c.uri, "exp-c", 3)  # in C's own store, not the server's
-        client = MlflowClient(uri)
-        assert not client.search_runs([client.get_experiment_by_name(tracking.EXPERIMENT).experiment_id],
-                                      "tags.`nodempc.dvc_experiment` = 'exp-c'")
+        for name, experiments in QUEUED.items():
+            queue(clones[name], experiments)
+        for name, experiments in QUEUED.items():  # B's two workers and C's one run at once, each clone's queue its own
+            clones[name].run(["dvc", "queue", "start", "-j", str(len(experiments))])
+        out["queues"] = {name: finish_queue(clones[name], experiments) for name, experiments in QUEUED.items()}
+        for name in ("b", "c"):
+            exp = next(iter(QUEUED[name]))
+            clones[name].run(["dvc", "exp", "push", "origin", exp])
+            d.run(["dvc", "exp", "pull", "origin", exp])
+        out["shown"] = d.run(["dvc", "exp", "show", "--csv"]).stdout
+        out["server"] = {exp: experiment_runs(uri, exp) for exps in QUEUED.values() for exp in exps}
+        out["c_store"] = {exp: experiment_runs(clones["c"].uri, exp) for exp in QUEUED["c"]}
+        return out
     finally:
         stop_server(proc)
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_clones_share_git_the_dvc_remote_and_the_server_and_queue_workers_log_to_either(clones_share):
+    out = clones_share
+    assert "Running stage" not in out["pulled_repro"]  # pulled: nothing to rerun, no training
+    assert "Running stage 'mpc'" in out["forced_mpc"] and "Running stage 'train" not in out["forced_mpc"]  # plans with the pulled models
+    for name, (status, logs) in out["queues"].items():
+        assert status.count("Success") == len(QUEUED[name]), status
+        for log in logs.values():
+            assert "locked" not in log.lower() and "Running stage 'mpc'" in log and "Running stage 'report'" in log
+            assert "Running stage 'train" not in log and "Running stage 'collect'" not in log  # an mpc param reruns no training
+    assert "exp-b" in out["shown"] and "exp-c" in out["shown"]  # D sees both machines' experiments
+    for store, names in ((out["server"], QUEUED["b"]), (out["c_store"], QUEUED["c"])):
+        for name, episodes in names.items():
+            kinds, mpc = store[name]
+            assert {"pipeline", "mpc", "report"} <= set(kinds) and set(kinds.values()) == {"FINISHED"}, (name, kinds)
+            assert mpc == [episodes]  # one mpc run, grouped under its experiment's own pipeline run
+    kinds, mpc = out["server"]["exp-c"]
+    assert not kinds and not mpc  # C logged to its own store, not the server

@@ -8,34 +8,27 @@ from typing import Any
 import torch
 
 from nodempc.config import LowEffortTask, MPCParams
-from nodempc.planning.costs import CostFn, make_cost
-from nodempc.planning.episodes import Episode
-from nodempc.planning.tasks.base import Task, register, torque_paid
+from nodempc.planning.costs import CostFn
+from nodempc.planning.tasks.base import register, torque_paid
+from nodempc.planning.tasks.swing_up import SwingUp
 
 
 @register
-class LowEffort(Task):
-    """mpc.cost plus ``effort_weight`` x |torque| per planned step before the line; success is the line."""
+class LowEffort(SwingUp):
+    """swing_up's task (its starts, the line as success), its cost plus ``effort_weight`` x |torque| per planned step
+    before the line, with a cap of its own."""
 
     name = "low_effort"
     params = LowEffortTask
-    line_ends = True
-
-    def __init__(self, settings: LowEffortTask, mpc: MPCParams) -> None:
-        super().__init__(settings, mpc)
-        self.start = mpc.start  # swing_up's starts
 
     def make_cost(self, mpc: MPCParams) -> CostFn:
-        base = make_cost(mpc.cost.kind, mpc.cost.height_weight, mpc.cost.energy_weight)
+        base = super().make_cost(mpc)
         w = self.settings.effort_weight
 
         def low_effort_cost(s: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
             return base(s) + w * torque_paid(s, actions).sum(1)
 
         return low_effort_cost
-
-    def success(self, episode: Episode) -> float:
-        return float(episode.terminated)
 
     @classmethod
     def describe(cls, t: Mapping[str, Any], mpc: Mapping[str, Any]) -> tuple[str, str, str, str]:
