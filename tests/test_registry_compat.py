@@ -69,6 +69,7 @@ TODAY = textwrap.dedent(
 
 
 @pytest.mark.slow
+@pytest.mark.integration  # another version of the package, from git history
 def test_a_model_registered_by_the_flat_package_loads_and_predicts_as_its_checkpoint(tmp_path, mlflow_store):
     old = tmp_path / "old"
     old.mkdir()
