@@ -276,7 +276,7 @@ def task_suite(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]] | None) -> l
     def cell(task: str, d: Mapping[str, Any] | None) -> str:
         if d is None:
             return ""
-        if task_class(task).score == "fraction_up":
+        if task_class(task).fixed_length():
             return f"{d['fraction_up']:.2f} up, {d['success_rate']:.0%}"
         return f"{d['success_rate']:.0%}, {d['mean_steps']:.1f}"
 

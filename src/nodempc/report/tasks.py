@@ -25,7 +25,7 @@ def verdict(task: str, d: Mapping[str, Any], oracle: Mapping[str, Any]) -> dict[
     if oracle[key] <= 0:
         return None
     ratio = d[key] / oracle[key]
-    steps = None if key == "fraction_up" else d["mean_steps"] / oracle["mean_steps"]
+    steps = None if cls.fixed_length() else d["mean_steps"] / oracle["mean_steps"]
     return {"ratio": ratio, "steps_ratio": steps, "met": ratio >= SUCCESS_TARGET and (steps is None or steps <= 1 + STEPS_TARGET)}
 
 
@@ -46,7 +46,7 @@ def _result_rows(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> tuple[
         if oracle is not None and oracle[cls.score] <= 0:
             unsolved.append(f"`{task}`")
         for c, d in by_ctrl.items():
-            fixed = cls.score == "fraction_up"
+            fixed = cls.fixed_length()
             steps = ci_cell(d, "fraction_up", ".2f") + " up" if fixed else ci_cell(d, "mean_steps", ".1f")
             vs = ""
             v = verdict(task, d, oracle) if oracle is not None and c not in BASE else None

@@ -63,9 +63,10 @@ class Task:
     def make_cost(self, mpc: MPCParams) -> CostFn:
         raise NotImplementedError
 
-    @property
-    def fixed_length(self) -> bool:
-        return self.score == "fraction_up"
+    @classmethod
+    def fixed_length(cls) -> bool:
+        """Whether every episode runs its whole cap: the task is scored on fraction up, with no steps to compare."""
+        return cls.score == "fraction_up"
 
     def planner(self, base: PlannerParams) -> PlannerParams:
         return base.model_copy(update={"horizon": self.horizon})
