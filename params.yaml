@@ -21,7 +21,7 @@ split:
 
 train:
   common:                    # shared by all models: same data, same step budget
-    seeds: 3                 # models per architecture (seed, seed+1, ...); horizon metrics give mean and sd
+    seeds: 5                 # models per architecture (seed, seed+1, ...): the replicates of every architecture claim
     device: auto             # auto | cpu | cuda
     workers: 2               # seeds trained side by side in processes (CPU); results do not depend on it
     iterations: 10000
@@ -136,7 +136,7 @@ mpc:
 
   - 0.2
   - 0.1
-tasks:                       # stage tasks: the trained models (seed-0 of each, no retraining) on other goals (src/nodempc/tasks.py)
+tasks:                       # stage tasks: the trained models (every seed, no retraining) on other goals (src/nodempc/planning/tasks/)
   suite:                     # swing_up | tip_height | reach | stay_up | low_effort | rest
   - swing_up
   - tip_height
@@ -150,7 +150,7 @@ tasks:                       # stage tasks: the trained models (seed-0 of each, 
   - mlp
   - node
   - random
-  model_seeds: 1             # the first n model seeds of each architecture (the mpc stage carries the statistics over seeds)
+  model_seeds:               # the first n model seeds of each architecture (empty = every trained seed, as stage mpc)
   episodes: 20
   gif: true                  # a GIF per task of the NODE
   swing_up:                  # the mpc stage's task: mpc.cost, mpc.planner, mpc.start, mpc.max_steps
@@ -188,5 +188,9 @@ tasks:                       # stage tasks: the trained models (seed-0 of each, 
     start_energy:            # [J] starts uniform over the state box with energy in [low, high]
     - 0.0
     - 15.0
+stats:                       # how controllers and architectures are compared (docs/statistics.md, src/nodempc/stats.py)
+  alpha: 0.05                # family-wise error of the verdicts: Holm over one metrics file's comparisons under one cost
+  equivalence_margin: 0.02   # "equivalent" only by two one-sided tests within +/- this fraction of the reference's mean
+  bootstrap: 2000            # resamples of the hierarchical bootstrap (model seeds, then episodes within each)
 report:
   title: 'nodempc: learned-dynamics MPC on Acrobot-v1'

@@ -76,9 +76,9 @@ features-targets:
     train.common.wrap_outputs: true
     horizon.left_box: error
 model-training:
-  doc: "Default widths, Adam 3e-3 cosine, batch 256, gradient clipping, 3 seeds, GRU on 8-step windows"
+  doc: "Default widths, Adam 3e-3 cosine, batch 256, gradient clipping, 5 seeds, GRU on 8-step windows"
   set:
-    train.common.seeds: 3
+    train.common.seeds: 5
     train.common.optimizer: adam
     train.common.lr: 0.003
     train.common.lr_schedule: cosine

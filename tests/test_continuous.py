@@ -237,3 +237,49 @@ def test_rows_with_own_steps_and_a_step_size_do_not_depend_on_their_batch():
         alone = torch.cat([node.integrate_rows(x[i : i + 1], a[i : i + 1], dts[i : i + 1]) for i in range(6)])
     torch.testing.assert_close(batch, alone, atol=0, rtol=0)
     assert node._substeps(dts).tolist() == [1, 4, 1, 3, 1, 4]
+
+
+def test_a_step_size_takes_equal_substeps_whether_dt_is_one_number_or_one_per_row():
+    # Before: a scalar dt went through torchdiffeq's step_size grid (0.1 + 0.1 + a short 0.05 over 0.25 s) while
+    # per-row dts took three equal steps, 6.5e-4 rad apart after one step.
+    torch.manual_seed(0)
+    codec = Codec()
+    table = collect(500, 50, "mixture", MIX, 20.0, seed=0)
+    s, _, _ = to_windows(table, 1)
+    codec.fit(s[:, 0], s[:, 1])
+    node = build_model("node", codec, hidden=[16], step_size=0.1).double()
+    with torch.no_grad():
+        for p in node.parameters():
+            p.normal_(0, 0.3)
+    x, a = torch.as_tensor(_states(8), dtype=torch.float64), torch.randint(0, 3, (8,))
+    with torch.no_grad():
+        by_hand = x
+        for _ in range(3):  # three equal sub-steps of its scheme
+            by_hand = node._fused_step(by_hand, a, 0.25 / 3)
+        scalar = node.integrate(x, a, torch.tensor([0.0, 0.25], dtype=torch.float64))[-1]
+        rows = node.integrate_rows(x, a, torch.full((8,), 0.25, dtype=torch.float64))
+        one_step, row_steps = node.step(x, a, None, 0.25)[0], node.step(x, a, None, torch.full((8,), 0.25, dtype=torch.float64))[0]
+    torch.testing.assert_close(scalar, by_hand, atol=1e-10, rtol=0)
+    torch.testing.assert_close(rows, by_hand, atol=1e-10, rtol=0)
+    torch.testing.assert_close(one_step, row_steps, atol=1e-10, rtol=0)
+    assert node.substeps(0.25) == 3 and node.substeps(0.2) == 2 and node.substeps(float(torch.tensor(0.2))) == 2
+
+
+def test_the_registry_model_of_a_dt_input_model_needs_dt_and_answers_at_it():
+    import pandas as pd
+
+    from nodempc.data.table import STATE_COLUMNS
+    from nodempc.tracking.registry import predict_frame
+
+    mlp = _model("mlp", dt_input=True)
+    x = _states(4)
+    frame = pd.DataFrame(x, columns=list(STATE_COLUMNS)).assign(action=[0, 1, 2, 1])
+    with pytest.raises(ValueError, match="dt column"):  # before: silently predicted over 0.2 s
+        predict_frame(mlp, frame)
+    got = predict_frame(mlp, frame.assign(dt=0.1)).to_numpy()
+    with torch.no_grad():
+        want = mlp.step(torch.as_tensor(x, dtype=torch.float32), torch.tensor([0, 1, 2, 1]), None, 0.1)[0].double().numpy()
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert not np.allclose(got, predict_frame(mlp, frame.assign(dt=0.2)).to_numpy())
+    fixed = _model("mlp")
+    assert predict_frame(fixed, frame).shape == (4, 4)  # a fixed-step model still answers at its own step without dt

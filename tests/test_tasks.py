@@ -154,7 +154,8 @@ def test_energetic_starts_lie_in_their_energy_range_and_replay_by_seed():
     ({"stay_up": {"max_steps": 501}}, "tasks.stay_up.max_steps"),
     ({"low_effort": {"effort_weight": 0}}, "tasks.low_effort.effort_weight"),
     ({"reach": {"tolerence": 0.1}}, "tasks.reach.tolerence"),
-    ({"model_seeds": 4}, "tasks.model_seeds"),
+    ({"model_seeds": 6}, "tasks.model_seeds"),  # more than the 5 trained (train.common.seeds)
+    ({"model_seeds": 0}, "tasks.model_seeds"),
 ])
 def test_bad_task_settings_are_params_errors_naming_the_key(over, key):
     with pytest.raises(ParamsError, match=key.replace(".", r"\.")):

@@ -85,7 +85,7 @@ class SplitParams(_Strict):
 class CommonTrainParams(_Strict):
     """Training settings shared by every model, so that they are compared on equal terms."""
 
-    seeds: PosInt = 3  # models trained per architecture, with seeds seed, seed+1, ...
+    seeds: PosInt = 5  # models trained per architecture, with seeds seed, seed+1, ...
     device: Device = "auto"
     workers: PosInt = 2  # seeds trained side by side in processes (CPU)
     iterations: PosInt = 10_000
@@ -339,7 +339,7 @@ class TasksParams(_Strict):
 
     suite: list[TaskName] = ["swing_up", "tip_height", "reach", "stay_up", "low_effort", "rest"]
     controllers: list[Literal["oracle", "random", "gru", "mlp", "node"]] = ["oracle", "gru", "mlp", "node", "random"]
-    model_seeds: PosInt = 1  # the first n seeds of each architecture (the mpc stage carries the statistics over seeds)
+    model_seeds: PosInt | None = None  # the first n seeds of each architecture (None: every trained seed, as stage mpc)
     episodes: PosInt = 20
     gif: bool = True  # a GIF per task of the NODE (the first learned controller) in figures
     swing_up: SwingUpTask = SwingUpTask()
@@ -360,6 +360,14 @@ class TasksParams(_Strict):
         return self
 
 
+class StatsParams(_Strict):
+    """How controllers and architectures are compared: ``nodempc.stats`` and docs/statistics.md."""
+
+    alpha: Fraction = 0.05  # family-wise error rate of the verdicts: Holm over the comparisons one metrics file makes for one cost
+    equivalence_margin: Fraction = 0.02  # "equivalent" by two one-sided tests within +/- this fraction of the reference's mean
+    bootstrap: PosInt = 2000  # resamples of the hierarchical bootstrap (model seeds, then episodes within each)
+
+
 class ReportParams(_Strict):
     title: str = "nodempc: learned-dynamics MPC on Acrobot-v1"
 
@@ -373,6 +381,7 @@ class Params(_Strict):
     horizon: HorizonParams = HorizonParams()
     mpc: MPCParams = MPCParams()
     tasks: TasksParams = TasksParams()
+    stats: StatsParams = StatsParams()
     report: ReportParams = ReportParams()
 
     @model_validator(mode="after")
@@ -390,7 +399,7 @@ class Params(_Strict):
         if overlap(evaluation, tuning):
             raise ValueError(f"tasks.episodes: episodes {evaluation.start}..{evaluation.stop - 1} overlap the tuning episodes "
                              f"{tuning.start}..{tuning.stop - 1} (mpc.tuning_seed)")
-        if self.tasks.model_seeds > self.train.common.seeds:
+        if self.tasks.model_seeds is not None and self.tasks.model_seeds > self.train.common.seeds:
             raise ValueError(f"tasks.model_seeds: {self.tasks.model_seeds} is more than the {self.train.common.seeds} trained "
                              "(train.common.seeds)")
         return self

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import math
 from collections.abc import Sequence
 from typing import Literal
 
@@ -144,21 +145,32 @@ class NODEModel(TransitionModel):
         else:
             self.field = ActionStateField(codec, hidden, activation, dt)
 
-    def _options(self, span: float, substeps: int | None = None) -> dict:
-        """odeint's arguments over a span [s]; under rescaled time (span 1) a fixed-step solver takes ``substeps``
-        equal steps (each row's own dt / substeps)."""
-        if self.method in FIXED_STEP_METHODS:
-            if substeps is not None:
-                return {"method": self.method, "options": {"step_size": 1.0 / substeps}}
-            return {"method": self.method, "options": {"step_size": span if self.step_size is None else min(span, self.step_size)}}
-        return {"method": self.method, "rtol": self.rtol, "atol": self.atol}
+    def substeps(self, span: float) -> int:
+        """How many equal sub-steps a fixed-step solver takes over ``span`` [s]: one without ``step_size``, else
+        ceil(span / step_size). The one rule of every path (a scalar step, one step per row, a time grid)."""
+        if self.step_size is None or self.method not in FIXED_STEP_METHODS:
+            return 1
+        return max(1, math.ceil(span / self.step_size - 1e-6))  # to 1e-6 of a step: spans read from float32 times
+
+    def _options(self, times: torch.Tensor, substeps: Sequence[int]) -> dict:
+        """odeint's arguments over ``times``: a fixed-step solver steps a grid of ``substeps[i]`` equal sub-steps on each
+        interval (torchdiffeq's own ``step_size`` grid ends each span with a shorter step); an adaptive one its tolerances."""
+        if self.method not in FIXED_STEP_METHODS:
+            return {"method": self.method, "rtol": self.rtol, "atol": self.atol}
+        pieces = [times[:1]]
+        for i, n in enumerate(substeps):
+            t0, t1 = times[i], times[i + 1]
+            piece = t0 + (t1 - t0) * torch.arange(1, n + 1, dtype=times.dtype, device=times.device) / n
+            piece[-1] = t1  # exactly the requested time, so odeint returns the grid's own state there
+            pieces.append(piece)
+        grid = torch.cat(pieces)
+        return {"method": self.method, "options": {"grid_constructor": lambda func, y0, t: grid}}  # noqa: ARG005
 
     def _substeps(self, dts: torch.Tensor) -> torch.Tensor:
-        """(B,) sub-steps of each row's step under ``step_size`` (1 without it): as many as odeint takes over [0, dt]
-        alone, here of equal length dt / n (odeint's grid ends with a shorter one)."""
+        """(B,) sub-steps of each row's step (``substeps`` of each)."""
         if self.step_size is None or self.method not in FIXED_STEP_METHODS:
             return torch.ones(dts.shape, dtype=torch.long, device=dts.device)
-        return torch.ceil(dts.double() / self.step_size - 1e-9).clamp_min(1).long()
+        return torch.tensor([self.substeps(float(d)) for d in dts.tolist()], dtype=torch.long, device=dts.device)
 
     def integrate_rows(self, states: torch.Tensor, actions: torch.Tensor, dts: torch.Tensor) -> torch.Tensor:
         """The end states (B, 4) after each row's own step ``dts`` (B,) [s] under constant ``actions`` (B,), not wrapped.
@@ -177,7 +189,7 @@ class NODEModel(TransitionModel):
 
     def _integrate_rescaled(self, states: torch.Tensor, actions: torch.Tensor, dts: torch.Tensor, substeps: int) -> torch.Tensor:
         times = torch.tensor([0.0, 1.0], dtype=states.dtype, device=states.device)
-        options = self._options(1.0, substeps)
+        options = self._options(times, [substeps])
         if self.action == "zoh":
             self.field.actions = actions
             try:
@@ -195,11 +207,14 @@ class NODEModel(TransitionModel):
         if self.action == "zoh":
             self.field.actions = actions
             try:
-                return odeint(self.field, states, times, **self._options(float(times[1] - times[0])))
+                return odeint(self.field, states, times, **self._grid_options(times))
             finally:
                 self.field.actions = None
         y0 = torch.cat([states, actions.to(states.dtype)[:, None]], -1)  # (B, 5)
-        return odeint(self.field, y0, times, **self._options(float(times[1] - times[0])))[..., :4]
+        return odeint(self.field, y0, times, **self._grid_options(times))[..., :4]
+
+    def _grid_options(self, times: torch.Tensor) -> dict:
+        return self._options(times, [self.substeps(float(t1 - t0)) for t0, t1 in zip(times[:-1], times[1:], strict=True)])
 
     def _fusable(self, dt: float | None = None) -> bool:
         """One rk4-type step per step dt, outside autograd: the fused step gives the same numbers."""

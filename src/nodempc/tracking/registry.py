@@ -49,7 +49,8 @@ def registered_name(model: str) -> str:
 
 
 def signature(recurrent: bool) -> ModelSignature:
-    """Inputs: the state and action of each row (optional ``dt`` [s]; a GRU's rows add their history); outputs: the next state."""
+    """Inputs: the state and action of each row (``dt`` [s], optional except for a model with a dt input; a GRU's rows add
+    their history); outputs: the next state."""
     cols = [ColSpec(DataType.double, c) for c in STATE_COLUMNS] + [ColSpec(DataType.long, "action"), ColSpec(DataType.double, "dt", required=False)]
     if recurrent:
         cols += [ColSpec(Array(Array(DataType.double)), "context_states"), ColSpec(Array(DataType.long), "context_actions")]
@@ -92,6 +93,8 @@ def predict_frame(model: Any, frame: pd.DataFrame) -> pd.DataFrame:
         if not (np.isfinite(steps) & (steps > 0)).all():
             _fail("dt must be a positive number [s] on every row (or the column left out)")
         dt = float(steps[0]) if (steps == steps[0]).all() else torch.as_tensor(steps, dtype=torch.float32)
+    elif model.codec.dt_input:  # trained on irregular steps: its default 0.2 s would be a silent guess
+        _fail("this model takes the step as an input (trained on irregular steps): give a dt column [s] on every row")
     x = torch.as_tensor(states, dtype=torch.float32)
     a = torch.as_tensor(actions.astype(np.int64))
     hidden = None
