@@ -167,6 +167,7 @@ stages:
       - src/nodempc/tracking/timings.py
       - data/models
     params:
+      - stats
       - seed
       - models
       - collect.max_energy
@@ -218,6 +219,7 @@ stages:
       - src/nodempc/tracking/timings.py
       - data/models
     params:
+      - stats
       - seed
       - models
       - collect.max_energy
@@ -269,6 +271,7 @@ stages:
       - src/nodempc/tracking/timings.py
       - data/models
     params:
+      - stats
       - seed
       - models
       - mpc.controllers
@@ -313,6 +316,7 @@ stages:
       - src/nodempc/planning/fused.py
       - src/nodempc/planning/mpc.py
       - src/nodempc/planning/optimizers.py
+      - src/nodempc/planning/rates.py
       - src/nodempc/plants
       - src/nodempc/report/__init__.py
       - src/nodempc/report/plotting.py
@@ -321,6 +325,7 @@ stages:
       - src/nodempc/tracking/timings.py
       - data/models
     params:
+      - stats
       - seed
       - models
       - mpc.controllers
@@ -375,6 +380,7 @@ stages:
       - data/models
       - data/split/train.parquet
     params:
+      - stats
       - seed
       - models
       - train.common.seeds
@@ -454,6 +460,7 @@ stages:
       - metrics/figures/rates
       - metrics/figures/tasks
     params:
+      - stats
       - models
       - report
       - collect

@@ -26,7 +26,7 @@ from torchdiffeq import odeint
 import nodempc.models.node  # noqa: F401  (registers rk4_classic)
 from nodempc.data import sample_starts
 from nodempc.evaluation.horizon import angle_error
-from nodempc.models.training import load_checkpoint
+from nodempc.models.training import load_trained
 from nodempc.plants import acrobot
 
 STARTS = 2000
@@ -69,11 +69,11 @@ def main() -> None:
     for method, kw in SOLVERS:
         got = _step(method, kw, field, y0)
         rows.append(f"| `{method}`, one step, exact field | {_stats(angle_error(got, plant))} | {_stats(angle_error(got, exact))} |")
-    for path in sorted((Path(args.models) / "node").glob("seed*.pt")):
-        model, payload = load_checkpoint(path)
+    models, paths = load_trained(args.models, ["node"])  # the one loader: seeds in numeric order, one device rule
+    for model, path in zip(models["node"], paths["node"], strict=True):
         with torch.inference_mode():
             pred = model.step(torch.tensor(starts, dtype=torch.float32), torch.tensor(actions))[0].double().numpy()
-        rows.append(f"| trained NODE `{path.stem}` (`{payload['arch'].get('method', 'rk4')}`) | {_stats(angle_error(pred, plant))} | "
+        rows.append(f"| trained NODE `{path.stem}` (`{model.method}`) | {_stats(angle_error(pred, plant))} | "
                     f"{_stats(angle_error(pred, exact))} |")
     lines = [
         "# One-step error of the ODE solvers and of the trained NODE", "",

@@ -45,17 +45,20 @@ def main(params: Params, args: argparse.Namespace) -> None:
     models, _ = load_trained(args.models, params.models)
     with tracking.stage_run("horizon", params.model_dump()) as run:
         run.log_params(flatten({"seed": params.seed, "models": params.models, "horizon": h.model_dump(exclude={"dts", "seconds"}),
+                                "stats": params.stats.model_dump(),
                                 "collect": {"max_energy": params.collect.max_energy},
                                 "mpc": {"planner": params.mpc.planner.model_dump(), "cost": params.mpc.cost.model_dump()}}))
         # Every model sees the same starts; a recurrent one reads its context from the true history first.
         sets = eval_sets(params, max(model.context for seeds in models.values() for model in seeds))
         results: dict[str, dict[str, dict]] = {m: {} for m in [*models, *[f"exact_{e:g}" for e in PERTURBATIONS]]}
         curves: dict[str, dict[str, np.ndarray]] = {}
+        starts: dict[str, dict[str, np.ndarray]] = {}  # set -> model -> (seeds, starts) valid horizons
         for es in sets:
             curves[es.name] = {}
             first: dict[str, np.ndarray] = {}
+            starts[es.name] = {}
             for m, seeds in models.items():
-                per_seed, per_curve = [], []
+                per_seed, per_curve, per_start = [], [], []
                 for k, model in enumerate(seeds):
                     pred = evaluation.predict(model, es)
                     if h.left_box == "error":
@@ -65,7 +68,9 @@ def main(params: Params, args: argparse.Namespace) -> None:
                     except FloatingPointError as err:
                         raise FloatingPointError(f"model {m} seed {k} on set {es.name}: {err}") from None
                     per_curve.append(evaluation.error_curve(pred, es.states))
+                    per_start.append(evaluation.valid_horizon(evaluation.angle_error(pred, es.states), h.threshold))
                     first.setdefault(m, pred[0])
+                starts[es.name][m] = np.stack(per_start)
                 results[m][es.name] = evaluation.aggregate_seeds(per_seed)
                 curves[es.name][m] = np.stack(per_curve)
                 log.info("%s on %s (%d starts): valid horizon %.1f steps", m, es.name, len(es.states), results[m][es.name]["valid_horizon"])
@@ -76,10 +81,14 @@ def main(params: Params, args: argparse.Namespace) -> None:
             plotting.trajectories(es.states[0], first, f"100-step open-loop prediction, {es.name} start (seed 0 models)",
                                   Path(args.figures) / f"traj_{es.name}.png")
         plotting.error_vs_step(curves, h.threshold, Path(args.figures) / "error.png")
+        for set_name, by_other in evaluation.compare_models(starts, "node", margin_fraction=params.stats.equivalence_margin,
+                                                            alpha=params.stats.alpha, resamples=params.stats.bootstrap, seed=params.seed).items():
+            results["node"][set_name]["paired_vs"] = {m: {"mean_diff_steps": c.pop("mean_diff"), **c} for m, c in by_other.items()}
         write_json(args.metrics, results)
         for m, by_set in results.items():
             for set_name, metrics in by_set.items():
-                run.log_metrics({f"horizon/{m}/{set_name}/{k}": v for k, v in metrics.items() if not k.startswith("angle_err_") or k.endswith("_50")})
+                run.log_metrics({f"horizon/{m}/{set_name}/{k}": v for k, v in metrics.items()
+                                 if isinstance(v, int | float) and (not k.startswith("angle_err_") or k.endswith("_50"))})
         run.log_artifact(args.metrics)
         for fig in sorted(Path(args.figures).glob("*.png")):
             run.log_artifact(fig, "figures")

@@ -14,7 +14,7 @@ from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
 from nodempc.data import sample_starts
 from nodempc.evaluation import continuous
-from nodempc.evaluation.horizon import aggregate_seeds, check_in_box
+from nodempc.evaluation.horizon import aggregate_seeds, check_in_box, compare_models
 from nodempc.io import write_json
 from nodempc.models.training import load_trained
 from nodempc.planning import make_controller
@@ -51,8 +51,9 @@ def main(params: Params, args: argparse.Namespace) -> None:
     history = max(model.context for seeds in models.values() for model in seeds)
     results: dict[str, dict[str, dict[str, dict]]] = {m: {} for m in [*models, PLANT]}
     curves: dict[str, dict[str, dict[str, np.ndarray]]] = {}  # set -> "<model>@<dt>" -> (2, P)
+    exact: dict[str, dict[str, np.ndarray]] = {}  # "<set>@<dt>" -> model -> (seeds, starts) valid horizons [s] against the exact flow
     with tracking.stage_run("horizon_dt", params.model_dump()) as run:
-        run.log_params(flatten({"seed": params.seed, "models": params.models,
+        run.log_params(flatten({"seed": params.seed, "models": params.models, "stats": params.stats.model_dump(),
                                 "horizon": h.model_dump(exclude={"steps", "report_steps"})}))
         for i, (set_name, (starts, signal)) in enumerate(pre_starts(params, history).items()):
             for m in results:
@@ -84,12 +85,19 @@ def main(params: Params, args: argparse.Namespace) -> None:
                                 raise FloatingPointError(f"{label}: {err}") from None
                             if q.signal == "random":
                                 per_curve.append(continuous.error_curve(pred, q.states, dt))
+                                group = exact.setdefault(f"{set_name}@{key}", {})
+                                group.setdefault(m, []).append(continuous.valid_horizons_exact(pred, q, h.threshold))
                         entry.update(continuous.signal_keys(aggregate_seeds(per_seed), q.signal))
                         if per_curve:
                             curves[set_name][f"{m}@{key}"] = np.mean(per_curve, 0)
                     results[m][set_name][key] = {"answers": True, **entry}
                     log.info("%s on %s at %g s: valid horizon %.2f s (plant), %.2f s (exact flow)", m, set_name, dt,
                              entry["valid_horizon_s"], entry["valid_horizon_s_exact"])
+        groups = {g: {m: np.stack(v) for m, v in by.items()} for g, by in exact.items()}
+        for group, by_other in compare_models(groups, "node", margin_fraction=params.stats.equivalence_margin, alpha=params.stats.alpha,
+                                              resamples=params.stats.bootstrap, seed=params.seed).items():
+            set_name, _, key = group.partition("@")
+            results["node"][set_name][key]["paired_vs"] = {m: {"mean_diff_seconds": c.pop("mean_diff"), **c} for m, c in by_other.items()}
         write_json(args.metrics, results)
         figures = Path(args.figures)
         plotting.error_vs_time(curves, h.threshold, figures / "error.png")

@@ -17,7 +17,7 @@ from nodempc.config import Params, flatten
 from nodempc.io import write_json
 from nodempc.models.training import load_trained
 from nodempc.planning import controller_variants, make_controller, paired_reference
-from nodempc.planning.episodes import latency, render_gif, run_episodes, summarize, summarize_seeds
+from nodempc.planning.episodes import compare_entries, latency, render_gif, run_episodes, summarize, summarize_seeds
 from nodempc.plants import acrobot
 from nodempc.report import plotting
 from nodempc.seeding import resolve_device
@@ -34,18 +34,15 @@ def main(params: Params, args: argparse.Namespace) -> None:
     learned = [c for c in p.controllers if c in params.models]
     models, _ = load_trained(args.models, learned, device)
     seeds = list(range(p.seed, p.seed + p.episodes))  # the same episode seeds for every controller: paired
-    summary, tips, times, runs = {}, {}, {}, {}
+    summary, tips, times = {}, {}, {}
     with tracking.stage_run("mpc", params.model_dump()) as run:
-        run.log_params(flatten({"models": params.models, "mpc": p.model_dump()}))
+        run.log_params(flatten({"models": params.models, "mpc": p.model_dump(), "stats": params.stats.model_dump()}))
         for key, name, cost in tqdm(controller_variants(p.controllers, params.models, p.cost, p.extra_costs), desc="mpc", unit="controller"):
             tic = time.perf_counter()
             by_seed = [run_episodes(make_controller(name, p.planner, cost, m, seed=p.seed, device=device), seeds, p.max_steps, p.start)
                        for m in models.get(name, [None])]
             seconds = time.perf_counter() - tic
-            runs[key] = by_seed
-            oracle = runs.get(paired_reference(key), [None])[0]  # the same cost's oracle, paired
-            s = summarize_seeds(by_seed, [params.seed + k for k in range(len(by_seed))], oracle) if name in models else summarize(by_seed[0])
-            summary[key] = s
+            s = summary[key] = summarize_seeds(by_seed, [params.seed + k for k in range(len(by_seed))]) if name in models else summarize(by_seed[0])
             episodes = [e for eps in by_seed for e in eps]
             tips[key] = [acrobot.tip_height(e.states) for e in episodes]
             times[key] = {**latency(episodes), "seconds": seconds, "episodes_per_minute": 60 * len(episodes) / seconds}
@@ -60,6 +57,16 @@ def main(params: Params, args: argparse.Namespace) -> None:
                 gif = Path(args.figures) / f"{key}.gif"
                 render_gif(best.states, gif, every=max(1, -(-len(best.states) // GIF_MAX_FRAMES)))
                 run.log_artifact(gif, "figures")
+        for reference in dict.fromkeys(paired_reference(k) for k in summary):  # one family per cost: the oracle under it
+            keys = [k for k in summary if paired_reference(k) == reference]
+            compare_entries(summary, keys, reference, params.models, "node", margin_fraction=params.stats.equivalence_margin,
+                            alpha=params.stats.alpha, resamples=params.stats.bootstrap, seed=params.seed)
+            for k in keys:
+                for other, c in [("oracle", summary[k].get("paired_vs_oracle")), *summary[k].get("paired_vs", {}).items()]:
+                    if c:
+                        log.info("%s vs %s: %+.2f steps, seed level [%s] (n = %s): %s", k, other, c["seed_level"]["mean_diff"],
+                                 ", ".join(f"{v:+.2f}" for v in c["seed_level"]["ci95"] or []), c["seed_level"]["n"], c["verdict"])
+                        run.log_metrics({f"mpc/{k.replace('@', ':')}/vs_{other}/seed_mean_diff_steps": c["seed_level"]["mean_diff"]})
         write_json(args.metrics, summary)
         timings.record("mpc", {f"{n}/{k}": v for n, t in times.items() for k, v in t.items()})
         plotting.tip_heights(tips, Path(args.figures) / "tip_height.png")

@@ -15,7 +15,6 @@ import logging
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -26,42 +25,13 @@ from nodempc.io import write_json
 from nodempc.models.training import load_trained
 from nodempc.planning import make_controller
 from nodempc.planning.episodes import latency, run_episodes
+from nodempc.planning.rates import compare_rates, entry
 from nodempc.plants import acrobot
 from nodempc.report import plotting
 from nodempc.seeding import resolve_device
-from nodempc.stats import mean_ci95, paired_difference, wilson_interval
 from nodempc.tracking import timings
 
 log = logging.getLogger("nodempc.rates")
-
-
-def entry(by_seed: list[list], dt: float) -> dict:
-    """rates.json's entry of one controller at one rate: success and seconds to the line, pooled over model seeds."""
-    episodes = [e for eps in by_seed for e in eps]
-    seconds = np.array([e.seconds for e in episodes])
-    success = np.array([e.terminated for e in episodes])
-    reached = seconds[success]
-    return {
-        "answers": True,
-        "dt": dt,
-        "episodes": len(episodes),
-        "success_rate": float(success.mean()),
-        "success_rate_ci95": list(wilson_interval(int(success.sum()), len(episodes))),
-        "mean_seconds": float(seconds.mean()),  # episodes that never reach the line count the cap
-        "mean_seconds_ci95": list(mean_ci95(seconds)[1:]),
-        "mean_seconds_reached": float(reached.mean()) if len(reached) else None,
-        "mean_steps": float(np.mean([e.steps for e in episodes])),
-        "per_seed_success_rate": [float(np.mean([e.terminated for e in eps])) for eps in by_seed],
-        "episode_seconds": [[e.seconds for e in eps] for eps in by_seed],  # (model seeds, episodes), for paired comparisons
-    }
-
-
-def paired_seconds(values: list[list[float]], reference: list[list[float]]) -> dict:
-    """Mean paired difference [s] of (S, N) episode seconds against a reference's (S', N): over the same episode
-    seeds, each averaged over its model seeds first (``stats.paired_difference``)."""
-    out = paired_difference(np.array(values), np.mean(reference, 0))
-    out["mean_diff_seconds"] = out.pop("mean_diff_steps")
-    return out
 
 
 def main(params: Params, args: argparse.Namespace) -> None:
@@ -75,7 +45,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
     results: dict[str, dict] = {}
     times: dict[str, dict] = {}
     with tracking.stage_run("rates", params.model_dump()) as run:
-        run.log_params(flatten({"models": params.models, "mpc": p.model_dump(exclude={"gif", "extra_costs"})}))
+        run.log_params(flatten({"models": params.models, "mpc": p.model_dump(exclude={"gif", "extra_costs"}), "stats": params.stats.model_dump()}))
         for dt in tqdm(p.rates, desc="rates", unit="rate"):
             key = f"{dt:g}"
             results[key] = {}
@@ -90,17 +60,14 @@ def main(params: Params, args: argparse.Namespace) -> None:
                            for m in ms]
                 elapsed = time.perf_counter() - tic
                 r = results[key][name] = entry(by_seed, dt)
-                if name != "oracle":
-                    r["paired_vs_oracle"] = paired_seconds(r["episode_seconds"], results[key]["oracle"]["episode_seconds"])
-                first = results[f"{p.rates[0]:g}"].get(name, {})
-                if dt != p.rates[0] and first.get("answers"):
-                    r[f"paired_vs_{p.rates[0]:g}s"] = paired_seconds(r["episode_seconds"], first["episode_seconds"])
                 times[f"{key}/{name}"] = {**latency([e for eps in by_seed for e in eps]), "seconds": elapsed}
                 log.info("%s at %g s: success %.0f%% of %d, mean %.2f s to the line (%d-step cap), %.0f s", name, dt,
                          100 * r["success_rate"], r["episodes"], r["mean_seconds"], cap, elapsed)
                 run.log_metrics({f"rates/{key}/{name}/{k}": v for k, v in r.items() if isinstance(v, int | float) and not isinstance(v, bool)})
                 for i, e in enumerate(e for eps in by_seed for e in eps):
                     run.log_metrics({f"rates/{key}/{name}/episode_seconds": e.seconds}, step=i)
+        if results:
+            compare_rates(results, list(models), f"{p.rates[0]:g}", params.stats)
         write_json(args.metrics, results)
         timings.record("rates", {f"{k}/{m}": v for k, t in times.items() for m, v in t.items()})
         plotting.rates_summary(results, Path(args.figures) / "summary.png")

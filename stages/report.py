@@ -54,7 +54,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
         loop_fig = "figures/mbrl.png"
         plotting.learning_vs_transitions(report_data.loop_curves(mbrl, dqn), out.parent / loop_fig)
         data = report_data.section(read_metrics(datasize) if datasize.is_file() else None, dqn,
-                                   os.path.relpath(args.presets, out.parent), mbrl, loop_fig)
+                                   os.path.relpath(args.presets, out.parent), mbrl, loop_fig, params.stats.model_dump())
         suite = report_tasks.section(params.model_dump(), read_metrics(metrics / "tasks.json"), figures, dqn)
         text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section, continuous=[*continuous, *suite, *data])
         write_text(out, text)

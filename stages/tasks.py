@@ -1,6 +1,6 @@
 """Stage tasks: the trained models, unchanged, on every task of tasks.suite, beside the oracle and random (src/nodempc/planning/tasks/).
 
-It reads the train stage's checkpoints (the first tasks.model_seeds of each architecture) and trains
+It reads the train stage's checkpoints (every seed of each architecture, or the first tasks.model_seeds) and trains
 nothing: each learned entry of tasks.json names the files it read with their SHA-256. Every controller
 runs the same episode seeds (mpc.seed + i, paired) on Gymnasium's Acrobot-v1, all episodes of a
 (task, controller, model seed) planned together. The planning cost of each task is counted, not timed:
@@ -31,6 +31,7 @@ from nodempc.models.training import load_trained
 from nodempc.planning import tasks
 from nodempc.planning.episodes import latency, render_gif
 from nodempc.planning.tasks import suite
+from nodempc.planning.tasks.summary import compare
 from nodempc.report import plotting
 from nodempc.seeding import resolve_device
 from nodempc.tracking import timings
@@ -50,7 +51,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
     learned = [c for c in p.controllers if c in params.models]
     models, paths = load_trained(args.models, learned, device, p.model_seeds, why=f"tasks.model_seeds = {p.model_seeds}")
     files = {c: {str(path): sha256(path) for path in found} for c, found in paths.items()}
-    model_seeds = [params.seed + k for k in range(p.model_seeds)]
+    model_seeds = [params.seed + k for k in range(len(next(iter(models.values()), [])))]
     beyond = suite.data_energy(read_table(args.train))
     seeds = list(range(mpc.seed, mpc.seed + p.episodes))
     order = sorted(p.controllers, key=lambda c: c != "oracle")  # the paired reference first
@@ -59,18 +60,19 @@ def main(params: Params, args: argparse.Namespace) -> None:
     times: dict[str, float] = {}
     traces: dict[str, tuple[str, str, float, list[np.ndarray]]] = {}
     with tracking.stage_run("tasks", params.model_dump()) as run:
-        run.log_params(flatten({"tasks": p.model_dump()}))
+        run.log_params(flatten({"tasks": p.model_dump(), "stats": params.stats.model_dump()}))
         for name in p.suite:
             task = tasks.build(name, params)
             summary[name], runs = {}, {}
             for c in tqdm(order, desc=name, unit="controller"):
                 runs[c], cost, seconds = suite.run_controller(task, c, mpc.planner, models.get(c), seeds, mpc.seed, device)
-                oracle = runs["oracle"][0] if "oracle" in runs and c != "oracle" else None  # the same episodes: paired
-                s = summary[name][c] = suite.entry(task, runs[c], model_seeds if c in models else None, oracle, cost, beyond, files.get(c))
+                s = summary[name][c] = suite.entry(task, runs[c], model_seeds if c in models else None, cost, beyond, files.get(c))
                 times.update({f"{name}/{c}/{k}": v for k, v in {**latency([e for eps in runs[c] for e in eps]), "seconds": seconds}.items()})
                 run.log_metrics({f"tasks/{name}/{c}/{k}": v for k, v in s.items() if isinstance(v, int | float)})
                 log.info("%s %s: success %.0f%% of %d, mean steps %.1f, effort %.1f%s, %.1f s", name, c, 100 * s["success_rate"], s["episodes"],
                          s["mean_steps"], s["mean_effort"], f", fraction up {s['fraction_up']:.2f}" if "fraction_up" in s else "", seconds)
+            compare(task, summary[name], params.models, "node", margin_fraction=params.stats.equivalence_margin, alpha=params.stats.alpha,
+                    resamples=params.stats.bootstrap, seed=params.seed)  # the paired family of this task (one cost)
             shown = "node" if "node" in runs else next((c for c in order if c in models), order[0])
             traces[name] = (shown, task.trace_label, task.trace_goal, [task.trace(e.states) for e in runs[shown][0]])
             if p.gif:

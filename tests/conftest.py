@@ -65,7 +65,8 @@ def tiny_params(p: dict) -> dict:
     p["horizon"].update(steps=20, starts=8, swing_up_episodes=1, report_steps=[1, 10, 20], seconds=2.0, dts=[0.1, 0.2, 0.4])
     p["mpc"].update(episodes=2, max_steps=30, threads=1)
     p["mpc"]["planner"].update(horizon=5, samples=30, iterations=2)
-    p["tasks"].update(episodes=2)  # swing_up then runs the mpc stage's episodes: the same numbers (test_pipeline.py)
+    p["tasks"].update(episodes=2, model_seeds=1)  # swing_up then runs the mpc stage's episodes: the same numbers (test_pipeline.py);
+    # every seed is the default (tests/test_tasks.py compares over seeds), one keeps the tiny pipeline quick
     for task in ("tip_height", "reach", "stay_up", "low_effort", "rest"):
         p["tasks"][task].update(max_steps=30)
     p["tasks"]["reach"]["horizon"] = 5

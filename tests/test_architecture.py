@@ -171,3 +171,19 @@ def test_dvc_hashes_the_library_without_its_bytecode():
                 assert dep["nfiles"] == len(sources), f"{name}: {dep['path']} hashed over {dep['nfiles']} files, holds {len(sources)}"
     ignored = (ROOT / ".dvcignore").read_text().split()
     assert "__pycache__/" in ignored and "*.pyc" in ignored
+
+
+def test_checkpoints_are_found_by_the_one_loader_in_seed_order():
+    # Sorting seed*.pt as text puts seed10 before seed2: per-seed labels and the data-size rows mixed seeds at >= 11 seeds.
+    from nodempc.models.training import seed_files
+
+    found = [str(p.relative_to(ROOT)) for p in [*SRC.rglob("*.py"), *(ROOT / "stages").glob("*.py"), *(ROOT / "benchmarks").glob("*.py")]
+             if 'glob("seed' in p.read_text() and p.name != "training.py"]
+    assert not found, f"read checkpoints through models.training.seed_files / load_trained, not a glob of their own: {found}"
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "node").mkdir()
+        for k in (0, 1, 2, 10, 11):
+            (Path(tmp) / "node" / f"seed{k}.pt").write_bytes(b"")
+        assert [p.stem for p in seed_files(tmp, "node")] == ["seed0", "seed1", "seed2", "seed10", "seed11"]

@@ -220,7 +220,7 @@ def test_queries_hold_the_signal_and_score_in_seconds():
     with torch.inference_mode():  # the query's step, from the query's starts: the model's own rollout at 0.05 s
         own = node.rollout(torch.as_tensor(held.states[:, 0], dtype=torch.float32), torch.as_tensor(held.actions), dt=0.05)
     np.testing.assert_allclose(pred[:, 1:], own.double().numpy(), atol=2e-5)
-    assert continuous.query_metrics(pred, held, 1e-9, [])["valid_horizon_s"] == pytest.approx(0.05)  # fails at its first step
+    assert 0 <= continuous.query_metrics(pred, held, 1e-9, [])["valid_horizon_s"] < 0.05  # crosses within its first step
 
 
 def test_rows_with_own_steps_and_a_step_size_do_not_depend_on_their_batch():

@@ -31,10 +31,10 @@ def test_smallest_sizes_need_every_seed():
     assert datasize.smallest(rows, "mixture", "node") == {"all_seeds_100pct": 500, "steps_within_10pct": 1000}
     assert datasize.smallest(rows, "mixture", "mlp") == {"all_seeds_100pct": None, "steps_within_10pct": None}
     summary = {"rows": rows, "smallest": {"mixture": {"node": datasize.smallest(rows, "mixture", "node")}},
-               "rules": {"episode_length": "e", "iterations": "i"},
-               "vs_oracle": {"mixture": {"1000": {"node": {"mean_diff_steps": 4.5, "ci95": [-0.5, 9.5]}}}}}
+               "rules": {"episode_length": "e", "iterations": "i"}}
     text = "\n".join(report_data.section(summary, None, "../presets/results"))
     assert "| 100 | 66 st | - | - | 95% (90%-100%), 92 st, vh 10/20 |" in text
     assert "node 500 / 1,000" in text and "gru none of the sizes / none of the sizes" in text
-    assert "../presets/results/datasize.png" in text and "| 1,000 | - | - | +4.5 [-0.5, +9.5] |" in text
+    # Recomputed at seed level from the rows (each seed's mean steps minus the oracle's 66; t over the 2 seeds; Holm over 3)
+    assert "../presets/results/datasize.png" in text and "| 1,000 | - | - | +4.5 [-1.9, +10.9]: no detectable difference |" in text
     assert report_data.section(None, None, "x") == []

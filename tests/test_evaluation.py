@@ -12,7 +12,12 @@ from nodempc.plants import acrobot
 
 def test_valid_horizon_known_answers():
     err = np.array([[0, 0.1, 0.2, 0.6, 0.1], [0, 0.1, 0.2, 0.3, 0.4], [0, 0.9, 0.0, 0.0, 0.0]])
-    np.testing.assert_array_equal(valid_horizon(err, 0.5), [3, 4, 1])
+    # The crossing, interpolated between the last step below and the first above: 2 + 0.3 / 0.4, never, 0.5 / 0.9.
+    np.testing.assert_allclose(valid_horizon(err, 0.5), [2.75, 4, 0.5 / 0.9])
+    # Sampled at half the step, the same error curve gives the same horizon in time (a first-failing-step count would not).
+    t = np.linspace(0, 1, 11)
+    fine, coarse = valid_horizon((t**2)[None], 0.5) * 0.1, valid_horizon((t[::2] ** 2)[None], 0.5) * 0.2
+    assert abs(fine[0] - coarse[0]) < 0.02 and abs(fine[0] - np.sqrt(0.5)) < 0.01
 
 
 def test_angle_error_wraps():
@@ -24,10 +29,10 @@ def test_angle_error_wraps():
 def test_horizon_metrics_known_answers():
     true = np.zeros((3, 11, 4))
     pred = true.copy()
-    pred[:, :, 0] = np.linspace(0, 1.0, 11)  # th1 error grows by 0.1 a step: passes 0.5 at step 6
+    pred[:, :, 0] = np.linspace(0, 1.0, 11)  # th1 error grows by 0.1 a step: meets 0.5 at step 5, past it from step 6
     pred[0, :, 0] += 2 * np.pi  # a full turn is no error
     m = horizon_metrics(pred, true, 0.5, [1, 10])
-    assert m["valid_horizon"] == 6 and m["angle_err_1"] == pytest.approx(0.1) and m["angle_err_10"] == pytest.approx(1.0)
+    assert m["valid_horizon"] == pytest.approx(5) and m["angle_err_1"] == pytest.approx(0.1) and m["angle_err_10"] == pytest.approx(1.0)
     assert m["state_rmse_1"] == pytest.approx(0.1 / 2)
     assert m["left_box"] == pytest.approx(1 / 3)  # the start carried a full turn: outside [-pi, pi]
     assert first_exit(pred) == (0, 0) and first_exit(true) is None

@@ -85,5 +85,5 @@ def test_an_ensemble_is_compared_with_its_single_model_on_the_same_seeds_and_epi
     single = entry({0: [100, 120, 80], 1: [90, 100, 110]})
     ensemble = entry({1: [80, 90, 100], 0: [90, 110, 70]})  # 10 steps fewer on every (seed, episode), listed in another order
     p = report_data.ensemble_vs_single(ensemble, single)
-    assert p["mean_diff_steps"] == -10.0 and p["n"] == 3 and not p["tie"]
+    assert p["mean_diff_steps"] == -10.0 and p["n"] == 3 and p["verdict"] == "better" and p["seed_level"]["n"] == 2
     assert report_data.ensemble_vs_single(entry({0: [1, 2, 3]}), entry({1: [1, 2, 3]})) is None  # no common seed

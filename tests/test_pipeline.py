@@ -26,6 +26,7 @@ from test_interrupts import default_sigint
 
 from nodempc.models import macs_per_step
 from nodempc.models.training import load_checkpoint
+from nodempc.stats import VERDICTS, wilson_interval
 
 MODELS = ("gru", "mlp", "node")
 STAGES = {"validate", "collect", "split", "train@gru", "train@mlp", "train@node", "horizon", "horizon_dt", "mpc", "rates", "tasks", "report"}
@@ -97,6 +98,13 @@ def test_horizon_outputs(pipeline_repo):
             assert _within(0, metrics.get("left_box", 0.0), 1)
             if name in MODELS:
                 assert metrics["seeds"] == p["train"]["common"]["seeds"] and metrics["valid_horizon_std"] >= 0
+                assert len(metrics["per_seed"]["valid_horizon"]) == metrics["seeds"]  # kept for seed-level comparisons
+                assert metrics["valid_horizon"] == pytest.approx(sum(metrics["per_seed"]["valid_horizon"]) / metrics["seeds"])
+        if name == "node":  # the NODE against each other model at seed level, one family over the file
+            for metrics in by_set.values():
+                assert set(metrics["paired_vs"]) == set(MODELS) - {"node"}
+                for c in metrics["paired_vs"].values():
+                    assert c["verdict"] in VERDICTS and c["seed_level"]["n"] == [2, 2] and c["family"] == 2 * len(h["sets"])
     for fig in ["error.png", *[f"traj_{s}.png" for s in h["sets"]]]:
         assert (root / "metrics/figures/horizon" / fig).stat().st_size > 1000
 
@@ -119,6 +127,8 @@ def test_continuous_time_outputs(pipeline_repo):
                 if answers and name != "plant":
                     assert _within(float(dt), metrics["valid_horizon_s"], h["seconds"]) and metrics["seeds"] == p["train"]["common"]["seeds"]
                     assert ("valid_horizon_s_held" in metrics) is (float(dt) <= 0.2)
+                    assert len(metrics["per_seed"]["valid_horizon_s_exact"]) == metrics["seeds"]
+                    assert ("paired_vs" in metrics) is (name == "node" and float(dt) == 0.2)  # where another model answers too
     for fig in ("error.png", "valid_horizon.png"):
         assert (root / "metrics/figures/horizon_dt" / fig).stat().st_size > 1000
     rates, mpc = _json(root, "metrics/rates.json"), _json(root, "metrics/mpc.json")
@@ -129,7 +139,10 @@ def test_continuous_time_outputs(pipeline_repo):
             if r["answers"]:
                 cap = p["mpc"]["max_steps"] * 0.2
                 assert _within(0, r["success_rate"], 1) and _within(float(rate), r["mean_seconds"], cap + 1e-9)
-                assert r["episodes"] == len(r["per_seed_success_rate"] * p["mpc"]["episodes"])
+                assert r["episodes"] == p["mpc"]["episodes"] and r["model_seeds"] == len(r["per_seed_success_rate"])  # each episode once
+                assert [len(row) for row in r["episode_seconds"]] == [p["mpc"]["episodes"]] * r["model_seeds"]
+                if name in MODELS and name != "oracle":
+                    assert r["paired_vs_oracle"]["verdict"] in VERDICTS and r["paired_vs_oracle"]["seed_level"]["n"] == r["model_seeds"]
                 if rate == "0.2":  # the same runs as stage mpc
                     assert r["success_rate"] == mpc[name]["success_rate"] and r["mean_steps"] == mpc[name]["mean_steps"]
     report = (root / "report/README.md").read_text()
@@ -146,7 +159,11 @@ def test_mpc_outputs_and_report(pipeline_repo):
     assert {k.split("@")[0] for k in mpc} <= set(mpc_p["controllers"])  # variants are <controller>@<cost>
     for name, s in mpc.items():
         per_seed = s.get("per_seed", [None])  # learned controllers run every model seed on the same episodes
-        assert s["episodes"] == episodes * len(per_seed), name
+        assert s["episodes"] == episodes and s["model_seeds"] == len(per_seed), name  # each episode counted once
+        assert s["outcomes"]["episode_seeds"] == list(range(mpc_p["seed"], mpc_p["seed"] + episodes))
+        assert [len(row) for row in s["outcomes"]["steps"]] == [episodes] * len(per_seed)
+        success = sum(map(sum, s["outcomes"]["terminated"])) / len(per_seed)
+        assert s["success_rate_ci95"] == pytest.approx(list(wilson_interval(success, episodes)))
         assert _within(0, s["success_rate"], 1) and s["success_rate_ci95"][0] <= s["success_rate"] <= s["success_rate_ci95"][1] <= 1
         assert _within(1, s["mean_steps"], max_steps) and _within(1, s["median_steps"], max_steps)
         assert _within(-max_steps, s["mean_return"], 0)
@@ -157,6 +174,10 @@ def test_mpc_outputs_and_report(pipeline_repo):
         if "paired_vs_oracle" in s:
             diff = s["paired_vs_oracle"]
             assert _within(-max_steps, diff["mean_diff_steps"], max_steps) and diff["ci95"][0] <= diff["mean_diff_steps"] <= diff["ci95"][1]
+            assert diff["seed_level"]["n"] == seeds and len(diff["seed_level"]["ci95"]) == 2 and len(diff["bootstrap"]["ci95"]) == 2
+            assert diff["verdict"] in VERDICTS and diff["family"] == len(MODELS) + len(MODELS) - 1  # vs the oracle, and the NODE's
+        if name in ("node", "node@tip_energy"):
+            assert set(s["paired_vs"]) == {"gru", "mlp"} and all(c["verdict"] in VERDICTS for c in s["paired_vs"].values())
     ms = _json(root, "metrics/timings/mpc.json")
     assert ms["oracle/ms_per_plan"] > 10 * ms["random/ms_per_plan"]  # planning takes time; random does not
     report = (root / "report/README.md").read_text()
@@ -173,13 +194,14 @@ def test_task_suite_outputs_reuse_the_train_stages_models(pipeline_repo):
     assert list(suite) == tp["suite"] and all(list(by) == tp["controllers"] for by in suite.values())
     for task, by in suite.items():
         for c, d in by.items():
-            assert d["episodes"] == tp["episodes"] * (tp["model_seeds"] if c in MODELS else 1), (task, c)
+            assert d["episodes"] == tp["episodes"] and d["model_seeds"] == (tp["model_seeds"] if c in MODELS else 1), (task, c)
             assert _within(0, d["success_rate"], 1) and d["success_rate_ci95"][0] <= d["success_rate"] <= d["success_rate_ci95"][1]
             assert _within(0, d["mean_effort"], d["mean_steps"]) and _within(0, d["share_beyond_data"], 1) and _positive(d["data_energy_p99"])
             if c != "random":
                 assert _positive(d["predictions_per_action"])
             if c in MODELS:
                 assert d["paired_vs_oracle"]["n"] == tp["episodes"] and _positive(d["macs_per_action"])
+                assert d["paired_vs_oracle"]["verdict"] == "no detectable difference"  # one model seed: no architecture claim
         if task == "stay_up":
             assert all(_within(0, d["fraction_up"], 1) and d["mean_steps"] == tp["stay_up"]["max_steps"] for d in by.values())
     # swing_up is the mpc stage's task: on the same episodes, the same numbers
@@ -359,6 +381,7 @@ CHAMPION_CHECK = """
 import sys, numpy as np, mlflow, torch
 from nodempc.tracking import registry
 from nodempc.models.training import load_checkpoint
+from nodempc.stats import VERDICTS, wilson_interval
 from mlflow.tracking import MlflowClient
 names, models = sys.argv[1].split(","), sys.argv[2]
 for name in names:

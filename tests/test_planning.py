@@ -10,10 +10,10 @@ from nodempc.data.codec import Codec
 from nodempc.models import build_model
 from nodempc.planning import CEM, MPCController, RandomShooting, TrueDynamics, controller_variants, make_controller, make_cost
 from nodempc.planning.costs import alive_mask, energy_gap, tip_energy_gap
-from nodempc.planning.episodes import latency, run_episode, run_episodes, summarize, summarize_seeds
+from nodempc.planning.episodes import compare_entries, latency, run_episode, run_episodes, summarize, summarize_seeds
 from nodempc.planning.optimizers import OptimResult, sample_categorical
 from nodempc.plants import acrobot
-from nodempc.stats import mean_ci95, paired_difference, wilson_interval
+from nodempc.stats import mean_ci95, wilson_interval
 
 GENS = [torch.Generator().manual_seed(0)]
 
@@ -259,18 +259,34 @@ def test_summary_statistics():
     assert m == 2.0 and hi - m == pytest.approx(4.3027 / np.sqrt(3), rel=1e-4)
 
 
-def test_paired_statistics_over_model_seeds():
+def test_a_controller_with_model_seeds_counts_each_episode_once_and_is_compared_over_seeds():
     rnd = make_controller("random", PlannerParams(), CostParams(), seed=0)
-    ref = run_episodes(rnd, [0, 1, 2], max_steps=30)
-    by_seed = [run_episodes(rnd, [0, 1, 2], max_steps=m) for m in (20, 24)]
-    s = summarize_seeds(by_seed, [0, 1], ref)
-    assert s["episodes"] == 6 and s["mean_steps"] == 22 and [d["mean_steps"] for d in s["per_seed"]] == [20, 24]
-    assert s["paired_vs_oracle"]["mean_diff_steps"] == -8 and s["paired_vs_oracle"]["ci95"] == [-8, -8]
-    assert not s["paired_vs_oracle"]["tie"]
-    d = paired_difference(np.array([[10.0, 12.0, 14.0]]), np.array([11.0, 11.0, 13.0]))
-    assert d["mean_diff_steps"] == pytest.approx(1 / 3) and d["tie"] and d["ci95"][0] < 0 < d["ci95"][1]
+    ref = summarize(run_episodes(rnd, [0, 1, 2], max_steps=30))
+    by_seed = [run_episodes(rnd, [0, 1, 2], max_steps=m) for m in (20, 24, 22)]
+    s = summarize_seeds(by_seed, [0, 1, 2])
+    assert s["episodes"] == 3 and s["model_seeds"] == 3 and s["mean_steps"] == 22 and [d["mean_steps"] for d in s["per_seed"]] == [20, 24, 22]
+    assert s["success_rate_ci95"] == list(wilson_interval(0, 3))  # n = 3 episodes, not 9 (seed, episode) pairs
+    assert s["outcomes"]["steps"] == [[20] * 3, [24] * 3, [22] * 3] and s["outcomes"]["episode_seeds"] == [0, 1, 2]
+    summary = {"oracle": ref, "mlp": s}
+    compare_entries(summary, ["oracle", "mlp"], "oracle", ["mlp"], "node", margin_fraction=0.02, alpha=0.05, resamples=200, seed=0)
+    p = summary["mlp"]["paired_vs_oracle"]
+    assert p["mean_diff_steps"] == -8 and p["ci95"] == [-8, -8] and p["n"] == 3  # over episodes: every episode -8
+    assert p["seed_level"]["n"] == 3 and p["seed_level"]["ci95"][0] < -8 < p["seed_level"]["ci95"][1]  # the seeds' spread enters
+    assert p["verdict"] == "better" and set(p["bootstrap"]) == {"ci95"}
     with pytest.raises(ValueError, match="other episode seeds"):
-        summarize_seeds(by_seed, [0, 1], run_episodes(rnd, [5, 6, 7], max_steps=5))
+        summarize_seeds([by_seed[0], run_episodes(rnd, [5, 6, 7], max_steps=5)], [0, 1])
+
+
+def test_learned_controllers_at_full_success_get_the_oracles_interval_on_the_same_episodes():
+    # Pooling 3 model seeds x 20 episodes as n = 60 gave [94%, 100%] beside the oracle's [84%, 100%] on the same 20 episodes.
+    from nodempc.planning.episodes import Episode
+
+    def eps(steps):
+        return [Episode(seed=1000 + i, states=np.zeros((steps + 1, 4)), actions=np.zeros(steps, dtype=int), ret=-float(steps),
+                        terminated=True) for i in range(20)]
+
+    oracle, learned = summarize(eps(60)), summarize_seeds([eps(61), eps(60), eps(62)], [0, 1, 2])
+    assert learned["success_rate_ci95"] == oracle["success_rate_ci95"] == pytest.approx([0.8389, 1.0], abs=1e-4)
 
 
 def test_every_learned_controller_and_the_oracle_also_plan_with_the_extra_costs():

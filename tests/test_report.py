@@ -2,12 +2,23 @@
 
 import copy
 
-import pytest
+import numpy as np
 
+from nodempc import stats
 from nodempc.config import Params, PlannerParams
 from nodempc.report import build as report
 from nodempc.report.build import findings, presets_section, render
-from nodempc.report.results import paired_verdict
+from nodempc.report.results import paired_verdict, verdict_text
+
+
+def _decided(offsets, margin=1.4, noise=0.3, replicate="seeds", higher_is_better=False):
+    """A decided comparison (``stats.vs_reference``) of seeds whose mean differences to the reference are ``offsets``."""
+    rng = np.random.default_rng(0)
+    ref = rng.normal(68, 4, 20)
+    values = ref + np.asarray(offsets, dtype=float)[:, None] + rng.normal(0, noise, (len(offsets), 20))
+    values -= (values - ref).mean(1, keepdims=True) - np.asarray(offsets, dtype=float)[:, None]  # exactly the offsets
+    c = stats.decide([stats.vs_reference(values, ref, margin, resamples=100, replicate=replicate, higher_is_better=higher_is_better)])[0]
+    return {"mean_diff_steps": c.pop("mean_diff"), **c}
 
 
 def _metrics():
@@ -37,8 +48,7 @@ def test_findings_compare_with_the_oracle():
     assert "+10.0% mean steps vs the oracle's 68.0" in lines  # node: 74.8 steps against 68.0 (no paired entry)
     assert "3,000 multiply-accumulates per prediction step, 1.5x the MLP's 2,000 and 3.0x the GRU's" in lines
     assert "rk4 solver evaluates the network 4 times in sequence per step" in lines
-    assert "`reset` ties with the best other (gru, +0 steps" in lines
-    assert "trails the gru (74.8 vs 68.0 mean steps)" in lines
+    assert "Does the NODE" not in lines  # no seed-level comparison in these files: no verdict on the architecture
     assert "longest: gru, mlp, node" in lines  # ties are named, not broken
     mpc["oracle_report"] = dict(mpc["random"], success_rate=0.4, median_steps=500.0)
     assert "reaches the line in 40% of 20 episodes within 500 median steps" in "\n".join(findings(train, horizon, mpc))
@@ -58,23 +68,30 @@ def test_presets_section_table_and_figures():
 def _new_format(mpc: dict) -> dict:
     """mpc.json as the mpc stage writes it with several model seeds, paired episodes and an extra cost."""
     mpc = copy.deepcopy(mpc)
+    offsets = ([0.8, -0.6, 1.9, -0.4, 0.8], [2.0, 2.2, 1.9, 2.3, 2.1], [-1.5, -1.4, -1.6, -1.5, -1.5])  # none, worse, better
     for i, m in enumerate(("gru", "mlp", "node")):
-        mpc[m].update(episodes=60, per_seed=[{"seed": k, "success_rate": [1.0, 0.9, 0.8][k], "mean_steps": 66.0 + 2 * k, "episodes": 20}
-                                             for k in range(3)],
-                      paired_vs_oracle={"mean_diff_steps": [0.5, 2.1, -1.5][i], "ci95": [[-0.7, 1.7], [0.4, 3.8], [-2.5, -0.5]][i], "n": 20})
+        mpc[m].update(episodes=20, model_seeds=5,
+                      per_seed=[{"seed": k, "success_rate": [1.0, 0.9, 0.8, 1.0, 0.8][k], "mean_steps": 66.0 + k, "episodes": 20}
+                                for k in range(5)], paired_vs_oracle=_decided(offsets[i]))
+    mpc["node"]["paired_vs"] = {"mlp": _decided([-3.5, -3.4, -3.6, -3.5, -3.5]), "gru": _decided([0.1, -0.1, 0.0, 0.05, -0.05])}
     for n in ("oracle", "gru", "mlp", "node"):
         mpc[f"{n}@tip_energy"] = dict(mpc[n], mean_steps=mpc[n]["mean_steps"] + 3.0)
     return mpc
 
 
-@pytest.mark.parametrize(("ci", "expected"), [
-    ([-0.7, 1.7], "ties with `oracle` (+0.5 steps [-0.7, +1.7])"),
-    ([0.4, 3.8], "slower than `oracle` by 2.1 steps [0.4, 3.8]"),
-    ([-3.8, -0.4], "faster than `oracle` by 2.1 steps [0.4, 3.8]"),
-])
-def test_a_tie_only_when_the_paired_interval_contains_zero(ci, expected):
-    mean = 0.5 if ci[0] < 0 < ci[1] else (2.1 if ci[0] > 0 else -2.1)
-    assert paired_verdict({"mean_diff_steps": mean, "ci95": ci, "n": 20}, "oracle") == expected
+def test_verdicts_read_the_seed_level_test_never_an_interval_that_contains_zero():
+    none = verdict_text(_decided([0.8, -0.6, 1.9, -0.4, 0.8]), "oracle")
+    assert none.startswith("no detectable difference from `oracle`: +0.5 steps [") and "over 5 model seeds; not shown equivalent within ±1.4" in none
+    worse = verdict_text(_decided([2.0, 2.2, 1.9, 2.3, 2.1]), "oracle")
+    assert worse.startswith("worse than `oracle`: +2.1 steps [+1.9, +2.3] over 5 model seeds (Holm p")
+    assert verdict_text(_decided([-1.5, -1.4, -1.6, -1.5, -1.5]), "oracle").startswith("better than `oracle`: -1.5 steps")
+    assert verdict_text(_decided([0.1, -0.1, 0.0, 0.05, -0.05]), "oracle").startswith("equivalent to `oracle` within ±1.4 steps: +0.0 steps")
+    assert "one model seed: no seed-level test" in verdict_text(_decided([3.0]), "oracle")
+    assert "over 20 episodes" in verdict_text(_decided([3.0], replicate="episodes"), "oracle")
+    older = paired_verdict({"mean_diff_steps": 0.5, "ci95": [-0.7, 1.7], "n": 20}, "oracle")  # a file from before the protocol
+    assert older == "+0.5 steps [-0.7, +1.7] vs `oracle` (over episodes only: no seed-level test)"
+    for text in (none, older):
+        assert "tie" not in text
 
 
 def test_render_shows_model_seeds_paired_differences_and_costs_side_by_side():
@@ -82,19 +99,21 @@ def test_render_shows_model_seeds_paired_differences_and_costs_side_by_side():
     params = Params().model_dump()
     params["mpc"].update(seed=1000, episodes=20, tuning_seed=5000, tuning_episodes=20, extra_costs=["tip_energy"])
     text = render(params, train, horizon, _new_format(mpc), figures="../metrics/figures")
-    assert "| gru | 60 | 100% [84%, 100%] | 90% ± 10%, 68.0 ± 2 | 68.0 [66.0, 70.0] |" in text  # pooled, then over seeds
-    assert "ties with `oracle` (+0.5 steps [-0.7, +1.7])" in text
-    assert "slower than `oracle` by 2.1 steps [0.4, 3.8]" in text and "faster than `oracle` by 1.5 steps [0.5, 2.5]" in text
-    assert "ties with `oracle@tip_energy` (+0.5 steps" in text  # an @cost controller is paired with the oracle under its cost
+    assert "| gru | 20 | 100% [84%, 100%] | 90% ± 10%, 68.0 ± 1.6 | 68.0 [66.0, 70.0] |" in text  # each episode once, then over seeds
+    assert "no detectable difference from `oracle`: +0.5 steps" in text
+    assert "worse than `oracle`: +2.1 steps" in text and "better than `oracle`: -1.5 steps" in text
+    assert "no detectable difference from `oracle@tip_energy`: +0.5 steps" in text  # an @cost controller is paired with the oracle under its cost
     assert "episode seeds 1000 to 1019" in text and "episode seeds 5000 to 5019, which this evaluation never uses" in text
     assert "plant's true masses and inertias, for every controller" in text and "only the link lengths, gravity and the velocities" in text
     assert "| controller | `hybrid` | `hybrid` vs oracle | `tip_energy` | `tip_energy` vs oracle |" in text
-    assert "| mlp | 100% in 68.0 steps | slower than `oracle` by 2.1 steps [0.4, 3.8] | 100% in 71.0 steps |" in text
+    assert "| mlp | 100% in 68.0 steps | worse than `oracle`: +2.1 steps [+1.9, +2.3] over 5 model seeds (Holm p" in text
     assert "mpc/mlp@tip_energy.gif" not in text  # the stage draws no GIF for a cost variant
     lines = "\n".join(findings(train, horizon, _new_format(mpc)))
-    assert "(QR-DQN -69.1); on 20 paired episodes: faster than `oracle` by 1.5 steps [0.5, 2.5]." in lines
-    assert "- **Control, node**: success 100% of 60 (3 model seeds; over seeds 90% ± 10%, mean steps 68.0 ± 2)" in lines
+    assert "(QR-DQN -69.1); on 20 paired episodes: better than `oracle`: -1.5 steps" in lines
+    assert "- **Control, node**: success 100% of 20 (5 model seeds; over seeds 90% ± 10%, mean steps 68.0 ± 1.6)" in lines
+    assert "**Does the NODE control better?**" in lines and "better than `mlp`: -3.5 steps" in lines and "equivalent to `gru` within ±1.4" in lines
     assert "**Planning with `tip_energy`**" in lines and "which needs no masses or inertias" in lines
+    assert "tie" not in text.replace("tip_", "").replace("ties", "")
 
 
 def test_report_planner_and_random_return_come_from_their_sources(monkeypatch):
@@ -117,7 +136,7 @@ def test_horizon_wording_and_older_params_render():
     for key in ("tuning_seed", "tuning_episodes", "extra_costs"):
         params["mpc"].pop(key, None)  # params of an older run
     text = render(params, train, horizon, mpc, figures="f")
-    assert "the median over starts of each start's first failing step" in text and "capped at the horizon" in text
+    assert "the crossing interpolated between the last step below and the first above" in text and "capped at the horizon" in text
     assert "a reference (the exact dynamics from starts perturbed by N(0, e²)), not a floor" in text
     assert "which this evaluation never uses" not in text and "each learned controller plans with its seed-0 model" in text
 
@@ -132,9 +151,12 @@ def _continuous():
            "node": {s: {"0.1": vh(7.6), "0.2": vh(8.0), "0.4": vh(6.0, held=False)} for s in ("energy_bounded", "swing_up")},
            "plant": {s: {k: {"answers": True, "valid_horizon_s_exact": e} for k, e in (("0.1", 14.0), ("0.2", 6.4), ("0.4", 3.2))}
                      for s in ("energy_bounded", "swing_up")}}
+    def seconds(c):
+        return {"mean_diff_seconds": c.pop("mean_diff_steps"), **c}
+
     r = {"answers": True, "success_rate": 1.0, "success_rate_ci95": [0.9, 1.0], "mean_seconds": 13.8,
-         "paired_vs_oracle": {"mean_diff_seconds": 0.1, "ci95": [-0.1, 0.3], "tie": True}}
-    faster = {"paired_vs_0.2s": {"mean_diff_seconds": -0.8, "ci95": [-1.0, -0.6], "tie": False}}
+         "paired_vs_oracle": seconds(_decided([0.1, -0.2, 0.4, -0.1, 0.3], margin=0.01))}
+    faster = {"paired_vs_0.2s": seconds(_decided([-0.8, -0.7, -0.9, -0.8, -0.8], margin=0.01))}
     rates = {"0.2": {"oracle": r, "mlp": r, "node": r}, "0.1": {"oracle": r, "mlp": {"answers": False}, "node": r | faster}}
     return hdt, rates
 
@@ -151,7 +173,7 @@ def test_continuous_section_marks_na_and_states_what_breaks_first():
     for m in ("node", "plant"):
         capped[m]["swing_up"]["0.4"].update(valid_horizon_s=20.0, valid_horizon_s_exact=20.0)
     assert "What breaks first is neither within the 20 s span" in "\n".join(report_continuous.breaks_first(capped, 20.0))
-    assert "-0.80 s [-1.00, -0.60]" in text and "+0.10 s [-0.10, +0.30] (tie)" in text
+    assert "-0.80 s [-0.89, -0.71]: better" in text and "+0.10 s [-0.22, +0.42]: no detectable difference" in text
     assert "../metrics/figures/rates/summary.png" in text and "../metrics/figures/horizon_dt/valid_horizon.png" in text
     assert report_continuous.section(Params().model_dump(), None, rates, "x") == []
     study = {"params": Params().model_dump() | {"collect": {**Params().collect.model_dump(), "timing": "irregular"}}, "horizon_dt": hdt,
@@ -172,7 +194,7 @@ def test_task_section_holds_models_to_the_oracle_and_names_each_miss():
 
     params = Params().model_dump()
     params["tasks"]["suite"] = ["swing_up", "stay_up", "low_effort", "rest"]
-    learned = {"macs_per_action": 7e7, "paired_vs_oracle": {"figure": "steps", "mean_diff": 1.0, "ci95": [-1.0, 3.0], "n": 20, "tie": True}}
+    learned = {"macs_per_action": 7e7, "paired_vs_oracle": {"figure": "steps", **_decided([1.0, -1.0, 3.0, 0.5, 1.5])}}
     suite = {
         "swing_up": {"oracle": _task_entry(1.0, 68.0), "gru": _task_entry(1.0, 80.0, **learned), "mlp": _task_entry(0.95, 70.0, **learned),
                      "node": _task_entry(0.85, 69.0, **learned), "random": _task_entry(0.0, 500.0)},
@@ -191,7 +213,8 @@ def test_task_section_holds_models_to_the_oracle_and_names_each_miss():
     assert "../metrics/figures/tasks/traces.png" in text and "../metrics/figures/tasks/rest.gif" in text
     assert "Beyond the training data" not in text  # no entry says where its states lie
     suite["stay_up"]["oracle"]["share_beyond_data"] = 0.2
-    suite["stay_up"]["node"]["paired_vs_oracle"] = {"figure": "fraction_up", "mean_diff": -0.03, "ci95": [-0.05, -0.01], "n": 20, "tie": False}
+    suite["stay_up"]["node"]["paired_vs_oracle"] = {"figure": "fraction_up", **_decided([-0.03, -0.04, -0.03, -0.02, -0.03], margin=0.005,
+                                                                                              higher_is_better=True)}
     text = "\n".join(report_tasks.section(params, suite, "../metrics/figures", None))
     assert "`stay_up` takes the oracle there in 20% of its states, and node does worse than it on that task" in text
     params["tasks"]["low_effort"]["max_steps"] = 300  # swing_up runs to mpc.max_steps = 500: not the same episodes

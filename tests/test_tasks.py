@@ -10,6 +10,7 @@ from nodempc.config import ParamsError, parse_params
 from nodempc.planning import PlannerParams, make_controller, make_cost, tasks
 from nodempc.planning.costs import alive_mask
 from nodempc.planning.episodes import run_episodes
+from nodempc.planning.tasks import summary
 from nodempc.plants import acrobot
 
 SMALL = PlannerParams(horizon=6, samples=30, iterations=2)
@@ -177,12 +178,15 @@ def test_the_oracle_meets_each_goal_and_the_summary_reads_it():
                            task.start, until=task.until, line_ends=task.line_ends)
         rand = run_episodes(make_controller("random", SMALL, task.cost, seed=5000), seeds, min(task.max_steps, 200), task.start,
                             until=task.until, line_ends=task.line_ends)
-        s = tasks.summarize(task, [rand], [0], reference=eps)
+        s = tasks.summarize(task, [rand, rand], [0, 1])  # two "model seeds" on the same episodes
         ref = tasks.summarize(task, [eps])
+        entries = {"oracle": ref, "mlp": s}
+        summary.compare(task, entries, ["mlp"], "node", margin_fraction=0.02, alpha=0.05, resamples=50, seed=0)
         measured = [task.measure(e) for e in eps]
         assert ref["success_rate"] == np.mean([m["success"] for m in measured])
         assert ref["mean_effort"] == pytest.approx(np.mean([np.sum(e.actions != 1) for e in eps]))
-        assert s["paired_vs_oracle"]["figure"] == task.merit and s["per_seed"][0]["episodes"] == 2
+        assert s["paired_vs_oracle"]["figure"] == task.merit and s["per_seed"][0]["episodes"] == 2 and s["episodes"] == 2
+        assert s["paired_vs_oracle"]["seed_level"]["n"] == 2 and s["outcomes"][task.merit][0] == [m[task.merit] for m in map(task.measure, rand)]
         if name == "stay_up":
             assert all(e.steps == task.max_steps for e in eps) and ref["fraction_up"] >= 0.3
             assert ref["success_rate"] == np.mean([m["fraction_up"] >= task.settings.success_fraction for m in measured])

@@ -111,9 +111,15 @@ def predict_at(model: TransitionModel, query: Query) -> np.ndarray:
     return np.concatenate([query.states[:, :1], preds.double().numpy()], 1)
 
 
+def valid_horizons_exact(pred: np.ndarray, query: Query, threshold: float) -> np.ndarray:
+    """(N,) valid horizons [s] of a prediction against the exact flow, one per start (the crossing interpolated in time)."""
+    return valid_horizon(angle_error(pred, query.exact), threshold) * query.dt
+
+
 def query_metrics(pred: np.ndarray, query: Query, threshold: float, report_seconds: Sequence[float]) -> dict[str, float]:
-    """Medians over starts: valid horizon [s] against the plant and against the exact flow; angle error at ``report_seconds``
-    (those that are a whole number of steps). A valid horizon is a whole number of steps: its resolution is one dt."""
+    """Medians over starts: valid horizon [s] against the exact flow (the physics, ``valid_horizon_s_exact``) and against
+    the plant at the query's step (``valid_horizon_s``); angle error at ``report_seconds`` (those that are a whole number
+    of steps). The crossing is interpolated in time (``horizon.valid_horizon``), so horizons at different dt compare."""
     if not np.isfinite(pred).all():
         raise FloatingPointError("rollout produced NaN or infinite states")
     err, err_exact = angle_error(pred, query.states), angle_error(pred, query.exact)

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 
+from nodempc import stats
 from nodempc.data import rollout_true, sample_starts
 from nodempc.models import TransitionModel
 from nodempc.models.training import DivergenceError
@@ -89,14 +91,21 @@ def angle_error(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
 
 
 def valid_horizon(err: np.ndarray, threshold: float) -> np.ndarray:
-    """First step (1-based) where the error passes ``threshold``, capped at the horizon: (N, T + 1) -> (N,).
+    """When the error first passes ``threshold``, in steps, interpolated in time: (N, T + 1) -> (N,) floats.
 
-    As the issue defines it: a start whose error first passes at step k scores k; one that never
-    passes scores T (so failing first at step T and never failing both score T).
+    The crossing lies between the last step at or below the threshold (k - 1) and the first above it (k); it is
+    placed where the straight line between their errors meets the threshold, k - 1 + (threshold - e[k-1]) /
+    (e[k] - e[k-1]), in (k - 1, k]. A start that never passes scores T. (Counting the first failing step k instead
+    biases every horizon by up to one step, 0.4 s at dt 0.4 s, so horizons at different steps would not compare.)
     """
     over = err[:, 1:] > threshold
     horizon = over.shape[1]
-    return np.where(over.any(1), over.argmax(1) + 1, horizon)
+    k = over.argmax(1) + 1  # the first step above (1-based; 1 where none is, masked below)
+    rows = np.arange(len(err))
+    before, after = err[rows, k - 1], err[rows, k]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.clip((threshold - before) / (after - before), 0.0, 1.0)
+    return np.where(over.any(1), k - 1 + np.nan_to_num(frac, nan=1.0), float(horizon))
 
 
 def _outside(pred: np.ndarray) -> np.ndarray:
@@ -149,12 +158,40 @@ def perturbed_truth(eval_set: EvalSet, scale: float, seed: int) -> np.ndarray:
     return rollout_true(acrobot.wrap_and_clip(s0), eval_set.actions)
 
 
-def aggregate_seeds(per_seed: Sequence[dict[str, float]]) -> dict[str, float]:
-    """Mean over seeds of each metric, with its standard deviation as ``<metric>_std``."""
-    out: dict[str, float] = {}
+def aggregate_seeds(per_seed: Sequence[dict[str, float]]) -> dict[str, Any]:
+    """Mean over seeds of each metric, with its standard deviation as ``<metric>_std``, the number of ``seeds`` and
+    ``per_seed`` ({metric: [one value per model seed]}: what a seed-level comparison needs)."""
+    out: dict[str, Any] = {}
     for key in per_seed[0]:
         vals = np.array([m[key] for m in per_seed])
         out[key] = float(vals.mean())
         out[f"{key}_std"] = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
     out["seeds"] = len(per_seed)
+    out["per_seed"] = {key: [float(m[key]) for m in per_seed] for key in per_seed[0]}
+    return out
+
+
+def compare_models(horizons: Mapping[str, Mapping[str, np.ndarray]], focus: str, *, margin_fraction: float, alpha: float,
+                   resamples: int, seed: int) -> dict[str, dict[str, dict[str, Any]]]:
+    """The focus model's valid horizon against each other model's, in every group (a set, or a set at a step), one family.
+
+    Args:
+        horizons: group -> model -> (S, N) valid horizons of S model seeds from the same N starts.
+
+    Returns:
+        group -> other model -> ``stats.between`` (a seed's value: its median over starts, as the metrics report; Welch
+        over seeds, the bootstrap over seeds then starts, TOST within ``margin_fraction`` of the other model's horizon),
+        decided with Holm's correction over every group (``stats.decide``).
+    """
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    family = []
+    for i, (group, by_model) in enumerate(horizons.items()):
+        if focus not in by_model:
+            continue
+        for j, (other, values) in enumerate((m, v) for m, v in by_model.items() if m != focus):
+            margin = margin_fraction * abs(float(np.median(values, 1).mean()))
+            c = stats.between(by_model[focus], values, margin, resamples, [seed, i, j], higher_is_better=True, reduce="median")
+            out.setdefault(group, {})[other] = c
+            family.append(c)
+    stats.decide(family, alpha)
     return out

@@ -12,9 +12,10 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
+from nodempc import stats
 from nodempc.io import atomic_path
 from nodempc.plants import acrobot
-from nodempc.stats import mean_ci95, paired_difference, wilson_interval
+from nodempc.stats import episode_means, mean_ci95, wilson_interval
 
 ENV_ID = acrobot.ENV_ID
 
@@ -131,15 +132,26 @@ def run_episode(
     return run_episodes(controller, [seed], max_steps, start, dt)[0]
 
 
-def summarize(episodes: list[Episode]) -> dict[str, Any]:
-    """The mpc.json entry of one controller: what the episodes did, a function of the params alone."""
-    steps = np.array([e.steps for e in episodes])
-    success = np.array([e.terminated for e in episodes])
-    returns = np.array([e.ret for e in episodes])
+def outcomes(by_seed: Sequence[list[Episode]], model_seeds: Sequence[int] | None = None) -> dict[str, Any]:
+    """Every episode's outcome, kept so that any later comparison can be made at seed level: ``episode_seeds`` (N,),
+    ``model_seeds`` (S,) or None, and (S, N) ``steps``, ``terminated`` and ``return``."""
+    seeds = [e.seed for e in by_seed[0]]
+    if any([e.seed for e in eps] != seeds for eps in by_seed):
+        raise ValueError("outcomes: the model seeds ran other episode seeds; a paired summary needs the same")
+    return {"episode_seeds": seeds, "model_seeds": None if model_seeds is None else [int(k) for k in model_seeds],
+            "steps": [[e.steps for e in eps] for eps in by_seed], "terminated": [[bool(e.terminated) for e in eps] for eps in by_seed],
+            "return": [[e.ret for e in eps] for eps in by_seed]}
+
+
+def _summary(steps: np.ndarray, success: np.ndarray, returns: np.ndarray) -> dict[str, Any]:
+    """Statistics of (S, N) outcomes with each episode averaged over the S model seeds first (``stats.episode_means``):
+    every interval counts each of the N episodes once."""
+    steps, success, returns = episode_means(steps), episode_means(success), episode_means(returns)
+    n = len(steps)
     ret_mean, ret_lo, ret_hi = mean_ci95(returns)
-    sr_lo, sr_hi = wilson_interval(int(success.sum()), len(episodes))
+    sr_lo, sr_hi = wilson_interval(float(success.sum()), n)
     return {
-        "episodes": len(episodes),
+        "episodes": n,
         "success_rate": float(success.mean()),
         "success_rate_ci95": [sr_lo, sr_hi],
         "mean_steps": float(steps.mean()),
@@ -150,26 +162,56 @@ def summarize(episodes: list[Episode]) -> dict[str, Any]:
     }
 
 
-def summarize_seeds(by_seed: Sequence[list[Episode]], seeds: Sequence[int], reference: list[Episode] | None = None) -> dict[str, Any]:
-    """The mpc.json entry of a learned controller run with several model seeds on the same episode seeds.
+def summarize(episodes: list[Episode]) -> dict[str, Any]:
+    """The mpc.json entry of a controller without model seeds (the oracle, random): its statistics and ``outcomes``."""
+    return summarize_seeds([episodes])
 
-    Pooled statistics over every (model seed, episode) pair, ``per_seed`` (success rate, mean steps and
-    episodes of each model seed), their standard deviations over seeds, and, given the ``reference``
-    (the oracle) on the same episode seeds, ``paired_vs_oracle``: see ``stats.paired_difference``.
-    Episodes that never reach the line count the steps they ran (the cap).
+
+def summarize_seeds(by_seed: Sequence[list[Episode]], seeds: Sequence[int] | None = None) -> dict[str, Any]:
+    """The mpc.json entry of a controller, a learned one with its model ``seeds`` on the same episode seeds.
+
+    Each episode is averaged over the model seeds first, so ``episodes`` is the number of episode seeds and the
+    Wilson and t intervals count each once (``stats``); ``model_seeds`` counts the seeds; ``per_seed`` holds each
+    seed's own success rate, mean steps and return, with their standard deviations over seeds; ``outcomes`` every
+    episode. Episodes that never reach the line count the steps they ran (the cap). The comparisons with the
+    oracle and between architectures are added by ``compare_entries``.
     """
-    out: dict[str, Any] = summarize([e for eps in by_seed for e in eps])
-    per_seed = [{"seed": int(s), **{k: v for k, v in summarize(eps).items() if k in ("success_rate", "mean_steps", "episodes")}}
-                for s, eps in zip(seeds, by_seed, strict=True)]
-    out["per_seed"] = per_seed
-    for key in ("success_rate", "mean_steps"):
-        vals = np.array([d[key] for d in per_seed])
-        out[f"{key}_seed_sd"] = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
-    if reference is not None:
-        if [e.seed for e in reference] != [e.seed for e in by_seed[0]]:
-            raise ValueError("summarize_seeds: the reference ran other episode seeds; a paired comparison needs the same")
-        out["paired_vs_oracle"] = paired_difference(np.array([[e.steps for e in eps] for eps in by_seed]), np.array([e.steps for e in reference]))
-    return out
+    out = outcomes(by_seed, seeds)
+    arrays = {k: np.array(out[k], dtype=np.float64) for k in ("steps", "terminated", "return")}
+    summary: dict[str, Any] = {**_summary(arrays["steps"], arrays["terminated"], arrays["return"]), "model_seeds": len(by_seed)}
+    if seeds is not None:
+        per_seed = [{"seed": int(k), "episodes": len(eps), "success_rate": float(np.mean([e.terminated for e in eps])),
+                     "mean_steps": float(np.mean([e.steps for e in eps])), "mean_return": float(np.mean([e.ret for e in eps]))}
+                    for k, eps in zip(seeds, by_seed, strict=True)]
+        summary["per_seed"] = per_seed
+        for key in ("success_rate", "mean_steps"):
+            vals = np.array([d[key] for d in per_seed])
+            summary[f"{key}_seed_sd"] = float(vals.std(ddof=1)) if len(vals) > 1 else 0.0
+    summary["outcomes"] = out
+    return summary
+
+
+def compare_entries(summary: dict[str, dict[str, Any]], keys: Sequence[str], reference: str, models: Sequence[str], focus: str, *,
+                    figure: str = "steps", margin_fraction: float, alpha: float, resamples: int, seed: int) -> None:
+    """Add ``paired_vs_oracle`` to each learned entry of ``keys`` and ``paired_vs`` ({other model: ...}) to the ``focus``
+    model's, as one family (``stats.compare``: seed-level tests, Holm's correction, TOST within the margin).
+
+    ``keys`` are one cost's runs (``<controller>[@<cost>]``), ``reference`` the oracle's among them; ``models``
+    the architectures (keys whose name before ``@`` is one are learned and compared over their model seeds).
+    """
+    name = {k: k.partition("@")[0] for k in keys}
+    learned = [k for k in keys if name[k] in models]
+    if reference not in summary or not learned:
+        return
+    values = {k: np.array(summary[k]["outcomes"][figure], dtype=np.float64) for k in [reference, *learned]}
+    focus_key = next((k for k in learned if name[k] == focus), None)
+    result = stats.compare(values, reference, focus_key, margin_fraction=margin_fraction, alpha=alpha, resamples=resamples,
+                           seed=seed, seeded=set(learned))
+    for k in learned:
+        c = result[k]["vs_reference"]
+        summary[k]["paired_vs_oracle"] = {"mean_diff_steps": c.pop("mean_diff"), **c}
+        for other, d in result[k].get("vs", {}).items():
+            summary[k].setdefault("paired_vs", {})[name[other]] = {"mean_diff_steps": d.pop("mean_diff"), **d}
 
 
 def latency(episodes: list[Episode]) -> dict[str, float]:

@@ -18,6 +18,7 @@ from nodempc.report.results import (
     describe_planner,
     paired_verdict,
     seed_spread,
+    verdict_text,
 )
 from nodempc.report.tables import ci_cell, table
 
@@ -127,31 +128,21 @@ def _cost_findings(mpc: Mapping[str, Mapping[str, Any]]) -> list[str]:
 
 
 def _node_verdict(models: Sequence[str], horizon: Mapping[str, Any], mpc: Mapping[str, Any]) -> list[str]:
-    """Does the NODE beat the GRU and the MLP? Differences within one sd over seeds (prediction) or
-    within overlapping 95% intervals (control) are called ties."""
+    """Does the NODE beat the GRU and the MLP? The verdicts the horizon and mpc stages drew (``paired_vs``: Welch over
+    model seeds, Holm over each file's family, TOST for equivalence), in words."""
     others = [m for m in models if m != "node"]
     if "node" not in models or not others:
         return []
-    parts = []
-    for set_name, n in horizon["node"].items():
-        rivals = {m: horizon[m][set_name] for m in others if set_name in horizon[m]}
-        if not rivals:
-            continue
-        best = max(rivals, key=lambda m: rivals[m]["valid_horizon"])
-        diff = n["valid_horizon"] - rivals[best]["valid_horizon"]
-        sd = max(n.get("valid_horizon_std", 0.0), rivals[best].get("valid_horizon_std", 0.0))
-        word = "ties with" if abs(diff) <= sd else "beats" if diff > 0 else "trails"
-        parts.append(f"`{set_name}` {word} the best other ({best}, {diff:+.3g} steps, sd {sd:.2g})")
-    out = [f"- **Does the NODE predict better?** Valid horizon against the best of {', '.join(others)}: " + "; ".join(parts) + "."]
-    if "node" in mpc and all(m in mpc for m in others):
-        lo, hi = mpc["node"]["mean_steps_ci95"]
-        rows = []
-        for m in others:
-            olo, ohi = mpc[m]["mean_steps_ci95"]
-            word = "ties with" if lo <= ohi and olo <= hi else "beats" if mpc["node"]["mean_steps"] < mpc[m]["mean_steps"] else "trails"
-            rows.append(f"{word} the {m} ({mpc['node']['mean_steps']:.1f} vs {mpc[m]['mean_steps']:.1f} mean steps)")
-        out.append(f"- **Does the NODE control better?** Over {mpc['node']['episodes']} episodes it " + ", ".join(rows) +
-                   " (95% intervals of the mean steps; fewer steps is better).")
+    out = []
+    parts = [f"`{set_name}`: " + "; ".join(verdict_text(c, m, "steps") for m, c in n["paired_vs"].items())
+             for set_name, n in horizon["node"].items() if n.get("paired_vs")]
+    if parts:
+        out.append("- **Does the NODE predict better?** Its valid horizon (median over starts per model seed) against each other "
+                   "model's, Welch over model seeds, Holm over the file's comparisons: " + " — ".join(parts) + ".")
+    if mpc.get("node", {}).get("paired_vs"):
+        out.append(f"- **Does the NODE control better?** Its steps to the line against each other model's on the same {mpc['node']['episodes']} "
+                   "episodes (fewer is better; Welch over model seeds, Holm over the file's comparisons under the default cost): "
+                   + "; ".join(verdict_text(c, m, "steps") for m, c in mpc["node"]["paired_vs"].items()) + ".")
     return out
 
 
@@ -281,10 +272,14 @@ def mpc_section(m: Mapping[str, Any], mpc: Mapping[str, Mapping[str, Any]]) -> l
         f"episode seeds {m['seed']} to {m['seed'] + m['episodes'] - 1}, the same for every controller (paired); {who}. "
         f"Planner: {describe_planner(PlannerParams(**m['planner']))}; cost `{co}` ({COST_DOC.get(co, co)}).{tuning}",
         "",
-        "Intervals are 95%: Wilson for success rates, Student t for means. Success and mean steps pool every model seed's"
-        " episodes; *over model seeds* is the mean ± sd of each seed's success rate and mean steps; *vs oracle* is the"
-        " mean over paired episode seeds of (the controller's steps, averaged over its model seeds) - (the oracle's steps,"
-        " under the same cost), with its t interval: a tie only when that interval contains 0.",
+        "Intervals are 95% (the protocol: `docs/statistics.md`). Success, mean steps and mean return average each episode over"
+        " the controller's model seeds first, so each interval counts each episode once (Wilson for success rates, Student t"
+        " for means); *over model seeds* is the mean ± sd of each seed's own success rate and mean steps. *vs oracle* is the"
+        " architecture claim: each model seed's mean paired difference of steps to the oracle's (under the same cost) over the"
+        " shared episodes, with a t interval over model seeds; its verdict is \"better\" or \"worse\" only when that test rejects"
+        " no difference after Holm's correction over the file's comparisons under one cost, \"equivalent\" only by two"
+        " one-sided tests within the margin, and \"no detectable difference\" otherwise. The hierarchical bootstrap interval"
+        " (model seeds, then episodes) is in `metrics/mpc.json` beside it.",
         "",
         table(
             ["controller", "episodes", "success", "over model seeds: success, mean steps", "mean steps", "median steps",
@@ -375,8 +370,9 @@ def render(
         "## Open-loop prediction",
         "",
         f"Error: the median over starts of the larger wrapped angle error [rad] at a step. Valid horizon: the median over "
-        f"starts of each start's first failing step (the first step where its error passes {params['horizon']['threshold']} rad; "
-        f"capped at the horizon, {params['horizon']['steps']}). Mean ± sd over model seeds. The `exact_<e>` rows are a "
+        f"starts of the time [steps] at which each start's error first passes {params['horizon']['threshold']} rad, the crossing "
+        f"interpolated between the last step below and the first above (capped at the horizon, {params['horizon']['steps']}). "
+        "Mean ± sd over model seeds. The `exact_<e>` rows are a "
         "reference (the exact dynamics from starts perturbed by N(0, e²)), not a floor: a model that learned the dynamics "
         "well, from the unperturbed start, can outlast them.",
         "",

@@ -63,11 +63,18 @@ def _rate_cell(d: Mapping[str, Any] | None) -> str:
 
 
 def _paired(d: Mapping[str, Any] | None, key: str) -> str:
+    """A rates.json comparison in a cell: its difference [s], the interval that carries its verdict, and the verdict."""
     if not d or key not in d:
         return "-"
     p = d[key]
-    lo, hi = p["ci95"]
-    return f"{p['mean_diff_seconds']:+.2f} s [{lo:+.2f}, {hi:+.2f}]" + (" (tie)" if p["tie"] else "")
+    if "verdict" not in p:  # a file from before the seed-level protocol: its episode interval, unjudged
+        lo, hi = p["ci95"]
+        return f"{p['mean_diff_seconds']:+.2f} s [{lo:+.2f}, {hi:+.2f}] (episodes only)"
+    by_seeds = p.get("replicate", "seeds") == "seeds"
+    sl = p["seed_level"]
+    d_, ci = (sl["mean_diff"], sl["ci95"]) if by_seeds else (p["mean_diff_seconds"], p["ci95"])
+    interval = f" [{ci[0]:+.2f}, {ci[1]:+.2f}]" if ci else ""
+    return f"{d_:+.2f} s{interval}: {p['verdict']}"
 
 
 def ratestable(rates: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[str]:

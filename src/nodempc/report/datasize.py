@@ -23,7 +23,38 @@ def _cell(rows: Sequence[Mapping[str, Any]]) -> str:
     return f"{sum(sr) / len(sr):.0%}{spread}, {steps:.0f} st, vh {vh}"
 
 
-def datasize_section(summary: Mapping[str, Any] | None, figure: str | None) -> list[str]:
+def seed_level_vs_oracle(study: Sequence[Mapping[str, Any]], start: str, margin_fraction: float = 0.02,
+                         alpha: float = 0.05) -> dict[int, dict[str, dict[str, Any]]]:
+    """{size: {model: comparison}} of one start's rows: each model seed's mean steps minus the oracle's (the same episode
+    seeds), tested over the seeds (``stats.vs_reference`` on one value per seed), decided as one family (Holm)."""
+    from nodempc import stats
+
+    out: dict[int, dict[str, dict[str, Any]]] = {}
+    family = []
+    for n in sorted({r["transitions"] for r in study if r["start"] == start}):
+        for m in MODELS:
+            mine = sorted((r for r in study if r["start"] == start and r["transitions"] == n and r["model"] == m), key=lambda r: r["seed"])
+            if not mine:
+                continue
+            oracle = mine[0]["oracle_mean_steps"]
+            c = stats.vs_reference([[r["mean_steps"]] for r in mine], [oracle], margin_fraction * oracle, seed=[n, MODELS.index(m)])
+            out.setdefault(n, {})[m] = c
+            family.append(c)
+    stats.decide(family, alpha)
+    return out
+
+
+def _verdict_cell(c: Mapping[str, Any] | None) -> str:
+    if not c:
+        return "-"
+    sl = c["seed_level"]
+    if sl["ci95"] is None:
+        return f"{sl['mean_diff']:+.1f} (one seed)"
+    lo, hi = sl["ci95"]
+    return f"{sl['mean_diff']:+.1f} [{lo:+.1f}, {hi:+.1f}]: {c['verdict']}"
+
+
+def datasize_section(summary: Mapping[str, Any] | None, figure: str | None, margin_fraction: float = 0.02, alpha: float = 0.05) -> list[str]:
     if not summary or not summary.get("rows"):
         return []
     study = summary["rows"]
@@ -45,11 +76,15 @@ def datasize_section(summary: Mapping[str, Any] | None, figure: str | None) -> l
             oracle = mine[0]["oracle_mean_steps"]
             rows.append([str(n), f"{oracle:.0f} st", *[_cell([r for r in mine if r["model"] == m]) for m in MODELS]])
         out += [f"`{start}` random data:", "", table(["transitions", "oracle", *MODELS], rows), ""]
-        paired = summary.get("vs_oracle", {}).get(start, {})
+        paired = seed_level_vs_oracle(study, start, margin_fraction, alpha)
         if paired:
-            out += ["Mean steps against the oracle's, paired over the same episode seeds (each model's seeds averaged first; 95% t "
-                    "interval): the interval-based answer to which model needs fewer transitions for near-oracle control.", "",
-                    table(["transitions", *MODELS], [[f"{int(n):,}", *[_diff(by.get(m)) for m in MODELS]] for n, by in paired.items()]), ""]
+            out += ["Mean steps against the oracle's at seed level (`docs/statistics.md`): each model seed's mean steps minus the "
+                    "oracle's on the same 20 episode seeds, a 95% t interval over the model seeds, and the verdict with Holm's "
+                    f"correction over this table's {sum(len(by) for by in paired.values())} comparisons and two one-sided tests "
+                    f"within ±{margin_fraction:.0%} of the oracle's steps for equivalence: which model needs fewer transitions for "
+                    "near-oracle control.", "",
+                    table(["transitions", *MODELS], [[f"{int(n):,}", *[_verdict_cell(by.get(m)) for m in MODELS]] for n, by in paired.items()]),
+                    ""]
         small = summary["smallest"].get(start, {})
         out += ["Smallest dataset at which every seed swings up in all 20 episodes / mean steps within 10% of the oracle's: "
                 + "; ".join(f"{m} {_n(small.get(m, {}).get('all_seeds_100pct'))} / {_n(small.get(m, {}).get('steps_within_10pct'))}"
@@ -167,8 +202,9 @@ def mbrl_section(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, 
 
 
 def ensemble_vs_single(ensemble: Mapping[str, Any], single: Mapping[str, Any]) -> dict[str, Any] | None:
-    """Round 0's steps of an ensemble minus the single model's, paired by seed and episode seed (None without episodes)."""
-    from nodempc.stats import paired_difference
+    """Round 0's steps of an ensemble minus the single model's, paired by seed and episode seed (None without episodes):
+    ``stats.vs_reference`` of the per-seed differences (the seed is the replicate; no equivalence margin)."""
+    from nodempc.stats import vs_reference
 
     by_seed = {s["config"]["seed"]: s["rounds"][0].get("episode_steps") for s in single["per_seed"]}
     pairs = [(s["rounds"][0].get("episode_steps"), by_seed.get(s["config"]["seed"])) for s in ensemble["per_seed"]]
@@ -177,7 +213,8 @@ def ensemble_vs_single(ensemble: Mapping[str, Any], single: Mapping[str, Any]) -
     import numpy as np
 
     diffs = np.array([np.subtract(a, b) for a, b in pairs], dtype=np.float64)  # (seeds, episodes)
-    return paired_difference(diffs, np.zeros(diffs.shape[1]))
+    out = vs_reference(diffs, np.zeros(diffs.shape[1]), margin=0.0)
+    return {"mean_diff_steps": out.pop("mean_diff"), **out}
 
 
 def _vs_single(key: str, mbrl: Mapping[str, Any]) -> str:
@@ -186,10 +223,12 @@ def _vs_single(key: str, mbrl: Mapping[str, Any]) -> str:
         return ""
     single = mbrl.get(f"{name.split('_x')[0]}@{n}")
     p = ensemble_vs_single(mbrl[key], single) if single else None
-    return _diff(p) + (" (tie)" if p and p["tie"] else "") if p else "-"
+    return f"{_diff(p)}: {p['verdict']}" if p else "-"
 
 
 def section(summary: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, results_rel: str,
-            mbrl: Mapping[str, Any] | None = None, loop_figure: str | None = None) -> list[str]:
+            mbrl: Mapping[str, Any] | None = None, loop_figure: str | None = None, stats: Mapping[str, Any] | None = None) -> list[str]:
+    """The data-efficiency section; ``stats``: params.yaml's ``stats`` (the equivalence margin and alpha of the verdicts)."""
     fig = os.path.join(results_rel, "datasize.png") if summary and summary.get("rows") else None
-    return [*datasize_section(summary, fig), *mbrl_section(mbrl, dqn, loop_figure), *dqn_section(dqn)]
+    st = stats or {"equivalence_margin": 0.02, "alpha": 0.05}
+    return [*datasize_section(summary, fig, st["equivalence_margin"], st["alpha"]), *mbrl_section(mbrl, dqn, loop_figure), *dqn_section(dqn)]

@@ -147,11 +147,13 @@ def prediction(train: Mapping[str, Mapping[str, Any]], horizon: Mapping[str, Map
 
 
 def swing_up(mpc: Mapping[str, Mapping[str, Any]]) -> list[str]:
-    """One row per controller: pooled success, mean and median steps, mean return, the paired difference to the oracle."""
+    """One row per controller: success, mean and median steps, mean return (each episode averaged over the model seeds
+    first), and the verdict against the oracle (seed level: ``results.verdict_text``)."""
     rows = [[f"`{c}`", str(d["episodes"]), f"{d['success_rate']:.0%}", f"{d['mean_steps']:.1f}", _g(d.get("median_steps")),
              f"{d['mean_return']:.1f}",
              paired_verdict(d["paired_vs_oracle"], paired_reference(c)) if "paired_vs_oracle" in d else "-"] for c, d in mpc.items()]
-    return _lines(["controller", "episodes", "success", "mean steps", "median steps", "mean return", "steps vs the oracle (paired, 95% t)"],
+    return _lines(["controller", "episodes", "success", "mean steps", "median steps", "mean return",
+                   "steps vs the oracle (over model seeds; [`docs/statistics.md`](docs/statistics.md))"],
                   rows)
 
 
@@ -214,8 +216,9 @@ def data_efficiency(datasize: Mapping[str, Any] | None, dqn: Mapping[str, Any] |
                 return f"{sum(r['success_rate'] for r in mine) / len(mine):.0%}, {sum(r['mean_steps'] for r in mine) / len(mine):.0f}"
 
             oracle = {n: next(r["oracle_mean_steps"] for r in rows if r["start"] == start and r["transitions"] == n) for n in sizes}
+            n_seeds = len({r["seed"] for r in rows if r["start"] == start})
             out += [f"Data-size study, `{start}` random data ([`presets/results/datasize.json`](presets/results/datasize.json); MPC"
-                    " success and mean steps over 3 model seeds x 20 episodes; the oracle's steps for scale):", "",
+                    f" success and mean steps, mean over {n_seeds} model seeds on 20 episodes; the oracle's steps for scale):", "",
                     *_lines(["transitions", "oracle steps", "gru", "mlp", "node"],
                             [[f"{n:,}", f"{oracle[n]:.0f}", *[cell(n, m) for m in ("gru", "mlp", "node")]] for n in sizes]), ""]
     if dqn and "dqn" in dqn:

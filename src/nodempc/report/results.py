@@ -1,8 +1,9 @@
 """The pipeline's results as read from its files, and the verdicts drawn from them.
 
 Shared by the report (report.py, report/README.md) and the README's results block (readme.py), so that
-both word a comparison the same way: a controller "ties" with the oracle only when the 95% interval of
-their paired difference contains 0.
+both word a comparison the same way, from the verdict its metrics file holds (``nodempc.stats``, docs/statistics.md):
+"better" or "worse" only when the seed-level test rejects no difference after Holm's correction, "equivalent"
+only by two one-sided tests within the margin, "no detectable difference" otherwise.
 """
 
 from __future__ import annotations
@@ -77,14 +78,41 @@ def describe_planner(p: PlannerParams) -> str:
             f"sequences, {', '.join(flags)}")
 
 
+def _num(x: float, digits: int) -> str:
+    return f"{round(x, digits) + 0.0:+.{digits}f}"  # + 0.0: no "-0.0"
+
+
+def verdict_text(c: Mapping[str, Any], reference: str, unit: str = "steps", digits: int = 1) -> str:
+    """A comparison (``stats.vs_reference`` or ``stats.between``, decided) in words: the verdict, the difference and its 95%
+    interval at the level that carries the verdict (model seeds, or episodes for a controller without model seeds), and the
+    Holm-adjusted p of the test that decided. A file written before the seed-level protocol gives its interval, unjudged."""
+    if "verdict" not in c:  # older files: a t interval over episodes only
+        d = c.get("mean_diff_steps", c.get("mean_diff_seconds", c.get("mean_diff")))
+        lo, hi = c["ci95"]
+        return f"{_num(d, digits)} {unit} [{_num(lo, digits)}, {_num(hi, digits)}] vs `{reference}` (over episodes only: no seed-level test)"
+    sl = c["seed_level"]
+    by_seeds = c.get("replicate", "seeds") == "seeds"
+    d = sl["mean_diff"] if by_seeds else c.get("mean_diff_steps", c.get("mean_diff_seconds", c.get("mean_diff")))
+    ci = sl["ci95"] if by_seeds else c["ci95"]
+    level = c.get("episode_level", {}) if not by_seeds else sl
+    n = sl["n"]
+    over = (f"{n} model seeds" if not isinstance(n, list) else f"{n[0]} + {n[1]} model seeds") if by_seeds else f"{c['n']} episodes"
+    if ci is None:
+        return (f"no detectable difference from `{reference}` ({_num(d, digits)} {unit} on {c['n']} episodes of one model seed: "
+                "no seed-level test)")
+    diff = f"{_num(d, digits)} {unit} [{_num(ci[0], digits)}, {_num(ci[1], digits)}] over {over}"
+    m = f"{c['margin']:.{digits}f} {unit}"
+    v = c["verdict"]
+    if v in ("better", "worse"):
+        return f"{v} than `{reference}`: {diff} (Holm p {level['p_holm']:.2g})"
+    if v == "equivalent":
+        return f"equivalent to `{reference}` within ±{m}: {diff} (TOST, Holm p {level['p_equivalence_holm']:.2g})"
+    return f"no detectable difference from `{reference}`: {diff}; not shown equivalent within ±{m}"
+
+
 def paired_verdict(paired: Mapping[str, Any], reference: str) -> str:
-    """The verdict on a paired difference (``paired_vs_oracle``): "ties with" the reference only when its 95% interval
-    contains 0, else "slower than" / "faster than" it by the mean difference, with the interval of that magnitude."""
-    d, (lo, hi) = paired["mean_diff_steps"], paired["ci95"]
-    if lo <= 0.0 <= hi:
-        return f"ties with `{reference}` ({d:+.1f} steps [{lo:+.1f}, {hi:+.1f}])"
-    word, (a, b) = ("slower", (lo, hi)) if d > 0 else ("faster", (-hi, -lo))
-    return f"{word} than `{reference}` by {abs(d):.1f} steps [{a:.1f}, {b:.1f}]"
+    """The verdict on a controller's ``paired_vs_oracle`` (steps), in words: see ``verdict_text``."""
+    return verdict_text(paired, reference)
 
 
 def seed_spread(d: Mapping[str, Any], key: str) -> tuple[float, float] | None:

@@ -56,11 +56,23 @@ def _result_rows(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> tuple[
                     misses.append(f"`{c}` on `{task}`")
             elif oracle is not None and c not in BASE:
                 vs = "n/a: the oracle fails"
-            pair = d.get("paired_vs_oracle")
-            diff = f"{pair['mean_diff']:+.{2 if fixed else 1}f} [{pair['ci95'][0]:+.2f}, {pair['ci95'][1]:+.2f}]" if pair else ""
+            diff = _pair_cell(d.get("paired_vs_oracle"), 2 if fixed else 1)
             above = f"{d['share_beyond_data']:.0%}" if "share_beyond_data" in d else ""
             rows.append([f"`{task}`", c, ci_cell(d, "success_rate", ".0%"), steps, f"{d['mean_effort']:.1f}", cls.figure_text(d), above, diff, vs])
     return rows, misses, unsolved
+
+
+def _pair_cell(pair: Mapping[str, Any] | None, digits: int) -> str:
+    """A learned controller against the oracle on a task: the seed-level difference, its interval over model seeds and the
+    verdict (with one model seed: the difference over episodes, no seed-level test)."""
+    if not pair:
+        return ""
+    sl = pair.get("seed_level")
+    if sl is None:  # a file from before the seed-level protocol
+        return f"{pair['mean_diff']:+.{digits}f} [{pair['ci95'][0]:+.{digits}f}, {pair['ci95'][1]:+.{digits}f}] (episodes only)"
+    if sl["ci95"] is None:
+        return f"{sl['mean_diff']:+.{digits}f} (one model seed: no seed-level test)"
+    return f"{sl['mean_diff']:+.{digits}f} [{sl['ci95'][0]:+.{digits}f}, {sl['ci95'][1]:+.{digits}f}]: {pair['verdict']}"
 
 
 def _beyond_data(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> str:
@@ -71,11 +83,10 @@ def _beyond_data(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> str:
         share = by.get("oracle", {}).get("share_beyond_data", 0.0)
         if share < BEYOND_DATA:
             continue
-        worse = [c for c, d in by.items() if c not in BASE and "paired_vs_oracle" in d
-                 and (d["paired_vs_oracle"]["ci95"][1] < 0 if task_class(task).merit == "fraction_up" else d["paired_vs_oracle"]["ci95"][0] > 0)]
+        worse = [c for c, d in by.items() if c not in BASE and d.get("paired_vs_oracle", {}).get("verdict") == "worse"]
         parts.append(f"`{task}` takes the oracle there in {share:.0%} of its states" +
                      (f", and {', '.join(worse)} do{'es' if len(worse) == 1 else ''} worse than it on that task, over whole episodes "
-                      "(paired intervals clear of 0)" if worse else ""))
+                      "(the seed-level verdict, Holm over the task's comparisons)" if worse else ""))
     return ("Beyond the training data: " + "; ".join(parts) + ".") if parts else ""
 
 
@@ -147,8 +158,9 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
     models = [c for c in t["controllers"] if c not in BASE]
     mpc = params["mpc"]
     rows, misses, unsolved = _result_rows(tasks)
-    seeds = t["model_seeds"]
-    which = f"the seed-{params['seed']} model" if seeds == 1 else f"the first {seeds} model seeds"
+    seeds = t["model_seeds"] or params["train"]["common"]["seeds"]
+    which = (f"the seed-{params['seed']} model (one seed: the differences below describe that model, not its architecture)" if seeds == 1
+             else f"all {seeds} model seeds" if seeds == params["train"]["common"]["seeds"] else f"the first {seeds} model seeds")
     any_files = next((d["model_files"] for by in tasks.values() for d in by.values() if "model_files" in d), {})
     out = [
         "## Other tasks, same models",
@@ -157,18 +169,20 @@ def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[
         "set in `params.yaml` under `tasks`. The trained checkpoints plan for every task unchanged: no retraining (each learned entry of "
         f"`metrics/tasks.json` names the model files it read with their SHA-256, e.g. `{next(iter(any_files), '')}`). "
         f"{t['episodes']} episodes per task on Acrobot-v1, seeds {mpc['seed']}-{mpc['seed'] + t['episodes'] - 1} for every controller "
-        f"(paired), {which} of each architecture"
-        + (" (the mpc stage carries the statistics over model seeds)" if seeds == 1 else "") + f"; planner `{mpc['planner']['method']}`, "
+        f"(paired), {which} of each architecture; planner `{mpc['planner']['method']}`, "
         f"{mpc['planner']['samples']} samples x {mpc['planner']['iterations']} iterations. Costs and horizons were chosen on the tuning "
         f"episodes (seeds {mpc['tuning_seed']}+), never these. A task whose goal lies beyond the line runs the same Gymnasium environment "
         "through it (its step is a function of the state; tests/test_tasks.py checks it equals `acrobot.step` there).",
         "",
         table(["task", "success test", "start", "episode [steps]", "horizon", "cost"], _definitions(params)),
         "",
-        f"Success with its 95% Wilson interval; mean steps to the goal (the cap where missed) or, for `stay_up`, the mean fraction "
-        f"of steps with the tip above the line, with 95% t intervals. vs oracle: success ratio (`stay_up`: fraction-up ratio) and "
-        f"steps ratio; ✓ where >= {SUCCESS_TARGET:.0%} and <= {1 + STEPS_TARGET:.2f}. Paired diff: the mean over the episodes of the "
-        "controller's steps (`stay_up`: fraction up) minus the oracle's on the same episode, with its 95% t interval. States beyond the "
+        "Each episode is averaged over the model seeds first, so every interval counts each episode once: success with its 95% Wilson "
+        "interval; mean steps to the goal (the cap where missed) or, for `stay_up`, the mean fraction of steps with the tip above the "
+        f"line, with 95% t intervals. vs oracle: success ratio (`stay_up`: fraction-up ratio) and steps ratio; ✓ where >= "
+        f"{SUCCESS_TARGET:.0%} and <= {1 + STEPS_TARGET:.2f}. Paired diff (`docs/statistics.md`): each model seed's mean over the episodes "
+        "of its steps (`stay_up`: fraction up) minus the oracle's on the same episode, a 95% t interval over the model seeds, and the "
+        "verdict with Holm's correction over the task's comparisons (and two one-sided tests within the margin for \"equivalent\"). "
+        "States beyond the "
         f"data: the share of the states the episodes visit with more mechanical energy than 99% of the train split's states "
         f"({_data_energy(tasks)}), where the data thins out and the models extrapolate.",
         "",

@@ -33,7 +33,8 @@ class Task:
         figure: the key of the task's own per-episode figure beside success, steps and effort (None: none);
             its mean goes to tasks.json as ``mean_<figure>`` (``fraction_up`` keeps its name).
         merit: the per-episode figure a controller is compared with the oracle on, episode by episode
-            (``paired_vs_oracle``): ``steps`` (fewer is better) or ``fraction_up`` (more is better).
+            (``paired_vs_oracle``): ``steps`` (fewer is better) or ``fraction_up`` (more is better:
+            ``merit_higher_is_better``).
         score: the summary figure whose ratio to the oracle's is the report's verdict: ``success_rate`` or
             ``fraction_up``; tasks scored on ``fraction_up`` run fixed-length episodes (no steps ratio).
         trace_label: the y label of the task's figure over time (``trace``).
@@ -48,6 +49,7 @@ class Task:
     line_ends: ClassVar[bool] = False
     figure: ClassVar[str | None] = None
     merit: ClassVar[str] = "steps"
+    merit_higher_is_better: ClassVar[bool] = False
     score: ClassVar[str] = "success_rate"
     trace_label: ClassVar[str] = TIP_LABEL
 

@@ -23,6 +23,7 @@ class StayUp(Task):
     params = StayUpTask
     figure = "fraction_up"
     merit = "fraction_up"
+    merit_higher_is_better = True
     score = "fraction_up"
 
     def make_cost(self, mpc: MPCParams) -> CostFn:

@@ -63,11 +63,11 @@ def run_controller(task: Task, kind: str, planner: PlannerParams, models: Sequen
     return by_seed, {k: float(np.mean(v)) for k, v in cost.items()}, time.perf_counter() - tic
 
 
-def entry(task: Task, by_seed: Sequence[Sequence[Episode]], model_seeds: Sequence[int] | None, oracle: Sequence[Episode] | None,
-          cost: Mapping[str, float], beyond: float, files: Mapping[str, str] | None = None) -> dict[str, Any]:
+def entry(task: Task, by_seed: Sequence[Sequence[Episode]], model_seeds: Sequence[int] | None, cost: Mapping[str, float], beyond: float,
+          files: Mapping[str, str] | None = None) -> dict[str, Any]:
     """The tasks.json entry of one controller: ``summarize``'s statistics, its planning cost, the share of the states
     its episodes visit with more energy than ``beyond`` [J] (where the training data thins out) and the model files read."""
-    s = summarize(task, by_seed, model_seeds, oracle)
+    s = summarize(task, by_seed, model_seeds)
     s.update(cost)
     energies = np.concatenate([acrobot.energy(e.states) for eps in by_seed for e in eps])
     s["share_beyond_data"], s["data_energy_p99"] = float((energies > beyond).mean()), beyond
