@@ -11,8 +11,9 @@ In one run, on the tuning episode seeds (``mpc.tuning_seed`` ..., never the eval
 * **batched**: ``mpc.tuning_episodes`` episodes planned together, as the mpc stage does: episodes per
   minute, and the share of the machine's float32 matmul peak that the rollouts' layers reach
   (peak measured in the same run, so that the share is a ratio of two numbers taken together);
-* **success vs compute** for the NODE: success rate and mean steps over the tuning episodes for a
-  grid of samples x iterations, so that the default is the cheapest setting that keeps the success.
+* **success vs compute** for the NODE: success rate, mean steps and milliseconds over the tuning episodes for a
+  grid of samples x iterations: the NODE's trade-off. The default itself is chosen by ``benchmarks/planner_grid.py``
+  with the oracle and every architecture, by the rule written there.
 
 Writes ``--out`` (Markdown) and the same numbers as JSON beside it (``results.json``), which the
 README's generated block reads.

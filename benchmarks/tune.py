@@ -2,7 +2,7 @@
 
 Run after `make repro` (it reads data/split/):
 
-    .venv/bin/python benchmarks/tune.py [--iterations 10000] [--out benchmarks/tuning.md]
+    .venv/bin/python benchmarks/tune.py [--iterations 10000] [--models gru ...] [--out benchmarks/tuning.md]
 
 Each row trains one model for the same number of iterations with the default params except the
 columns shown. Variants of a model are ranked by their validation loss: the loss on the validation
@@ -45,6 +45,11 @@ VARIANTS = [
     ("node", {}, {"batch_size": 64, "lr": 1e-3}),
     ("node", {}, {"lr": 1e-3}),
     ("node", {"mechanical_prior": False}, {}),
+    ("gru", {}, {}),
+    ("gru", {}, {"batch_size": 64, "lr": 1e-3}),
+    ("gru", {}, {"lr": 1e-3}),
+    ("gru", {"hidden_size": 256, "head": [256]}, {}),
+    ("gru", {"window": 16}, {}),
 ]
 Variant = tuple[str, dict[str, Any], dict[str, Any]]
 
@@ -136,10 +141,12 @@ def main() -> None:
     parser.add_argument("--train", default="data/split/train.parquet")
     parser.add_argument("--test", default="data/split/test.parquet")
     parser.add_argument("--out", default="benchmarks/tuning.md")
+    parser.add_argument("--models", nargs="+", default=None, help="only these models' variants (default: every model's)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s [tune] %(message)s", datefmt="%H:%M:%S")
     params = load_params(args.params)
-    results = evaluate_variants(params, read_table(args.train), read_table(args.test), VARIANTS, args.iterations)
+    variants = [v for v in VARIANTS if args.models is None or v[0] in args.models]
+    results = evaluate_variants(params, read_table(args.train), read_table(args.test), variants, args.iterations)
     command = " ".join([Path(sys.executable).name, *sys.argv])
     Path(args.out).write_text(render(results, args.iterations or params.train.common.iterations, params.seed, command))
     log.info("wrote %s", args.out)

@@ -110,7 +110,7 @@ def test_render_shows_model_seeds_paired_differences_and_costs_side_by_side():
     assert "mpc/mlp@tip_energy.gif" not in text  # the stage draws no GIF for a cost variant
     lines = "\n".join(findings(train, horizon, _new_format(mpc)))
     assert "(QR-DQN -69.1); on 20 paired episodes: better than `oracle`: -1.5 steps" in lines
-    assert "- **Control, node**: success 100% of 20 (5 model seeds; over seeds 90% ± 10%, mean steps 68.0 ± 1.6)" in lines
+    assert "- **Control, node**: success 100% of 20 episodes (5 model seeds; over seeds 90% ± 10%, mean steps 68.0 ± 1.6)" in lines
     assert "**Does the NODE control better?**" in lines and "better than `mlp`: -3.5 steps" in lines and "equivalent to `gru` within ±1.4" in lines
     assert "**Planning with `tip_energy`**" in lines and "which needs no masses or inertias" in lines
     assert "tie" not in text.replace("tip_", "").replace("ties", "")
@@ -167,7 +167,8 @@ def test_continuous_section_marks_na_and_states_what_breaks_first():
     hdt, rates = _continuous()
     text = "\n".join(report_continuous.section(Params().model_dump(), hdt, rates, "../metrics/figures"))
     assert "| mlp | n/a | 7.00 ± 0.10 / 7.50 | n/a |" in text
-    assert "7.60 s at 0.1 s (95%)" in text  # the NODE at 0.1 s against its 8.0 s at 0.2 s
+    assert "6.60 s at 0.1 s (94%)" in text  # the NODE at 0.1 s against its 7.0 s at 0.2 s, both against the exact flow
+    assert text.index("against the **exact flow**") < text.index("the same predictions against the plant")  # the physics leads
     assert "What breaks first is the reference" in text  # at 0.4 s the plant leaves the exact flow (3.2 s) before the NODE leaves it (6.0 s)
     capped = copy.deepcopy(hdt)
     for m in ("node", "plant"):
@@ -179,9 +180,10 @@ def test_continuous_section_marks_na_and_states_what_breaks_first():
     study = {"params": Params().model_dump() | {"collect": {**Params().collect.model_dump(), "timing": "irregular"}}, "horizon_dt": hdt,
              "rates": rates, "source": "refs/exps/x/irregular"}
     text = "\n".join(report_continuous.section(Params().model_dump(), hdt, rates, "f", study, "../presets/results/irregular"))
-    assert "### Irregular samples" in text and "`energy_bounded` at 0.2 s: NODE 8.00 s, best dt-input baseline `mlp` 7.00 s: 1.14x." in text
-    # 0.4 s lies outside the default's training step (two tables), inside the study's 0.05-0.4 s (two more tables)
-    assert text.count("| 0.4 s (outside training) |") == 2 and text.count("| 0.4 s |") == 2
+    assert "### Irregular samples" in text and ("`energy_bounded` at 0.2 s: against the exact flow NODE 7.00 s, best dt-input baseline "
+                                                "`mlp` 6.00 s: 1.17x; against the plant at 0.2 s: 8.00 s and 7.00 s, 1.14x") in text
+    # 0.4 s lies outside the default's training step (four tables), inside the study's 0.05-0.4 s (four more)
+    assert text.count("| 0.4 s (outside training) |") == 4 and text.count("| 0.4 s |") == 4  # exact flow and plant, per set
 
 
 def _task_entry(success: float, steps: float, **extra):

@@ -55,4 +55,21 @@ def test_the_script_runs_on_a_tiny_split(tiny, tmp_path):
            "--train", "train.parquet", "--test", "test.parquet", "--out", "tuning.md"]
     subprocess.run(cmd, cwd=tmp_path, check=True, capture_output=True, timeout=300)
     text = (tmp_path / "tuning.md").read_text()
-    assert text.count("| mlp |") == 4 and text.count("| node |") == 4 and "20 iterations" in text
+    assert text.count("| mlp |") == 4 and text.count("| node |") == 4 and text.count("| gru |") == 5 and "20 iterations" in text
+
+
+def test_the_planner_grid_picks_the_cheapest_setting_every_controller_keeps():
+    # The NODE-only grid called 100 x 3 "the cheapest setting that keeps the success" beside a 50 x 2 row that kept it.
+    spec = importlib.util.spec_from_file_location("planner_grid", ROOT / "benchmarks/planner_grid.py")
+    grid = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(grid)
+
+    def row(c, s, i, success, steps):
+        return {"controller": c, "samples": s, "iterations": i, "success_rate": success, "mean_steps": steps, "ms_per_action": 1.0}
+
+    rows = [row("oracle", 50, 2, 1.0, 70.0), row("node", 50, 2, 1.0, 69.0), row("gru", 50, 2, 0.95, 80.0),
+            row("oracle", 100, 2, 1.0, 68.0), row("node", 100, 2, 1.0, 69.5), row("gru", 100, 2, 1.0, 69.0),
+            row("oracle", 100, 3, 1.0, 67.0), row("node", 100, 3, 1.0, 68.0), row("gru", 100, 3, 1.0, 68.0),
+            row("oracle", 50, 3, 1.0, 75.0), row("node", 50, 3, 1.0, 68.0), row("gru", 50, 3, 1.0, 68.0)]
+    assert grid.pick(rows, 0.03) == (100, 2)  # 50 x 2: the GRU misses an episode; 50 x 3: the oracle 12% above its best
+    assert grid.pick(rows, 0.01) == (100, 3) and grid.pick([r for r in rows if r["samples"] == 50], 0.0) is None

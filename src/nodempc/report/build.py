@@ -101,7 +101,7 @@ def _control_finding(m: str, mpc: Mapping[str, Mapping[str, Any]]) -> str:
     """One controller against the oracle: the paired difference when the file has it, else the relative mean steps."""
     d, ref = mpc[m], mpc["oracle"]["mean_steps"]
     sr, steps = seed_spread(d, "success_rate"), seed_spread(d, "mean_steps")
-    pooled = f"success {d['success_rate']:.0%} of {d['episodes']}"
+    pooled = f"success {d['success_rate']:.0%} of {d['episodes']} episodes"
     if sr and steps:
         pooled += (f" ({len(d['per_seed'])} model seeds; over seeds {sr[0]:.0%} ± {sr[1]:.0%}, "
                    f"mean steps {steps[0]:.1f} ± {steps[1]:.2g})")

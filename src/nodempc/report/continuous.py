@@ -29,8 +29,9 @@ def _vh(d: Mapping[str, Any] | None, key: str = "valid_horizon_s") -> str:
 
 
 def horizon_tables(horizon_dt: Mapping[str, Mapping[str, Mapping[str, Any]]], train_range: tuple[float, float] | None) -> list[str]:
-    """One table per set: valid horizon [s] of each model at each query step (random actions every step /
-    the 0.2 s signal held), and the plant against the exact flow."""
+    """Two tables per set: valid horizon [s] of each model at each query step against the exact flow (the physics, first)
+    and against the plant at that step (one RK4 step of dt), random actions every step / the 0.2 s signal held; the plant's
+    own row against the exact flow in the first."""
     dts = _dts(horizon_dt)
     sets = list(next(iter(horizon_dt.values())))
 
@@ -38,20 +39,18 @@ def horizon_tables(horizon_dt: Mapping[str, Mapping[str, Mapping[str, Any]]], tr
         inside = train_range is None and float(dt) == TRAIN_DT or train_range is not None and train_range[0] <= float(dt) <= train_range[1]
         return f"{dt} s" + ("" if inside else " (outside training)")
 
+    def cells(by_dt: Mapping[str, Any], key: str) -> list[str]:
+        return [f"{_vh(by_dt.get(d), key)} / {_vh(by_dt.get(d), f'{key}_held')}" if (by_dt.get(d) or {}).get("answers") else "n/a" for d in dts]
+
     out = []
     for set_name in sets:
-        rows = []
-        for m, by_set in horizon_dt.items():
-            by_dt = by_set[set_name]
-            if m == PLANT:
-                rows.append(["plant vs exact flow", *[f"{_vh(by_dt.get(d), 'valid_horizon_s_exact')} / "
-                                                      f"{_vh(by_dt.get(d), 'valid_horizon_s_exact_held')}"
-                                                      for d in dts]])
-                continue
-            rows.append([m, *[f"{_vh(by_dt.get(d))} / {_vh(by_dt.get(d), 'valid_horizon_s_held')}" if (by_dt.get(d) or {}).get("answers")
-                              else "n/a" for d in dts]])
-        out += [f"Set `{set_name}`, valid horizon [s] (random action every step / the 0.2 s signal held; mean ± sd over model seeds):", "",
-                table(["model", *[head(d) for d in dts]], rows), ""]
+        exact = [["plant (one RK4 step of dt)" if m == PLANT else m, *cells(by_set[set_name], "valid_horizon_s_exact")]
+                 for m, by_set in horizon_dt.items()]
+        plant = [[m, *cells(by_set[set_name], "valid_horizon_s")] for m, by_set in horizon_dt.items() if m != PLANT]
+        out += [f"Set `{set_name}`, valid horizon [s] against the **exact flow** (random action every step / the 0.2 s signal held; "
+                "mean ± sd over model seeds):", "", table(["model", *[head(d) for d in dts]], exact), "",
+                f"Set `{set_name}`, the same predictions against the plant at each step (Gymnasium's one RK4 step of dt, which a NODE "
+                "with the plant's scheme can reproduce, truncation error included):", "", table(["model", *[head(d) for d in dts]], plant), ""]
     return out
 
 
@@ -99,10 +98,10 @@ def _get(horizon_dt: Mapping[str, Any], m: str, set_name: str, dt: float, key: s
 
 
 def transfer_findings(horizon_dt: Mapping[str, Any], model: str = "node") -> list[str]:
-    """The fixed-step NODE at other steps against its own valid horizon at 0.2 s, per set (the issue's 90% test)."""
+    """The fixed-step NODE at other steps against its own valid horizon at 0.2 s, per set, against the exact flow."""
     out = []
     for set_name in ("energy_bounded", "swing_up"):
-        for key, label in (("valid_horizon_s", "random actions every step"), ("valid_horizon_s_held", "the 0.2 s signal held")):
+        for key, label in (("valid_horizon_s_exact", "random actions every step"), ("valid_horizon_s_exact_held", "the 0.2 s signal held")):
             base = _get(horizon_dt, model, set_name, TRAIN_DT, key)
             if not base:
                 continue
@@ -143,21 +142,41 @@ def breaks_first(horizon_dt: Mapping[str, Any], seconds: float, model: str = "no
 
 
 def irregular_findings(horizon_dt: Mapping[str, Any], train_range: Sequence[float]) -> list[str]:
-    """The irregular study's NODE against the best dt-input baseline at each query step (the issue's >= and >= 2x tests)."""
+    """The irregular study's NODE against the best dt-input baseline at each query step: against the exact flow first, the
+    plant at that step beside it (where the NODE may reproduce the plant's own truncation error), and the seed-level verdict
+    where the file holds one."""
     out = []
     for set_name in ("energy_bounded", "swing_up"):
         for dt in (float(d) for d in _dts(horizon_dt)):
-            node = _get(horizon_dt, "node", set_name, dt)
-            base = {m: _get(horizon_dt, m, set_name, dt) for m in horizon_dt if m not in ("node", PLANT)}
+            node, node_plant = _get(horizon_dt, "node", set_name, dt, "valid_horizon_s_exact"), _get(horizon_dt, "node", set_name, dt)
+            base = {m: _get(horizon_dt, m, set_name, dt, "valid_horizon_s_exact") for m in horizon_dt if m not in ("node", PLANT)}
             base = {m: v for m, v in base.items() if v is not None}
             if node is None or not base:
                 continue
             best = max(base, key=lambda m: base[m])
             outside = not train_range[0] <= dt <= train_range[1]
             ratio = node / base[best] if base[best] else float("inf")
-            out.append(f"- `{set_name}` at {dt:g} s{' (outside training)' if outside else ''}: NODE {node:.2f} s, best dt-input "
-                       f"baseline `{best}` {base[best]:.2f} s: {ratio:.2f}x.")
+            best_plant = _get(horizon_dt, best, set_name, dt)
+            beside = (f"; against the plant at {dt:g} s: {node_plant:.2f} s and {best_plant:.2f} s, {node_plant / best_plant:.2f}x"
+                      if node_plant is not None and best_plant else "")
+            pair = horizon_dt["node"][set_name].get(f"{dt:g}", {}).get("paired_vs", {}).get(best)
+            verdict = f"; over model seeds: {pair['verdict']}" if pair and "verdict" in pair else ""
+            out.append(f"- `{set_name}` at {dt:g} s{' (outside training)' if outside else ''}: against the exact flow NODE {node:.2f} s, "
+                       f"best dt-input baseline `{best}` {base[best]:.2f} s: {ratio:.2f}x{beside}{verdict}.")
     return out
+
+
+def _older(study: Mapping[str, Any]) -> str:
+    """What an exported study's files were made by, where they predate the seed-level protocol (no verdicts in them)."""
+    rates = study.get("rates") or {}
+    judged = any("verdict" in c for by in rates.values() for r in by.values() for c in r.values() if isinstance(c, dict))
+    if judged:
+        return ""
+    ref = study.get("source", "")
+    commit = ref.split("/")[2] + ref.split("/")[3][:5] if ref.startswith("refs/exps/") and ref.count("/") >= 4 else "unknown"
+    return (f"; **made by older code** (the commit `{commit}` its ref names, before the seed-level protocol and the interpolated "
+            "valid horizon: its horizons count the first failing step and its paired intervals are over episodes only); rerun it "
+            "with `make irregular`")
 
 
 def _scheme(node: Mapping[str, Any]) -> str:
@@ -191,11 +210,15 @@ def section(params: Mapping[str, Any], horizon_dt: Mapping[str, Any] | None, rat
         f"Every model that can answer at a step dt predicts over the same {h['seconds']:g} s (stage `horizon_dt`): the NODE "
         f"integrates its field over dt ({_scheme(params['train']['node'])}); a model trained at the fixed 0.2 s step answers "
         "only there (n/a elsewhere, never composed of 0.2 s steps); one with a dt input (the irregular study) takes dt as an input. "
-        "The reference at each dt is Gymnasium's Acrobot-v1 with `env.unwrapped.dt = dt` (one RK4 step of dt); the row "
-        "*plant vs exact flow* scores that plant against the exact flow (5 ms RK4 sub-steps), the physics it approximates. "
-        "Starts as in the horizon stage (the swing-up set: along true-dynamics swing-ups); a recurrent model reads a history at "
-        f"the query's step first. Valid horizon: median over starts of the time to the first error above {h['threshold']} rad "
-        "(a whole number of steps: its resolution is one dt).",
+        "The reference that leads is the **exact flow** (RK4 with 5 ms sub-steps: the physics). Beside it, each model is also "
+        "scored against Gymnasium's Acrobot-v1 with `env.unwrapped.dt = dt`, one classic RK4 step of dt: what a controller at that "
+        "rate acts on, but not the physics. A NODE integrating with the plant's own scheme can reproduce that plant's truncation "
+        "error, which a dt-input model must learn, so only the exact flow compares them fairly; the row *plant* scores the plant "
+        "itself against the exact flow. Starts as in the horizon stage (the swing-up set: along true-dynamics swing-ups); a "
+        "recurrent model reads a history at the query's step first. Valid horizon: median over starts of the time at which the "
+        f"error first passes {h['threshold']} rad, the crossing interpolated in time between the last step below and the first "
+        "above, so horizons at different steps compare. The NODE against each other model at 0.2 s, over model seeds: "
+        "`paired_vs` in `metrics/horizon_dt.json` (`docs/statistics.md`).",
         "",
         *horizon_tables(horizon_dt, None),
         f"![valid horizon against the query step]({os.path.join(figures, 'horizon_dt/valid_horizon.png')})",
@@ -216,8 +239,9 @@ def section(params: Mapping[str, Any], horizon_dt: Mapping[str, Any] | None, rat
         f"with its dt set, on the same {params['mpc']['episodes']} episode seeds as stage `mpc`, every model seed. The planning "
         f"horizon stays {params['mpc']['planner']['horizon'] * TRAIN_DT:g} s and the cap {params['mpc']['max_steps'] * TRAIN_DT:g} s "
         f"({_steps_per_rate(params['mpc'])}); the cost weighs each predicted state by dt / 0.2 s, so it counts "
-        "seconds. Time to the line in seconds (never reached: the cap); paired differences over episode seeds, each "
-        "controller's model seeds averaged first.",
+        "seconds. Time to the line in seconds (never reached: the cap), each episode averaged over the controller's model seeds "
+        "first. The paired columns give the difference [s], its 95% interval over model seeds (over episodes for the oracle "
+        "against itself) and the verdict, with Holm's correction over the file's comparisons (`docs/statistics.md`).",
         "",
         *ratestable(rates),
         f"![control at each rate]({os.path.join(figures, 'rates/summary.png')})",
@@ -231,7 +255,7 @@ def section(params: Mapping[str, Any], horizon_dt: Mapping[str, Any] | None, rat
             "",
             f"`presets/studies.yaml`: the same {sp['collect']['samples']} transitions, each with its own step uniform over "
             f"[{lo:g}, {hi:g}] s (the data's `dt` column); the NODE integrates each sample over its dt (rescaled time), the MLP and "
-            f"GRU take dt as an input. Source: `{study.get('source', 'unknown')}`.",
+            f"GRU take dt as an input. Source: `{study.get('source', 'unknown')}`{_older(study)}.",
             "",
             *horizon_tables(study["horizon_dt"], (lo, hi)),
             "The NODE against the best dt-input baseline:",

@@ -302,8 +302,8 @@ def render_block(src: Sources) -> str:
         "",
         *prediction(src.train, src.horizon),
         "",
-        "Swing-up on Gymnasium's Acrobot-v1 ([`metrics/mpc.json`](metrics/mpc.json); success and steps pooled over model"
-        " seeds and episodes):",
+        "Swing-up on Gymnasium's Acrobot-v1 ([`metrics/mpc.json`](metrics/mpc.json); success and steps average each episode"
+        " over the model seeds first, so it counts once; the verdict against the oracle is tested over model seeds):",
         "",
         *swing_up(src.mpc),
         "",
@@ -329,8 +329,9 @@ def render_headline(src: Sources) -> str:
         HEADLINE_BEGIN,
         WRITTEN,
         "",
-        "Swing-up on Gymnasium's Acrobot-v1 ([`metrics/mpc.json`](metrics/mpc.json); success and steps pooled over model"
-        " seeds and episodes; every other result: [docs/results.md](docs/results.md)):",
+        "Swing-up on Gymnasium's Acrobot-v1 ([`metrics/mpc.json`](metrics/mpc.json); success and steps average each episode"
+        " over the model seeds first, so it counts once; the verdict against the oracle is tested over model seeds; every other"
+        " result: [docs/results.md](docs/results.md)):",
         "",
         *swing_up(src.mpc),
         "",
