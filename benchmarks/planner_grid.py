@@ -70,8 +70,9 @@ def main() -> None:
             tic = time.perf_counter()
             eps = run_episodes(make_controller(name, planner, mp.cost, model, seed=mp.tuning_seed), seeds, mp.max_steps, mp.start)
             seconds = time.perf_counter() - tic
-            rows.append({"controller": name, "samples": samples, "iterations": iterations, "success_rate": float(np.mean([e.terminated for e in eps])),
-                         "mean_steps": float(np.mean([e.steps for e in eps])), "ms_per_action": 1000 * seconds / sum(e.steps for e in eps)})
+            rows.append({"controller": name, "samples": samples, "iterations": iterations,
+                         "success_rate": float(np.mean([e.terminated for e in eps])), "mean_steps": float(np.mean([e.steps for e in eps])),
+                         "ms_per_action": 1000 * seconds / sum(e.steps for e in eps)})
             print(rows[-1], flush=True)
     chosen = pick(rows, args.tolerance)
     default = (mp.planner.samples, mp.planner.iterations)
