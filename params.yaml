@@ -114,7 +114,7 @@ mpc:
   planner:
     method: cem              # cem | random_shooting
     horizon: 15              # [steps]
-    samples: 100             # sequences per iteration (chosen on the tuning episodes: benchmarks/results.md)
+    samples: 50              # sequences per iteration: the rule of benchmarks/planner_grid.py on the tuning episodes
     iterations: 3
     elite_fraction: 0.1
     smoothing: 0.5           # weight of the elite frequencies in the update

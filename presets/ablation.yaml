@@ -107,10 +107,10 @@ cost:
   set:
     mpc.cost.kind: hybrid
 planner-fixes:
-  doc: "CEM (100 x 3) with warm start, the previous best kept, the best cost reset each step"
+  doc: "CEM (50 x 3) with warm start, the previous best kept, the best cost reset each step"
   set:
     mpc.planner.method: cem
-    mpc.planner.samples: 100
+    mpc.planner.samples: 50
     mpc.planner.iterations: 3
     mpc.planner.warm_start: true
     mpc.planner.keep_best: true

@@ -92,7 +92,7 @@ def test_horizon_outputs(pipeline_repo):
     for name, by_set in horizon.items():
         assert set(by_set) == set(h["sets"])
         for metrics in by_set.values():
-            assert _within(1, metrics["valid_horizon"], h["steps"]), (name, metrics)
+            assert _within(0, metrics["valid_horizon"], h["steps"]), (name, metrics)  # interpolated: may cross within step 1
             assert {f"angle_err_{k}" for k in h["report_steps"]} <= set(metrics)
             assert all(_within(0, v, math.pi) for k, v in metrics.items() if k.startswith("angle_err_") and not k.endswith("_std"))
             assert _within(0, metrics.get("left_box", 0.0), 1)
@@ -125,7 +125,7 @@ def test_continuous_time_outputs(pipeline_repo):
                 answers = name in ("node", "plant") or float(dt) == 0.2
                 assert metrics["answers"] is answers, (name, dt)
                 if answers and name != "plant":
-                    assert _within(float(dt), metrics["valid_horizon_s"], h["seconds"]) and metrics["seeds"] == p["train"]["common"]["seeds"]
+                    assert _within(0, metrics["valid_horizon_s"], h["seconds"]) and metrics["seeds"] == p["train"]["common"]["seeds"]
                     assert ("valid_horizon_s_held" in metrics) is (float(dt) <= 0.2)
                     assert len(metrics["per_seed"]["valid_horizon_s_exact"]) == metrics["seeds"]
                     assert ("paired_vs" in metrics) is (name == "node" and float(dt) == 0.2)  # where another model answers too

@@ -178,7 +178,7 @@ class HorizonParams(_Strict):
 class PlannerParams(_Strict):
     method: Literal["cem", "random_shooting"] = "cem"
     horizon: PosInt = 15  # [steps]
-    samples: PosInt = 100  # action sequences per iteration
+    samples: PosInt = 50  # action sequences per iteration (benchmarks/planner_grid.py chose it on the tuning episodes)
     iterations: PosInt = 3
     elite_fraction: Fraction = 0.1
     smoothing: Annotated[float, Field(ge=0, le=1)] = 0.5  # weight of the new elite frequencies
