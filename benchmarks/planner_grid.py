@@ -100,7 +100,8 @@ def render(r: dict[str, Any]) -> str:
         f"steps within {r['tolerance']:.0%} of its own best over the grid, then the fewest rollouts per action (samples x iterations), "
         "then fewer iterations.", "",
         (f"Chosen: **{chosen[0]} x {chosen[1]}**" if chosen else "Chosen: none (no setting passes)")
-        + ("" if chosen == tuple(r["default"]) else f" (params.yaml had {r['default'][0]} x {r['default'][1]} when this ran: set it to the chosen one)"),
+        + ("" if chosen == tuple(r["default"]) else
+           f" (params.yaml had {r['default'][0]} x {r['default'][1]} when this ran: set it to the chosen one)"),
         "",
         "| samples x iterations | " + " | ".join(f"{c}: success, mean steps, ms per action" for c in controllers) + " |",
         "|---|" + "---|" * len(controllers),
