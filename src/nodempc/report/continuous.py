@@ -166,7 +166,7 @@ def irregular_findings(horizon_dt: Mapping[str, Any], train_range: Sequence[floa
     return out
 
 
-def _older(study: Mapping[str, Any]) -> str:
+def older_code(study: Mapping[str, Any]) -> str:
     """What an exported study's files were made by, where they predate the seed-level protocol (no verdicts in them)."""
     rates = study.get("rates") or {}
     judged = any("verdict" in c for by in rates.values() for r in by.values() for c in r.values() if isinstance(c, dict))
@@ -255,7 +255,7 @@ def section(params: Mapping[str, Any], horizon_dt: Mapping[str, Any] | None, rat
             "",
             f"`presets/studies.yaml`: the same {sp['collect']['samples']} transitions, each with its own step uniform over "
             f"[{lo:g}, {hi:g}] s (the data's `dt` column); the NODE integrates each sample over its dt (rescaled time), the MLP and "
-            f"GRU take dt as an input. Source: `{study.get('source', 'unknown')}`{_older(study)}.",
+            f"GRU take dt as an input. Source: `{study.get('source', 'unknown')}`{older_code(study)}.",
             "",
             *horizon_tables(study["horizon_dt"], (lo, hi)),
             "The NODE against the best dt-input baseline:",

@@ -29,6 +29,7 @@ import yaml
 from nodempc.planning import paired_reference
 from nodempc.planning.tasks import task_class
 from nodempc.plants import acrobot
+from nodempc.report.continuous import older_code
 from nodempc.report.results import paired_verdict, read_metrics, read_presets, read_study
 from nodempc.report.tables import table
 from nodempc.tracking import timings
@@ -179,16 +180,18 @@ def continuous_time(horizon_dt: Mapping[str, Any] | None, rates: Mapping[str, An
     if not horizon_dt or not rates:
         return []
     out = []
-    for label, hdt in (("this run (trained at 0.2 s)", horizon_dt), ("the irregular study (trained over its dt range)",
-                                                                     (irregular or {}).get("horizon_dt"))):
+    study = ("the irregular study (trained over its dt range" + (older_code(irregular) if irregular else "") + ")")
+    for label, hdt in (("this run (trained at 0.2 s)", horizon_dt), (study, (irregular or {}).get("horizon_dt"))):
         if not hdt:
             continue
         dts = sorted({k for by_set in hdt.values() for by_dt in by_set.values() for k in by_dt}, key=float)
-        rows = [[f"`{m}`", *[_g(by_set.get(s, {}).get(d, {}).get("valid_horizon_s"), ".2f") if by_set.get(s, {}).get(d, {}).get("answers")
-                             and "valid_horizon_s" in by_set.get(s, {}).get(d, {}) else "n/a" for s in ("energy_bounded", "swing_up") for d in dts]]
-                for m, by_set in hdt.items() if m != "plant"]
-        out += [f"Valid horizon [s] at each query step, {label}, random actions every step"
-                " ([`metrics/horizon_dt.json`](metrics/horizon_dt.json) or the study's export; n/a: the model does not answer there):", "",
+        key = "valid_horizon_s_exact"  # the physics leads; the plant at each step is beside it in the report
+        rows = [[f"`{m}`", *[_g(by_set.get(s, {}).get(d, {}).get(key), ".2f") if by_set.get(s, {}).get(d, {}).get("answers")
+                             and key in by_set.get(s, {}).get(d, {}) else "n/a" for s in ("energy_bounded", "swing_up") for d in dts]]
+                for m, by_set in hdt.items()]
+        out += [f"Valid horizon [s] against the exact flow at each query step, {label}, random actions every step"
+                " ([`metrics/horizon_dt.json`](metrics/horizon_dt.json) or the study's export; `plant`: Gymnasium's one RK4 step of dt;"
+                " n/a: the model does not answer there; against the plant itself: [`report/README.md`](report/README.md)):", "",
                 *_lines(["model", *[f"`{s}` {d} s" for s in ("energy_bounded", "swing_up") for d in dts]], rows), ""]
     keys = list(rates)
     names = list(dict.fromkeys(n for by in rates.values() for n in by))

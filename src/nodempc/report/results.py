@@ -78,6 +78,10 @@ def describe_planner(p: PlannerParams) -> str:
             f"sequences, {', '.join(flags)}")
 
 
+def _p(p: float) -> str:
+    return "< 0.0001" if p < 1e-4 else f"{p:.2g}"
+
+
 def _num(x: float, digits: int) -> str:
     return f"{round(x, digits) + 0.0:+.{digits}f}"  # + 0.0: no "-0.0"
 
@@ -104,10 +108,11 @@ def verdict_text(c: Mapping[str, Any], reference: str, unit: str = "steps", digi
     m = f"{c['margin']:.{digits}f} {unit}"
     v = c["verdict"]
     if v in ("better", "worse"):
-        return f"{v} than `{reference}`: {diff} (Holm p {level['p_holm']:.2g})"
+        return f"{v} than `{reference}`: {diff} (Holm p {_p(level['p_holm'])})"
     if v == "equivalent":
-        return f"equivalent to `{reference}` within ±{m}: {diff} (TOST, Holm p {level['p_equivalence_holm']:.2g})"
-    return f"no detectable difference from `{reference}`: {diff}; not shown equivalent within ±{m}"
+        return f"equivalent to `{reference}` within ±{m}: {diff} (TOST, Holm p {_p(level['p_equivalence_holm'])})"
+    p = f" (Holm p {_p(level['p_holm'])})" if level.get("p_holm") is not None else ""
+    return f"no detectable difference from `{reference}`: {diff}{p}; not shown equivalent within ±{m}"
 
 
 def paired_verdict(paired: Mapping[str, Any], reference: str) -> str:
