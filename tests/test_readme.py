@@ -84,7 +84,7 @@ def test_a_changed_source_is_detected_and_rewritten(repo):
     assert readme.main(["--root", str(repo)]) == 0
     for name, begin, end, _ in readme.BLOCKS:  # the swing-up table is in both blocks
         after = (repo / name).read_text()
-        assert "| `mlp` | 20 | 100% | 71.2 |" in after and "slower than `oracle` by 5.2 steps [2.0, 8.4]" in after
+        assert "| `mlp` | 20 | 100% | 71.2 |" in after and "+5.2 steps [+2.0, +8.4] vs `oracle` (over episodes only" in after
         assert after[:after.index(begin)] == before[name][:before[name].index(begin)]  # nothing outside the block changes
         assert after[after.index(end):] == before[name][before[name].index(end):]
     assert subprocess.run(check, capture_output=True, text=True).returncode == 0

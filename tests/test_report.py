@@ -81,7 +81,8 @@ def _new_format(mpc: dict) -> dict:
 
 def test_verdicts_read_the_seed_level_test_never_an_interval_that_contains_zero():
     none = verdict_text(_decided([0.8, -0.6, 1.9, -0.4, 0.8]), "oracle")
-    assert none.startswith("no detectable difference from `oracle`: +0.5 steps [") and "over 5 model seeds; not shown equivalent within ±1.4" in none
+    assert none.startswith("no detectable difference from `oracle`: +0.5 steps [") and "over 5 model seeds (Holm p" in none
+    assert none.endswith("; not shown equivalent within ±1.4 steps")
     worse = verdict_text(_decided([2.0, 2.2, 1.9, 2.3, 2.1]), "oracle")
     assert worse.startswith("worse than `oracle`: +2.1 steps [+1.9, +2.3] over 5 model seeds (Holm p")
     assert verdict_text(_decided([-1.5, -1.4, -1.6, -1.5, -1.5]), "oracle").startswith("better than `oracle`: -1.5 steps")
