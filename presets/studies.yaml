@@ -8,3 +8,4 @@ irregular:
     collect.dt_range: [0.05, 0.4]
     horizon.dts: [0.025, 0.05, 0.1, 0.2, 0.4, 0.5]
     mpc.rates: [0.2, 0.1]
+    tasks.model_seeds: 1   # the study reports horizon_dt and rates; its task suite runs the seed-0 models only
