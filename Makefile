@@ -39,6 +39,7 @@ ablation: venv
 irregular: venv
 	$(RUN) python -m nodempc.studies.presets queue irregular
 	$(RUN) dvc queue start -j 1
+	$(RUN) sh -c 'while dvc queue status | grep -q "irregular .*Queued"; do sleep 5; done'  # logs --follow refuses a task not yet started
 	$(RUN) dvc queue logs --follow irregular > /dev/null
 	$(RUN) python -m nodempc.studies.presets export irregular
 	$(RUN) dvc repro
