@@ -13,7 +13,7 @@ MODELS = ("gru", "mlp", "node")
 
 
 def _cell(rows: Sequence[Mapping[str, Any]]) -> str:
-    """Success over the seeds' pooled episodes (min-max of the seeds) and mean steps."""
+    """Success, the mean over the model seeds (min-max of the seeds), and mean steps."""
     if not rows:
         return "-"
     sr = [r["success_rate"] for r in rows]
@@ -64,8 +64,8 @@ def datasize_section(summary: Mapping[str, Any] | None, figure: str | None, marg
         "The data-size study (`python -m nodempc.studies.datasize run`): the whole pipeline at each dataset size as a DVC experiment, "
         f"every model with its seeds, episode length {summary['rules']['episode_length']} and "
         f"{summary['rules']['iterations']} iterations (validation picks the checkpoint), evaluated by the pipeline's own "
-        "horizon and MPC stages (20 Gymnasium episodes from reset with each model seed). Each cell: MPC success pooled over "
-        "the seeds (their range), mean steps, and the valid horizon [steps] on `energy_bounded` / `swing_up` (mean over seeds).",
+        "horizon and MPC stages (20 Gymnasium episodes from reset with each model seed). Each cell: MPC success, the mean over "
+        "the model seeds (their range), mean steps, and the valid horizon [steps] on `energy_bounded` / `swing_up` (mean over seeds).",
         "",
     ]
     for start in sorted({r["start"] for r in study}):
