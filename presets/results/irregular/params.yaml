@@ -1,8 +1,8 @@
-# nodempc pipeline parameters. Every stage validates this whole file first (see src/nodempc/config.py):
-# an unknown key, a wrong type or an out-of-range value stops the run with one line naming it.
+# nodempc pipeline parameters. Stage validate checks this whole file before any other stage (src/nodempc/config.py):
+# an unknown key, a wrong type or an out-of-range value stops the run with one line naming it, outputs untouched.
+# Written in the form `dvc exp run -S` writes back (block lists, empty = null), so setting one key changes one line.
 seed: 0                      # shared seed: data, split, model init and batches (train uses seed, seed+1, ...)
 models:                      # transition models to train (stages train@<model>), evaluate and control with
-
 - gru
 - mlp
 - node
@@ -14,7 +14,6 @@ collect:
   max_energy: 20.0           # [J] energy_bounded starts lie below this; upright rest is 19.6 J
   timing: irregular          # fixed: every step Acrobot-v1's 0.2 s | irregular: each transition its own step (column dt)
   dt_range:                  # [s] irregular steps are uniform over [low, high]
-
   - 0.05
   - 0.4
 split:
@@ -22,7 +21,7 @@ split:
 
 train:
   common:                    # shared by all models: same data, same step budget
-    seeds: 3                 # models per architecture (seed, seed+1, ...); horizon metrics give mean and sd
+    seeds: 5                 # models per architecture (seed, seed+1, ...): the replicates of every architecture claim
     device: auto             # auto | cpu | cuda
     workers: 2               # seeds trained side by side in processes (CPU); results do not depend on it
     iterations: 10000
@@ -46,7 +45,7 @@ train:
     - 192
     - 192
     activation: silu
-    optimizer:               # per-model overrides of train.common's optimizer and lr (null: shared)
+    optimizer:               # per-model overrides of train.common's optimizer and lr (empty = null: shared)
     lr:
   node:
     hidden:
@@ -54,7 +53,7 @@ train:
     - 128
     activation: silu
     method: rk4_classic      # classic RK4, the plant's own scheme; or a torchdiffeq solver: rk4 (its 3/8 rule), euler, dopri5, ...
-    step_size:               # [s] fixed-step solvers; null = one step of dt
+    step_size:               # [s] fixed-step solvers; empty (null) = one step of dt
     rtol: 1.0e-7             # adaptive solvers only
     atol: 1.0e-9
     mechanical_prior: true   # d(angle)/dt = velocity; learn only the accelerations
@@ -117,7 +116,7 @@ mpc:
   planner:
     method: cem              # cem | random_shooting
     horizon: 15              # [steps]
-    samples: 100             # sequences per iteration (chosen on the tuning episodes: benchmarks/results.md)
+    samples: 50              # sequences per iteration: the rule of benchmarks/planner_grid.py on the tuning episodes
     iterations: 3
     elite_fraction: 0.1
     smoothing: 0.5           # weight of the elite frequencies in the update
@@ -135,8 +134,65 @@ mpc:
   gif: true
   rates:                     # [s] stage rates: plan and act at each step on Acrobot-v1 with its dt set; the planning
                              # horizon (planner.horizon x 0.2 s) and the cap (max_steps x 0.2 s) stay in seconds
+                             # ([]: stage rates runs nothing and writes {}, as the data-size study sets it)
 
   - 0.2
   - 0.1
+tasks:                       # stage tasks: the trained models (every seed, no retraining) on other goals (src/nodempc/planning/tasks/)
+  suite:                     # swing_up | tip_height | reach | stay_up | low_effort | rest
+  - swing_up
+  - tip_height
+  - reach
+  - stay_up
+  - low_effort
+  - rest
+  controllers:               # on Acrobot-v1's episodes mpc.seed + i, paired; tuned on mpc.tuning_seed + i
+  - oracle
+  - gru
+  - mlp
+  - node
+  - random
+  model_seeds: 1             # the first n model seeds of each architecture (empty = every trained seed, as stage mpc)
+  episodes: 20
+  gif: true                  # a GIF per task of the NODE
+  swing_up:                  # the mpc stage's task: mpc.cost, mpc.planner, mpc.start, mpc.max_steps
+    horizon:                 # [steps] every task's planning horizon (empty = mpc.planner.horizon)
+    max_steps:               # [steps] episode cap (empty = mpc.max_steps)
+  tip_height:                # the tip above height; the line does not end the episode
+    horizon:
+    max_steps: 500
+    height: 1.5              # [m] reachable and not met at the start: above -1.9 and below 2
+    height_weight: 1.0       # cost per step until the height: 1 + w_h (h - tip) / (h + 2) + w_e |E - E_upright| / 39.2 J
+    energy_weight: 1.0
+  reach:                     # both joint angles within tolerance of target (each wrapped); ends there
+    horizon: 25              # tuning episodes: 15 reaches 95% in 117 steps, 25 all in 66 (benchmarks/task_tuning.md)
+    max_steps: 500
+    target:                  # [rad] th1, th2: link 1 horizontal, link 2 straight on (tip at pivot height)
+    - 1.5708
+    - 0.0
+    tolerance: 0.2           # [rad]
+    distance_weight: 1.0     # cost per step until there: 1 + w_d distance / pi + w_e |E - E_target at rest| / 39.2 J
+    energy_weight: 1.0
+  stay_up:                   # a fixed episode of max_steps, no termination: the fraction of steps with the tip above the line
+    horizon:
+    max_steps: 200
+    success_fraction: 0.4    # an episode succeeds when its fraction up reaches this
+    height_weight: 1.0       # cost per step: [tip below the line] + w_h height gap + w_e energy gap (as hybrid)
+    energy_weight: 1.0
+  low_effort:                # the swing-up (mpc.cost) plus effort_weight x |torque| per step
+    horizon:
+    max_steps: 500
+    effort_weight: 0.05      # tuning episodes: 0.05 swings up all, 0.07 85%, 0.1 10% (benchmarks/task_tuning.md)
+  rest:                      # from energetic starts, the energy within tolerance of hanging still (-19.6 J); no termination
+    horizon:
+    max_steps: 500
+    tolerance: 2.0           # [J]
+    start_energy:            # [J] starts uniform over the state box with energy in [low, high]
+    - 0.0
+    - 15.0
+stats:                       # how controllers and architectures are compared (docs/statistics.md, src/nodempc/stats.py)
+  alpha: 0.05                # family-wise error of the verdicts: Holm over one metrics file's comparisons under one cost
+  equivalence_margin: 0.02   # "equivalent" only by two one-sided tests within +/- this fraction of the reference's mean
+  bootstrap: 2000            # resamples of the hierarchical bootstrap (model seeds, then episodes within each)
 report:
   title: 'nodempc: learned-dynamics MPC on Acrobot-v1'
