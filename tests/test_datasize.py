@@ -24,6 +24,15 @@ def _row(n, model, seed, success, steps):
             "oracle_mean_steps": 66.0, "valid_horizon_energy_bounded": 10.0, "valid_horizon_swing_up": 20.0}
 
 
+def test_the_smallest_size_is_the_one_from_which_every_larger_size_passes():
+    # The first size that passes is no threshold when a larger one fails again (issue 25's finding).
+    rows = [_row(100, "node", 0, 1.0, 70.0), _row(500, "node", 0, 0.95, 90.0), _row(1000, "node", 0, 1.0, 70.0),
+            _row(2000, "node", 0, 1.0, 69.0)]
+    assert datasize.smallest(rows, "mixture", "node") == {"all_seeds_100pct": 1000, "steps_within_10pct": 1000}
+    rows.append(_row(5000, "node", 0, 0.9, 200.0))  # the largest fails: no threshold within the sizes run
+    assert datasize.smallest(rows, "mixture", "node") == {"all_seeds_100pct": None, "steps_within_10pct": None}
+
+
 def test_smallest_sizes_need_every_seed():
     rows = [_row(100, "node", 0, 1.0, 90.0), _row(100, "node", 1, 0.9, 95.0),  # one seed short of 100%
             _row(500, "node", 0, 1.0, 75.0), _row(500, "node", 1, 1.0, 74.0),  # 74.5 steps: 12.9% above the oracle
@@ -34,7 +43,7 @@ def test_smallest_sizes_need_every_seed():
                "rules": {"episode_length": "e", "iterations": "i"}}
     text = "\n".join(report_data.section(summary, None, "../presets/results"))
     assert "| 100 | 66 st | - | - | 95% (90%-100%), 92 st, vh 10/20 |" in text
-    assert "node 500 / 1,000" in text and "gru none of the sizes / none of the sizes" in text
+    assert "node 500 / 1,000" in text and "gru not by 1,000 / not by 1,000" in text and "every larger size run (up to 1,000)" in text
     # Recomputed at seed level from the rows (each seed's mean steps minus the oracle's 66; t over the 2 seeds; Holm over 3)
     assert "../presets/results/datasize.png" in text and "| 1,000 | - | - | +4.5 [-1.9, +10.9]: no detectable difference |" in text
     assert report_data.section(None, None, "x") == []

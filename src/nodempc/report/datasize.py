@@ -23,6 +23,26 @@ def _cell(rows: Sequence[Mapping[str, Any]]) -> str:
     return f"{sum(sr) / len(sr):.0%}{spread}, {steps:.0f} st, vh {vh}"
 
 
+def smallest(rows: Sequence[Mapping[str, Any]], start: str, model: str) -> dict[str, int | None]:
+    """The smallest dataset from which ``model`` passes at every larger size run too: every seed swinging up in all its
+    episodes (``all_seeds_100pct``), and its mean steps over seeds within 10% of the oracle's (``steps_within_10pct``);
+    None where the largest size run fails. (The first size that passes is no threshold when a larger one fails again.)"""
+    sizes = sorted({r["transitions"] for r in rows if r["start"] == start and r["model"] == model})
+    by_size = {n: [r for r in rows if r["start"] == start and r["model"] == model and r["transitions"] == n] for n in sizes}
+
+    def threshold(passes: Any) -> int | None:
+        found = None
+        for n in reversed(sizes):  # from the largest down, while every size passes
+            if not passes(by_size[n]):
+                break
+            found = n
+        return found
+
+    full = threshold(lambda mine: all(r["success_rate"] == 1.0 for r in mine))
+    near = threshold(lambda mine: sum(r["mean_steps"] for r in mine) / len(mine) <= 1.1 * mine[0]["oracle_mean_steps"])
+    return {"all_seeds_100pct": full, "steps_within_10pct": near}
+
+
 def seed_level_vs_oracle(study: Sequence[Mapping[str, Any]], start: str, margin_fraction: float = 0.02,
                          alpha: float = 0.05) -> dict[int, dict[str, dict[str, Any]]]:
     """{size: {model: comparison}} of one start's rows: each model seed's mean steps minus the oracle's (the same episode
@@ -85,9 +105,11 @@ def datasize_section(summary: Mapping[str, Any] | None, figure: str | None, marg
                     "near-oracle control.", "",
                     table(["transitions", *MODELS], [[f"{int(n):,}", *[_verdict_cell(by.get(m)) for m in MODELS]] for n, by in paired.items()]),
                     ""]
-        small = summary["smallest"].get(start, {})
-        out += ["Smallest dataset at which every seed swings up in all 20 episodes / mean steps within 10% of the oracle's: "
-                + "; ".join(f"{m} {_n(small.get(m, {}).get('all_seeds_100pct'))} / {_n(small.get(m, {}).get('steps_within_10pct'))}"
+        small = {m: smallest(study, start, m) for m in MODELS}  # from the rows: the rule of this code, not the file's
+        largest = max(r["transitions"] for r in study if r["start"] == start)
+        out += [f"Smallest dataset from which every larger size run (up to {largest:,}) also has every seed swinging up in all 20 "
+                "episodes / mean steps within 10% of the oracle's: "
+                + "; ".join(f"{m} {_n(small[m]['all_seeds_100pct'], largest)} / {_n(small[m]['steps_within_10pct'], largest)}"
                             for m in MODELS) + ".", ""]
     if figure:
         out += [f"![data-size study]({figure})", ""]
@@ -101,8 +123,10 @@ def _diff(p: Mapping[str, Any] | None) -> str:
     return f"{p['mean_diff_steps']:+.1f} [{lo:+.1f}, {hi:+.1f}]"
 
 
-def _n(x: int | None) -> str:
-    return "none of the sizes" if x is None else f"{x:,}"
+def _n(x: int | None, largest: int | None = None) -> str:
+    if x is None:
+        return "none" if largest is None else f"not by {largest:,}"
+    return f"{x:,}"
 
 
 def dqn_section(dqn: Mapping[str, Any] | None) -> list[str]:

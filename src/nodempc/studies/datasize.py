@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from nodempc.report.datasize import smallest  # the rule lives with the report that states it
 from nodempc.studies import presets
 
 SIZES = (100, 200, 500, 1000, 2000, 5000)  # run as experiments; 50,000 mixture transitions are the default run itself
@@ -122,21 +123,6 @@ def vs_oracle(results: Path = RESULTS, default: tuple[str, int, Path] | None = D
             paired = {m: mpc[m]["paired_vs_oracle"] for m in ("gru", "mlp", "node") if "paired_vs_oracle" in mpc.get(m, {})}
             out.setdefault(start, {})[str(samples)] = paired
     return {s: dict(sorted(v.items(), key=lambda kv: int(kv[0]))) for s, v in out.items()}
-
-
-def smallest(rows_: list[dict[str, Any]], start: str, model: str) -> dict[str, int | None]:
-    """The smallest dataset at which every seed of ``model`` swings up 100%, and at which its mean steps (over seeds)
-    are within 10% of the oracle's; None where no size reaches it."""
-    sizes = sorted({r["transitions"] for r in rows_ if r["start"] == start and r["model"] == model})
-    full, near = None, None
-    for n in sizes:
-        mine = [r for r in rows_ if r["start"] == start and r["model"] == model and r["transitions"] == n]
-        if full is None and all(r["success_rate"] == 1.0 for r in mine):
-            full = n
-        steps = sum(r["mean_steps"] for r in mine) / len(mine)
-        if near is None and steps <= 1.1 * mine[0]["oracle_mean_steps"]:
-            near = n
-    return {"all_seeds_100pct": full, "steps_within_10pct": near}
 
 
 def write_summary(results: Path = RESULTS) -> Path:
