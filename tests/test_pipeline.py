@@ -104,7 +104,8 @@ def test_horizon_outputs(pipeline_repo):
             for metrics in by_set.values():
                 assert set(metrics["paired_vs"]) == set(MODELS) - {"node"}
                 for c in metrics["paired_vs"].values():
-                    assert c["verdict"] in VERDICTS and c["seed_level"]["n"] == [2, 2] and c["family"] == 2 * len(h["sets"])
+                    assert c["verdict"] in VERDICTS and (c["seed_level"]["n"], c["seed_level"]["n_other"]) == (2, 2)
+                    assert c["family"] == 2 * len(h["sets"])
     for fig in ["error.png", *[f"traj_{s}.png" for s in h["sets"]]]:
         assert (root / "metrics/figures/horizon" / fig).stat().st_size > 1000
 
@@ -178,6 +179,7 @@ def test_mpc_outputs_and_report(pipeline_repo):
             assert diff["verdict"] in VERDICTS and diff["family"] == len(MODELS) + len(MODELS) - 1  # vs the oracle, and the NODE's
         if name in ("node", "node@tip_energy"):
             assert set(s["paired_vs"]) == {"gru", "mlp"} and all(c["verdict"] in VERDICTS for c in s["paired_vs"].values())
+            assert all(c["seed_level"]["n"] == seeds and {"mean_diff_steps", "ci95", "bootstrap"} <= set(c) for c in s["paired_vs"].values())
     ms = _json(root, "metrics/timings/mpc.json")
     assert ms["oracle/ms_per_plan"] > 10 * ms["random/ms_per_plan"]  # planning takes time; random does not
     report = (root / "report/README.md").read_text()

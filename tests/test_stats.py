@@ -51,7 +51,7 @@ def test_welch_between_architectures_matches_scipy():
     a, b = rng.normal(70, 3, (5, 20)), rng.normal(75, 1, (4, 20))
     c = stats.between(a, b, margin=1.0, resamples=200)
     want = scipy_stats.ttest_ind(a.mean(1), b.mean(1), equal_var=False)
-    assert c["seed_level"]["p"] == pytest.approx(want.pvalue) and c["seed_level"]["n"] == [5, 4]
+    assert c["seed_level"]["p"] == pytest.approx(want.pvalue) and (c["seed_level"]["n"], c["seed_level"]["n_other"]) == (5, 4)
     assert c["seed_level"]["mean_diff"] == pytest.approx(a.mean() - b.mean())
     assert stats.between(a, b, margin=1.0, resamples=200, higher_is_better=True)["verdict"] in ("worse", "no detectable difference")
 

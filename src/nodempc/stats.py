@@ -139,7 +139,8 @@ def between(a: np.ndarray, b: np.ndarray, margin: float, resamples: int = 2000, 
     episodes (or starts). ``reduce``: how a seed's episodes make its value (``mean``, or ``median`` for valid horizons).
 
     Returns the fields of ``vs_reference``: ``mean_diff`` and ``ci95`` over episodes of the seed-averaged difference,
-    ``seed_level`` from Welch's t over the per-seed values (n: "Sa+Sb"), ``bootstrap`` (seeds, then episodes, on each side).
+    ``seed_level`` from Welch's t over the per-seed values (``n``: Sa, ``n_other``: Sb), ``bootstrap`` (seeds, then episodes,
+    on each side).
     """
     a, b = np.atleast_2d(np.asarray(a, dtype=np.float64)), np.atleast_2d(np.asarray(b, dtype=np.float64))
     if a.shape[1] != b.shape[1]:
@@ -147,7 +148,7 @@ def between(a: np.ndarray, b: np.ndarray, margin: float, resamples: int = 2000, 
     m, lo, hi = mean_ci95(episode_means(a) - episode_means(b))
     va, vb = _seed_values(a, reduce), _seed_values(b, reduce)
     est = float(va.mean() - vb.mean())
-    seed_level: dict[str, Any] = {"n": [len(va), len(vb)], "mean_diff": est, "ci95": None, "p": None, "p_equivalence": None}
+    seed_level: dict[str, Any] = {"n": len(va), "n_other": len(vb), "mean_diff": est, "ci95": None, "p": None, "p_equivalence": None}
     if len(va) >= 2 and len(vb) >= 2:
         qa, qb = va.var(ddof=1) / len(va), vb.var(ddof=1) / len(vb)
         se = float(np.sqrt(qa + qb))

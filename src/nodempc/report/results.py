@@ -100,7 +100,10 @@ def verdict_text(c: Mapping[str, Any], reference: str, unit: str = "steps", digi
     ci = sl["ci95"] if by_seeds else c["ci95"]
     level = c.get("episode_level", {}) if not by_seeds else sl
     n = sl["n"]
-    over = (f"{n} model seeds" if not isinstance(n, list) else f"{n[0]} + {n[1]} model seeds") if by_seeds else f"{c['n']} episodes"
+    if isinstance(n, list):  # files written before n_other: [Sa, Sb]
+        n, sl = n[0], {**sl, "n_other": n[1]}
+    other = f" + {sl['n_other']}" if "n_other" in sl else ""
+    over = f"{n}{other} model seeds" if by_seeds else f"{c['n']} episodes"
     if ci is None:
         return (f"no detectable difference from `{reference}` ({_num(d, digits)} {unit} on {c['n']} episodes of one model seed: "
                 "no seed-level test)")
