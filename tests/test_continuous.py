@@ -223,13 +223,17 @@ def test_queries_hold_the_signal_and_score_in_seconds():
     assert 0 <= continuous.query_metrics(pred, held, 1e-9, [])["valid_horizon_s"] < 0.05  # crosses within its first step
 
 
-def test_rows_with_own_steps_and_a_step_size_do_not_depend_on_their_batch():
+def _stepped_node():
+    """A small double-precision NODE with sub-steps of at most 0.1 s, its codec fitted on a little random data."""
     torch.manual_seed(0)
     codec = Codec()
-    table = collect(500, 50, "mixture", MIX, 20.0, seed=0)
-    s, _, _ = to_windows(table, 1)
+    s, _, _ = to_windows(collect(500, 50, "mixture", MIX, 20.0, seed=0), 1)
     codec.fit(s[:, 0], s[:, 1])
-    node = build_model("node", codec, hidden=[16], step_size=0.1).double()
+    return build_model("node", codec, hidden=[16], step_size=0.1).double()
+
+
+def test_rows_with_own_steps_and_a_step_size_do_not_depend_on_their_batch():
+    node = _stepped_node()
     x, a = torch.as_tensor(_states(6), dtype=torch.float64), torch.randint(0, 3, (6,))
     dts = torch.tensor([0.05, 0.4, 0.1, 0.25, 0.05, 0.4], dtype=torch.float64)
     with torch.no_grad():
@@ -242,12 +246,7 @@ def test_rows_with_own_steps_and_a_step_size_do_not_depend_on_their_batch():
 def test_a_step_size_takes_equal_substeps_whether_dt_is_one_number_or_one_per_row():
     # Before: a scalar dt went through torchdiffeq's step_size grid (0.1 + 0.1 + a short 0.05 over 0.25 s) while
     # per-row dts took three equal steps, 6.5e-4 rad apart after one step.
-    torch.manual_seed(0)
-    codec = Codec()
-    table = collect(500, 50, "mixture", MIX, 20.0, seed=0)
-    s, _, _ = to_windows(table, 1)
-    codec.fit(s[:, 0], s[:, 1])
-    node = build_model("node", codec, hidden=[16], step_size=0.1).double()
+    node = _stepped_node()
     with torch.no_grad():
         for p in node.parameters():
             p.normal_(0, 0.3)
