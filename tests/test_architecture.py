@@ -3,7 +3,6 @@ one plant interface and one task registry (docs/architecture.md describes them).
 
 from __future__ import annotations
 
-import ast
 from functools import cache
 from pathlib import Path
 from typing import get_args
@@ -15,6 +14,7 @@ from conftest import ROOT
 import nodempc.config as config
 from nodempc.planning.tasks import TASKS
 from nodempc.plants import PLANTS, Plant
+from nodempc.provenance import closure, imports_of, module_name, modules
 
 SRC = ROOT / "src"
 PACKAGE = SRC / "nodempc"
@@ -22,58 +22,9 @@ PACKAGE = SRC / "nodempc"
 # (rank 0) read nothing of ours (the package itself only pins the kernels); config validates names of the plant and the
 # models; cli runs the stages; the registry shim only forwards to its new home.
 RANKS = {
-    "plants": 0, "io": 0, "stats": 0, "seeding": 0, "kernels": 0, "__init__": 1,
+    "plants": 0, "io": 0, "stats": 0, "seeding": 0, "kernels": 0, "provenance": 0, "__init__": 1,
     "data": 1, "models": 2, "config": 3, "planning": 4, "evaluation": 5, "tracking": 5, "report": 6, "studies": 7, "cli": 8, "registry": 9,
 }
-
-
-def _module(path: Path) -> str:
-    parts = path.relative_to(SRC).with_suffix("").parts
-    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-
-
-@cache
-def modules() -> dict[str, Path]:
-    return {_module(p): p for p in PACKAGE.rglob("*.py")}
-
-
-def _type_checking(node: ast.AST) -> bool:
-    return isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
-
-
-def imports_of(path: Path) -> set[str]:
-    """The nodempc modules a file imports (at any depth of the file, outside ``if TYPE_CHECKING:``)."""
-    found: set[str] = set()
-    known = modules()
-
-    def visit(node: ast.AST) -> None:
-        if _type_checking(node):
-            return
-        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "nodempc" and node.level == 0:
-            found.add(node.module)
-            found.update(f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in known)
-        elif isinstance(node, ast.Import):
-            found.update(a.name for a in node.names if a.name.split(".")[0] == "nodempc")
-        for child in ast.iter_child_nodes(node):
-            visit(child)
-
-    visit(ast.parse(path.read_text()))
-    return {m for m in found if m in known}
-
-
-def closure(path: Path) -> set[str]:
-    """Every nodempc module that importing ``path`` runs: its imports, their packages' ``__init__``, recursively."""
-    seen: set[str] = set()
-    todo = list(imports_of(path))
-    while todo:
-        mod = todo.pop()
-        parts = mod.split(".")
-        for k in range(1, len(parts) + 1):  # importing a.b.c runs a, a.b and a.b.c
-            name = ".".join(parts[:k])
-            if name not in seen:
-                seen.add(name)
-                todo.extend(imports_of(modules()[name]))
-    return seen
 
 
 def _wing(mod: str) -> str:
@@ -121,7 +72,7 @@ def test_the_import_graph_has_no_cycle():
 def _expand(dep: str) -> set[str]:
     path = ROOT / dep
     files = sorted(path.rglob("*.py")) if path.is_dir() else [path]
-    return {_module(f) for f in files if f.suffix == ".py"}
+    return {module_name(f) for f in files if f.suffix == ".py"}
 
 
 @cache

@@ -1,0 +1,136 @@
+"""Where a study's result came from: the commit, a dirty flag, a digest of the code that made it, its params.
+
+A study result (``metrics/mbrl.json``'s entries, ``benchmarks/dqn.json``'s, ``presets/results/datasize.json``)
+is made by a command outside ``dvc repro``, so DVC cannot say when it is stale. Each records
+``provenance`` = {"commit", "dirty", "code_digest", "code", "entry", "params"}:
+
+* ``entry``: the script or module that ran (``benchmarks/dqn.py``, ``nodempc.studies.mbrl``);
+* ``code``: every file of ours that running it imports (the entry and its transitive ``nodempc`` imports);
+* ``code_digest``: sha256 over those files' paths and bytes; ``dirty``: whether any of them differs from ``commit``.
+
+``is_stale`` recomputes the digest from the entry as the code stands now: a result is current when the
+same entry would import the same bytes. ``nodempc.studies.status`` lists them all (``make status``).
+The DVC outputs of the default pipeline carry no provenance: ``dvc.lock`` pins their code.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import subprocess
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[2]  # the repository (src/nodempc/provenance.py)
+PACKAGE = ROOT / "src" / "nodempc"
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+@cache
+def modules() -> dict[str, Path]:
+    """Every nodempc module by dotted name -> its file."""
+    return {module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def _type_checking(node: ast.AST) -> bool:
+    return isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+
+
+def imports_of(path: Path) -> set[str]:
+    """The nodempc modules a file imports (at any depth of the file, outside ``if TYPE_CHECKING:``)."""
+    found: set[str] = set()
+    known = modules()
+
+    def visit(node: ast.AST) -> None:
+        if _type_checking(node):
+            return
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "nodempc" and node.level == 0:
+            found.add(node.module)
+            found.update(f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in known)
+        elif isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.split(".")[0] == "nodempc")
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(ast.parse(path.read_text()))
+    return {m for m in found if m in known}
+
+
+def closure(path: Path) -> set[str]:
+    """Every nodempc module that importing ``path`` runs: its imports, their packages' ``__init__``, recursively."""
+    seen: set[str] = set()
+    todo = list(imports_of(path))
+    while todo:
+        mod = todo.pop()
+        parts = mod.split(".")
+        for k in range(1, len(parts) + 1):  # importing a.b.c runs a, a.b and a.b.c
+            name = ".".join(parts[:k])
+            if name not in seen:
+                seen.add(name)
+                todo.extend(imports_of(modules()[name]))
+    return seen
+
+
+def entry_path(entry: str) -> Path:
+    """A script path relative to the repository (``benchmarks/dqn.py``) or a nodempc module (``nodempc.studies.mbrl``)."""
+    if entry in modules():
+        return modules()[entry]
+    path = ROOT / entry
+    if not path.is_file():
+        raise FileNotFoundError(f"unknown entry {entry!r}: neither a nodempc module nor a file of the repository")
+    return path
+
+
+def code_files(entry: str) -> list[str]:
+    """The entry's file and every nodempc file it imports, as sorted paths relative to the repository."""
+    path = entry_path(entry)
+    files = {path, *(modules()[m] for m in closure(path))}
+    return sorted(str(p.relative_to(ROOT)) for p in files)
+
+
+def digest(files: list[str]) -> str:
+    """sha256 over each file's path and bytes, in the given order (a missing file counts as such)."""
+    h = hashlib.sha256()
+    for f in files:
+        p = ROOT / f
+        h.update(f.encode() + b"\0" + (p.read_bytes() if p.is_file() else b"<missing>") + b"\0")
+    return h.hexdigest()
+
+
+def _git(*args: str) -> str | None:
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return out.stdout.strip()
+
+
+def record(entry: str, params: Any) -> dict[str, Any]:
+    """The provenance of a result the entry makes now, with ``params`` (any JSON-able description of its settings)."""
+    files = code_files(entry)
+    commit = _git("rev-parse", "HEAD")
+    changed = _git("status", "--porcelain", "--", *files)
+    return {"commit": commit, "dirty": bool(changed) if changed is not None else None, "code_digest": digest(files),
+            "entry": entry, "code": files, "params": params}
+
+
+def is_stale(provenance: Any) -> str | None:
+    """None while the provenance's entry would run the same code now; else why the result is stale (one line)."""
+    if not isinstance(provenance, dict) or "code_digest" not in provenance or "entry" not in provenance:
+        return "no provenance: made by code older than the provenance record"
+    try:
+        files = code_files(provenance["entry"])
+    except FileNotFoundError as err:
+        return str(err)
+    if digest(files) == provenance["code_digest"]:
+        return None
+    commit = provenance.get("commit")
+    moved = sorted(set(files) ^ set(provenance.get("code", [])))
+    changed = _git("diff", "--name-only", commit, "--", *files) if commit else None
+    what = sorted(set((changed or "").split()) | set(moved))
+    return f"its code changed since {(commit or 'an unknown commit')[:10]}: {', '.join(what) if what else 'its files'}"
