@@ -102,10 +102,11 @@ def digest(files: list[str]) -> str:
     return h.hexdigest()
 
 
-def _git(*args: str) -> str | None:
+def git(*args: str, cwd: Path | None = None) -> str | None:
+    """The stripped output of ``git args`` in ``cwd`` (default: this repository); None where git fails or is missing."""
     try:
-        out = subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=True)
-    except (OSError, subprocess.CalledProcessError):
+        out = subprocess.run(["git", "-C", str(cwd or ROOT), *args], capture_output=True, text=True, check=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip()
 
@@ -113,8 +114,8 @@ def _git(*args: str) -> str | None:
 def record(entry: str, params: Any) -> dict[str, Any]:
     """The provenance of a result the entry makes now, with ``params`` (any JSON-able description of its settings)."""
     files = code_files(entry)
-    commit = _git("rev-parse", "HEAD")
-    changed = _git("status", "--porcelain", "--", *files)
+    commit = git("rev-parse", "HEAD")
+    changed = git("status", "--porcelain", "--", *files)
     return {"commit": commit, "dirty": bool(changed) if changed is not None else None, "code_digest": digest(files),
             "entry": entry, "code": files, "params": params}
 
@@ -131,6 +132,6 @@ def is_stale(provenance: Any) -> str | None:
         return None
     commit = provenance.get("commit")
     moved = sorted(set(files) ^ set(provenance.get("code", [])))
-    changed = _git("diff", "--name-only", commit, "--", *files) if commit else None
+    changed = git("diff", "--name-only", commit, "--", *files) if commit else None
     what = sorted(set((changed or "").split()) | set(moved))
     return f"its code changed since {(commit or 'an unknown commit')[:10]}: {', '.join(what) if what else 'its files'}"

@@ -67,10 +67,14 @@ class _Job:
     out_dir: Path
     device: str
     progress: bool
+    init: dict[str, torch.Tensor] | None = None  # network weights to start from (a warm start; the codec is refitted)
+    resample: bool = False  # train on a bootstrap resample of the training windows (an ensemble member)
 
 
-def _test_windows(table: pa.Table, length: int) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Test windows overall and per start distribution (the ``start`` column)."""
+def _test_windows(table: pa.Table | None, length: int) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Test windows overall and per start distribution (the ``start`` column); none without a test table."""
+    if table is None:
+        return {}
     out = {"all": _windows(table, length, "test split")}
     for kind in sorted(set(table["start"].to_pylist())):
         out[kind] = to_windows(table.filter(pa.compute.equal(table["start"], kind)), length)
@@ -86,9 +90,15 @@ def _fit_one(job: _Job) -> SeedResult:
     codec = Codec(**asdict(job.codec_cfg))
     codec.fit(job.one_step[:, 0], job.one_step[:, 1], job.one_step_dt)
     model = build_model(job.name, codec, **job.arch)
+    if job.init is not None:
+        model.load_state_dict({k: v for k, v in job.init.items() if not k.startswith("codec.") and ".codec." not in k}, strict=False)
     n_params = sum(p.numel() for p in model.parameters())
-    log.info("training %s seed %d: %d parameters, %d windows", job.name, job.seed, n_params, len(job.train_w[0]))
-    res = train_model(f"{job.name}/seed{job.seed}", model, job.train_w, job.val_w, job.cfg, gen, device, progress=job.progress)
+    train_w = job.train_w
+    if job.resample:
+        pick = np.random.default_rng(job.seed).integers(len(train_w[0]), size=len(train_w[0]))
+        train_w = tuple(x[pick] for x in train_w)
+    log.info("training %s seed %d: %d parameters, %d windows", job.name, job.seed, n_params, len(train_w[0]))
+    res = train_model(f"{job.name}/seed{job.seed}", model, train_w, job.val_w, job.cfg, gen, device, progress=job.progress)
     test_mse = {}
     for kind, w in job.test_w.items():
         s, a, dts = regular_steps(w, res.model.dt)
@@ -99,7 +109,7 @@ def _fit_one(job: _Job) -> SeedResult:
     res.model = res.model.cpu()
     save_checkpoint(path, job.name, res.model, job.arch, meta)
     log.info("%s seed %d: test MSE %.3g (best iteration %d) in %.1f s -> %s",
-             job.name, job.seed, test_mse["all"], res.best_iteration, res.seconds, path)
+             job.name, job.seed, test_mse.get("all", float("nan")), res.best_iteration, res.seconds, path)
     sample = torch.as_tensor(job.one_step[:64, 0], dtype=torch.float32)
     macs = macs_per_step(res.model, sample, torch.zeros(len(sample), dtype=torch.long))  # at the model's own step
     return SeedResult(job.seed, path, res, test_mse, n_params, macs)
@@ -115,7 +125,7 @@ def fit_seeds(
     codec_cfg: CodecConfig,
     cfg: TrainConfig,
     train_table: pa.Table,
-    test_table: pa.Table,
+    test_table: pa.Table | None,
     val_fraction: float,
     seeds: list[int],
     out_dir: str | Path,
@@ -123,15 +133,25 @@ def fit_seeds(
     gru_window: int,
     workers: int = 1,
     progress: bool = True,
+    *,
+    val_table: pa.Table | None = None,
+    init: list[dict[str, torch.Tensor]] | None = None,
+    resample: bool = False,
 ) -> list[SeedResult]:
     """Train ``name`` once per seed on the same data; save ``out_dir/seed<k>.pt`` for each.
 
-    The validation episodes (``val_fraction`` of the training episodes) pick the best checkpoint;
-    the test table gives ``test_mse``, the standardised one-step (teacher-forced) MSE. With
-    ``workers`` > 1, seeds train in that many processes at once (CPU only); results are identical.
+    The validation episodes (``val_fraction`` of the training episodes, or ``val_table`` where given: episodes
+    the caller keeps apart) pick the best checkpoint; the test table (optional) gives ``test_mse``, the
+    standardised one-step (teacher-forced) MSE. With ``workers`` > 1, seeds train in that many processes
+    at once (CPU only); results are identical.
+
+    ``init``: each seed's network weights to start from (a warm start: the codec is refitted to the data);
+    ``resample``: each seed trains on its own bootstrap resample of the training windows (ensemble members).
     """
     length = window_length(name, cfg.rollout_steps, gru_window)
-    fit_part, val_part = split_by_episode(train_table, val_fraction, seeds[0])
+    if init is not None and len(init) != len(seeds):
+        raise ValueError(f"init: {len(init)} weight sets for {len(seeds)} seeds")
+    fit_part, val_part = (train_table, val_table) if val_table is not None else split_by_episode(train_table, val_fraction, seeds[0])
     one_step = to_windows(fit_part, 1)
     if not MODELS[name].continuous_time and not np.all(train_table["dt"].to_numpy() == MODELS[name].dt):
         # Irregular steps: a discrete-time model takes each transition's dt as an input (the NODE integrates over it).
@@ -147,7 +167,8 @@ def fit_seeds(
     }
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     parallel = workers > 1 and len(seeds) > 1 and device.type == "cpu"
-    jobs = [_Job(k=k, seed=seed, progress=progress and not parallel, **common) for k, seed in enumerate(seeds)]
+    jobs = [_Job(k=k, seed=seed, progress=progress and not parallel, init=None if init is None else init[k], resample=resample, **common)
+            for k, seed in enumerate(seeds)]
     if not parallel:
         return [_fit_one(job) for job in jobs]
     log.info("training %d seeds of %s in %d worker processes", len(seeds), name, workers)
