@@ -175,9 +175,10 @@ def main() -> None:
         raise SystemExit("mpc.seed and mpc.tuning_seed overlap: the tuning episodes must not be evaluation ones")
     if args.tune:
         steps = args.steps or LOW_BUDGET
+        provenance = record("benchmarks/dqn.py", {"steps": steps, "agent_seeds": list(TUNING_AGENT_SEEDS), "grid": GRID,
+                                                  "tuning_episodes": [tuning_seeds[0], tuning_seeds[-1]], "zoo": ZOO})  # the code as it starts
         result = tune(args.algos, steps, tuning_seeds, args.workers)
-        result["provenance"] = record("benchmarks/dqn.py", {"steps": steps, "agent_seeds": list(TUNING_AGENT_SEEDS), "grid": GRID,
-                                                             "tuning_episodes": [tuning_seeds[0], tuning_seeds[-1]], "zoo": ZOO})
+        result["provenance"] = provenance
         write_json(TUNING_FILE, result)
         for a in args.algos:
             print(a, {g: round(v["area_mean_return"], 1) for g, v in result[a]["grid"].items()}, "->", result[a]["chosen"])
@@ -196,12 +197,13 @@ def main() -> None:
             else:
                 overrides, key, chosen = {}, algo, "zoo"
             hp = hyperparameters(algo, overrides)
+            protocol = {"eval_seeds": [eval_seeds[0], eval_seeds[-1]], "hyperparameters": hp, "steps": steps, "config": chosen}
+            provenance = record("benchmarks/dqn.py", {"algo": algo, "seeds": args.seeds, **protocol})  # the code as it starts
             per_seed = run_all([(algo, hp, s, steps, eval_seeds) for s in args.seeds], args.workers)
             rounds = mean_rounds(per_seed)
-            protocol = {"eval_seeds": [eval_seeds[0], eval_seeds[-1]], "hyperparameters": hp, "steps": steps, "config": chosen}
             out[key] = {"rounds": rounds, "transitions_to_95": transitions_to(rounds), "per_seed": per_seed, "knows": "reward",
                         "data": "its own episodes from Acrobot-v1's resets", "protocol": protocol,
-                        "provenance": record("benchmarks/dqn.py", {"algo": algo, "seeds": args.seeds, **protocol})}
+                        "provenance": provenance}
             write_json(out_path, dict(sorted(out.items())))  # after each configuration: a stopped run keeps what finished
             walls = ", ".join(f"seed {s['seed']}: {s['seconds']:.0f} s" for s in per_seed)
             print(f"{key}: " + "; ".join(f"{r['transitions']}: {r['success_rate']:.0%} {r['mean_return']:.1f}" for r in rounds) + f" ({walls})")

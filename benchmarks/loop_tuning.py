@@ -36,7 +36,7 @@ from nodempc.planning.knowledge import shaping_cost
 from nodempc.provenance import record
 from nodempc.studies import mbrl
 
-SPEED_SCALES = (2.5, 5.0, 10.0, 20.0, 40.0)
+SPEED_SCALES = (2.5, 5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0, 640.0)
 EPSILONS = (0.0, 0.1, 0.3)
 COLLECTION = ((1, 200), (2, 200), (4, 100))  # (episodes_per_round, collect_max_steps): about the same data per round at most
 TUNING_LOOP_SEEDS = (50, 51)
@@ -79,7 +79,7 @@ def run_setting(settings: dict[str, Any], models: list[str], rounds: int, jobs: 
     return result
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", choices=["speed", "loop"], default=None)
     parser.add_argument("--models", nargs="+", default=["node", "mlp"])
@@ -88,17 +88,21 @@ def main() -> None:
     parser.add_argument("--work", default="benchmarks/.loop_tuning", help="the grid's loop files (kept: a rerun skips what ran)")
     args = parser.parse_args()
     params = load_params()
+    provenance = record("benchmarks/loop_tuning.py", {  # the code as it starts
+        "speed_scales": SPEED_SCALES, "epsilons": EPSILONS, "collection": COLLECTION, "loop_seeds": TUNING_LOOP_SEEDS, "budgets": SCORE_BUDGETS,
+        "tuning_episodes": [params.mpc.tuning_seed, params.mpc.tuning_episodes], "defaults": asdict(mbrl.LoopConfig()), "only": args.only})
     path = mbrl.TUNING_FILE
     result: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
     chosen = dict(result.get("chosen", {}))
     if args.only in (None, "speed"):
-        result["speed_scale"] = tune_speed_scale(params)
+        result["speed_scale"] = {**tune_speed_scale(params), "provenance": provenance}
         chosen["speed_scale"] = result["speed_scale"]["chosen"]
     if args.only in (None, "loop"):
         tmp = Path(args.work)
         tmp.mkdir(parents=True, exist_ok=True)
         base = {"speed_scale": chosen.get("speed_scale", mbrl.LoopConfig.speed_scale)}
-        eps = {str(e): run_setting({**base, "epsilon": e}, args.models, args.rounds, args.jobs, tmp) for e in EPSILONS}
+        first = {**base, "episodes_per_round": mbrl.LoopConfig.episodes_per_round, "collect_max_steps": mbrl.LoopConfig.collect_max_steps}
+        eps = {str(e): run_setting({**first, "epsilon": e}, args.models, args.rounds, args.jobs, tmp) for e in EPSILONS}
         best_eps = max(EPSILONS, key=lambda e: eps[str(e)])
         coll = {f"{n}x{cap}": run_setting({**base, "epsilon": best_eps, "episodes_per_round": n, "collect_max_steps": cap},
                                           args.models, args.rounds, args.jobs, tmp) for n, cap in COLLECTION}
@@ -107,13 +111,12 @@ def main() -> None:
         result["loop"] = {"epsilon": eps, "collection": coll, "models": args.models, "loop_seeds": list(TUNING_LOOP_SEEDS),
                           "rounds": args.rounds, "budgets": list(SCORE_BUDGETS),
                           "rule": "coordinate search: epsilon, then (episodes_per_round, collect_max_steps); highest mean return "
-                                  "at the last evaluation within each budget, averaged over budgets, seeds and models"}
+                                  "at the last evaluation within each budget, averaged over budgets, seeds and models", "provenance": provenance}
     result["chosen"] = chosen
-    result["provenance"] = record("benchmarks/loop_tuning.py", {"speed_scales": SPEED_SCALES, "epsilons": EPSILONS, "collection": COLLECTION,
-                                                                "tuning_episodes": [params.mpc.tuning_seed, params.mpc.tuning_episodes],
-                                                                "defaults": asdict(mbrl.LoopConfig())})
+    result["provenance"] = provenance  # the last invocation's; each step keeps its own
     write_json(path, result)
     print(f"chosen: {chosen} -> {path}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -327,6 +327,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             parser.error(f"loop seed {cfg.seed} would collect from evaluation or tuning episodes: change LoopConfig.collect_seed")
     threads = max(1, mpc.threads // args.jobs)
     study = f"mbrl-{time.strftime('%Y%m%dT%H%M%S')}"
+    code = record("nodempc.studies.mbrl", None)  # the code as it starts
     work = [(cfg, threads, study) for cfg in jobs]
     if args.jobs > 1 and len(work) > 1:
         with multiprocessing.get_context("spawn").Pool(min(args.jobs, len(work))) as pool:
@@ -340,9 +341,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         groups.setdefault(cfg.entry, []).append(res)
     for key, per_seed in groups.items():
         settings = {k: v for k, v in per_seed[0]["config"].items() if k != "seed"}
-        out[key] = {**summarize_seeds(per_seed), "provenance": record("nodempc.studies.mbrl", {
+        out[key] = {**summarize_seeds(per_seed), "provenance": {**code, "params": {
             "loop": settings, "seeds": [r["config"]["seed"] for r in per_seed], "planner": mpc.planner.model_dump(),
-            "physics_cost": mpc.cost.model_dump(), "train": params.train.model_dump(), "study": study})}
+            "physics_cost": mpc.cost.model_dump(), "train": params.train.model_dump(), "study": study}}}
     from nodempc.io import write_json
 
     write_json(out_path, dict(sorted(out.items())))
