@@ -409,41 +409,40 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/provenance.py
+      - src/nodempc/seeding.py
       - src/nodempc/stats.py
       - src/nodempc/data
-      - src/nodempc/models/__init__.py
-      - src/nodempc/models/base.py
-      - src/nodempc/models/gru.py
-      - src/nodempc/models/mlp.py
-      - src/nodempc/models/node.py
-      - src/nodempc/models/training.py
-      - src/nodempc/planning/__init__.py
-      - src/nodempc/planning/costs.py
-      - src/nodempc/planning/episodes.py
-      - src/nodempc/planning/fused.py
-      - src/nodempc/planning/mpc.py
-      - src/nodempc/planning/optimizers.py
-      - src/nodempc/planning/tasks/__init__.py
-      - src/nodempc/planning/tasks/base.py
-      - src/nodempc/planning/tasks/low_effort.py
-      - src/nodempc/planning/tasks/reach.py
-      - src/nodempc/planning/tasks/rest.py
-      - src/nodempc/planning/tasks/stay_up.py
-      - src/nodempc/planning/tasks/summary.py
-      - src/nodempc/planning/tasks/swing_up.py
-      - src/nodempc/planning/tasks/tip_height.py
+      - src/nodempc/evaluation
+      - src/nodempc/models
+      - src/nodempc/planning
       - src/nodempc/plants
       - src/nodempc/report/__init__.py
       - src/nodempc/report/build.py
       - src/nodempc/report/continuous.py
       - src/nodempc/report/datasize.py
+      - src/nodempc/report/loop.py
       - src/nodempc/report/plotting.py
       - src/nodempc/report/results.py
       - src/nodempc/report/tables.py
       - src/nodempc/report/tasks.py
+      - src/nodempc/studies/__init__.py
+      - src/nodempc/studies/mbrl.py
       - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/registry.py
       - src/nodempc/tracking/runs.py
       - src/nodempc/tracking/timings.py
+      - benchmarks/dqn.py
+      - stages/collect.py
+      - stages/horizon.py
+      - stages/horizon_dt.py
+      - stages/mpc.py
+      - stages/rates.py
+      - stages/split.py
+      - stages/tasks.py
+      - stages/train.py
+      - stages/validate.py
       - presets/results
       - metrics/mbrl.json
       - benchmarks/dqn.json

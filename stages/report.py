@@ -17,6 +17,7 @@ from nodempc.config import Params
 from nodempc.io import write_text
 from nodempc.report import continuous as report_continuous
 from nodempc.report import datasize as report_data
+from nodempc.report import loop as report_loop
 from nodempc.report import plotting
 from nodempc.report import tasks as report_tasks
 from nodempc.report.build import presets_section, render
@@ -52,7 +53,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
         datasize = Path(args.presets) / "datasize.json"
         mbrl, dqn = read_metrics(args.mbrl), read_metrics(args.dqn)  # committed results of runs outside the pipeline
         loop_fig = "figures/mbrl.png"
-        plotting.learning_vs_transitions(report_data.loop_curves(mbrl, dqn), out.parent / loop_fig)
+        report_loop.figure(report_loop.curves(mbrl, dqn), out.parent / loop_fig)
         data = report_data.section(read_metrics(datasize) if datasize.is_file() else None, dqn,
                                    os.path.relpath(args.presets, out.parent), mbrl, loop_fig, params.stats.model_dump())
         suite = report_tasks.section(params.model_dump(), read_metrics(metrics / "tasks.json"), figures, dqn)
@@ -71,5 +72,5 @@ if __name__ == "__main__":
     parser.add_argument("--presets", default="presets/results", help="exported preset experiments")
     parser.add_argument("--presets-spec", default="presets/ablation.yaml")
     parser.add_argument("--mbrl", default="metrics/mbrl.json", help="the model-based RL loop's results (python -m nodempc.studies.mbrl)")
-    parser.add_argument("--dqn", default="benchmarks/dqn.json", help="the model-free peer's (python benchmarks/dqn.py)")
+    parser.add_argument("--dqn", default="benchmarks/dqn.json", help="the model-free peers' (python benchmarks/dqn.py)")
     run_stage("report", main, parser)

@@ -14,7 +14,8 @@ from conftest import ROOT
 import nodempc.config as config
 from nodempc.planning.tasks import TASKS
 from nodempc.plants import PLANTS, Plant
-from nodempc.provenance import closure, imports_of, module_name, modules
+from nodempc.provenance import closure, code_files, imports_of, module_name, modules
+from nodempc.report.loop import JUDGED
 
 SRC = ROOT / "src"
 PACKAGE = SRC / "nodempc"
@@ -81,6 +82,11 @@ def _stages() -> dict[str, dict]:
     return {name: stage.get("do", stage) for name, stage in spec.items()}
 
 
+def judges_staleness(mods: set[str]) -> bool:
+    """Whether one of these modules (other than provenance itself) calls ``provenance.is_stale``."""
+    return any("is_stale(" in modules()[m].read_text() for m in mods if m != "nodempc.provenance")
+
+
 @pytest.mark.parametrize("stage", list(yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]))
 def test_each_stage_depends_on_exactly_the_library_code_it_runs(stage):
     """A module a stage imports but does not list would not rerun it when changed (stale results); one it lists
@@ -89,6 +95,13 @@ def test_each_stage_depends_on_exactly_the_library_code_it_runs(stage):
     script = next(d for d in spec["deps"] if d.startswith("stages/") and d != "stages/_env.py")
     listed = set().union(*(_expand(d) for d in spec["deps"] if d.startswith("src/")))
     runs = closure(ROOT / script)
+    if judges_staleness(runs):  # it says which study results are stale: it reads their code too
+        judged = {f for e in JUDGED for f in code_files(e)}
+        runs |= {module_name(ROOT / f) for f in judged if f.startswith("src/")}
+        covered = {f for d in spec["deps"] for f in ([str(p.relative_to(ROOT)) for p in (ROOT / d).rglob("*")] if (ROOT / d).is_dir() else [d])}
+        # dvc.yaml itself cannot be a DVC dependency: a changed stage definition shows in the stages' own code
+        missing = sorted(f for f in judged if not f.startswith("src/") and f not in covered and f != "dvc.yaml")
+        assert not missing, f"{stage}: judges study results made by code it does not list in dvc.yaml: {missing}"
     assert not runs - listed, f"{stage}: add to its deps in dvc.yaml: {sorted(modules()[m].relative_to(ROOT).as_posix() for m in runs - listed)}"
     assert not listed - runs, f"{stage}: its deps in dvc.yaml list code it never imports: {sorted(listed - runs)}"
 

@@ -76,6 +76,28 @@ def closure(path: Path) -> set[str]:
     return seen
 
 
+PIPELINE = "dvc.yaml"  # the entry of a result made by the pipeline itself (an exported DVC experiment)
+
+
+def pipeline_code(root: Path = ROOT, dvc_yaml: str | None = None) -> list[str]:
+    """dvc.yaml and every code path (under src/ or stages/) one of its stages depends on, as the file stands
+    (or as ``dvc_yaml``'s text says)."""
+    import yaml
+
+    stages = yaml.safe_load(dvc_yaml if dvc_yaml is not None else (root / PIPELINE).read_text())["stages"]
+    deps = {d for st in stages.values() for d in (st.get("deps") or []) + ((st.get("do") or {}).get("deps") or []) if isinstance(d, str)}
+    return [PIPELINE, *sorted(d for d in deps if d.startswith(("src/", "stages/")))]
+
+
+def _expand(paths: list[str], listing: Any) -> list[str]:
+    """Folder deps -> their source files (``listing(folder)``: the files under it), sorted; bytecode left out."""
+    out = []
+    for p in paths:
+        found = listing(p)
+        out += found if found else [p]
+    return sorted({f for f in out if "__pycache__" not in f and not f.endswith(".pyc")})
+
+
 def entry_path(entry: str) -> Path:
     """A script path relative to the repository (``benchmarks/dqn.py``) or a nodempc module (``nodempc.studies.mbrl``)."""
     if entry in modules():
@@ -87,9 +109,14 @@ def entry_path(entry: str) -> Path:
 
 
 def code_files(entry: str) -> list[str]:
-    """The entry's file and every nodempc file it imports, as sorted paths relative to the repository."""
+    """The entry's file and every nodempc file it imports, as sorted paths relative to the repository; for the
+    pipeline (``dvc.yaml``), every file of the code its stages depend on."""
+    if entry == PIPELINE:
+        return _expand(pipeline_code(), lambda p: [str(f.relative_to(ROOT)) for f in sorted((ROOT / p).rglob("*")) if f.is_file()]
+                       if (ROOT / p).is_dir() else [])
     path = entry_path(entry)
-    files = {path, *(modules()[m] for m in closure(path))}
+    packages = {".".join(entry.split(".")[:k]) for k in range(1, entry.count(".") + 1)} if entry in modules() else set()
+    files = {path, *(modules()[m] for m in closure(path) | packages)}
     return sorted(str(p.relative_to(ROOT)) for p in files)
 
 
@@ -109,6 +136,23 @@ def git(*args: str, cwd: Path | None = None) -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip()
+
+
+def record_at(commit: str, entry: str, params: Any) -> dict[str, Any] | None:
+    """The provenance of a result made at ``commit`` by the pipeline (``entry`` = ``dvc.yaml``: an exported DVC experiment),
+    from git's objects; None where the commit is not in this clone. ``dirty`` is unknown (None): a DVC experiment runs
+    on the commit plus the workspace's changes, and the export does not record them."""
+    if entry != PIPELINE:
+        raise ValueError(f"record_at reads the pipeline's code at a commit; {entry!r} is recorded by record() as it runs")
+    text = git("show", f"{commit}:{PIPELINE}")
+    if text is None:
+        return None
+    files = _expand(pipeline_code(dvc_yaml=text), lambda p: (git("ls-tree", "-r", "--name-only", commit, "--", p + "/") or "").split())
+    h = hashlib.sha256()
+    for f in files:
+        blob = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:{f}"], capture_output=True, check=False).stdout
+        h.update(f.encode() + b"\0" + blob + b"\0")
+    return {"commit": commit, "dirty": None, "code_digest": h.hexdigest(), "entry": entry, "code": files, "params": params}
 
 
 def record(entry: str, params: Any) -> dict[str, Any]:
@@ -134,4 +178,5 @@ def is_stale(provenance: Any) -> str | None:
     moved = sorted(set(files) ^ set(provenance.get("code", [])))
     changed = git("diff", "--name-only", commit, "--", *files) if commit else None
     what = sorted(set((changed or "").split()) | set(moved))
-    return f"its code changed since {(commit or 'an unknown commit')[:10]}: {', '.join(what) if what else 'its files'}"
+    listed = ", ".join(what[:5]) + (f" and {len(what) - 5} more" if len(what) > 5 else "")
+    return f"its code changed since {(commit or 'an unknown commit')[:10]}: {listed or 'its files'}"

@@ -1,5 +1,5 @@
-"""The report's data-efficiency section: the data-size study (presets/results/datasize.json), the model-based RL
-loop (metrics/mbrl.json) and the model-free peer (benchmarks/dqn.json), each shown only once it has been run."""
+"""The report's data-efficiency section: the data-size study (presets/results/datasize.json), then the model-based RL
+loop beside the model-free agents (``report.loop``), each shown only once it has been run."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from nodempc.report import loop
 from nodempc.report.tables import table
 
 MODELS = ("gru", "mlp", "node")
@@ -74,6 +75,18 @@ def _verdict_cell(c: Mapping[str, Any] | None) -> str:
     return f"{sl['mean_diff']:+.1f} [{lo:+.1f}, {hi:+.1f}]: {c['verdict']}"
 
 
+def _replicates(study: Sequence[Mapping[str, Any]], summary: Mapping[str, Any]) -> str:
+    """What a replicate is in the rows read, and which commits the experiments ran on."""
+    shared = sorted({r["experiment"] for r in study if r.get("data", "shared") == "shared"} - {"default"})
+    commits = sorted({(p or {}).get("commit") or "unknown" for p in (summary.get("experiments") or {}).values()})
+    made = f" The experiments ran at commit{'s' if len(commits) > 1 else ''} {', '.join(f'`{c[:8]}`' for c in commits)}." if commits else ""
+    if not shared:
+        return "each replicate is the pipeline at its own seed: its own dataset and model, so the intervals hold the data's variance." + made
+    return (f"**{len(shared)} of its experiments share one dataset among their model seeds** (the older layout): their seed-level "
+            "intervals hold the training's variance only, not the data's; `python -m nodempc.studies.datasize run` reruns the study "
+            "with a dataset per replicate." + made)
+
+
 def datasize_section(summary: Mapping[str, Any] | None, figure: str | None, margin_fraction: float = 0.02, alpha: float = 0.05) -> list[str]:
     if not summary or not summary.get("rows"):
         return []
@@ -86,6 +99,9 @@ def datasize_section(summary: Mapping[str, Any] | None, figure: str | None, marg
         f"{summary['rules']['iterations']} iterations (validation picks the checkpoint), evaluated by the pipeline's own "
         "horizon and MPC stages (20 Gymnasium episodes from reset with each model seed). Each cell: MPC success, the mean over "
         "the model seeds (their range), mean steps, and the valid horizon [steps] on `energy_bounded` / `swing_up` (mean over seeds).",
+        "",
+        loop.source_line("presets/results/datasize.json", summary).removesuffix(".") + " for the oldest experiment it reads; "
+        + _replicates(study, summary),
         "",
     ]
     for start in sorted({r["start"] for r in study}):
@@ -129,130 +145,11 @@ def _n(x: int | None, largest: int | None = None) -> str:
     return f"{x:,}"
 
 
-def dqn_section(dqn: Mapping[str, Any] | None) -> list[str]:
-    if not dqn or "dqn" not in dqn:
-        return []
-    d = dqn["dqn"]
-    seeds = [s["seed"] for s in d["per_seed"]]
-    lo, hi = d["protocol"]["eval_seeds"]
-    rows = [[f"{r['transitions']:,}", f"{r['success_rate']:.0%}", f"{r['mean_return']:.1f}", f"{r['mean_steps']:.0f}"] for r in d["rounds"]]
-    return [
-        "### The model-free peer: DQN",
-        "",
-        f"`python benchmarks/dqn.py` ([`benchmarks/dqn.json`](../benchmarks/dqn.json)): Stable-Baselines3 DQN with the RL Zoo's "
-        f"Acrobot-v1 hyperparameters, agent seeds {', '.join(map(str, seeds))}; its greedy policy evaluated at each checkpoint on "
-        f"episode seeds {lo}-{hi} (the MPC evaluation's), mean over agent seeds. First checkpoint at >= 95% success: "
-        f"{_n(d['transitions_to_95'])} env transitions.",
-        "",
-        table(["env transitions", "success", "mean return", "mean steps"], rows),
-        "",
-    ]
-
-
-BUDGETS = (500, 1000, 2000)  # env transitions at which the loop's targets are read
-
-
-def at_budget(rounds: Sequence[Mapping[str, Any]], budget: int) -> Mapping[str, Any] | None:
-    """The last evaluation of one seed's curve taken with at most ``budget`` env transitions (None if none)."""
-    within = [r for r in rounds if r["transitions"] <= budget]
-    return within[-1] if within else None
-
-
-def first_reaching(rounds: Sequence[Mapping[str, Any]], success: float, ret: float) -> int | None:
-    """Env transitions of the first evaluation with success >= ``success`` and mean return >= ``ret``."""
-    return next((int(r["transitions"]) for r in rounds if r["success_rate"] >= success and r["mean_return"] >= ret), None)
-
-
-def budget_cell(per_seed: Sequence[Sequence[Mapping[str, Any]]], budget: int) -> str:
-    got = [at_budget(rs, budget) for rs in per_seed]
-    if any(g is None for g in got):
-        return "-"
-    sr = sum(g["success_rate"] for g in got) / len(got)
-    ret = sum(g["mean_return"] for g in got) / len(got)
-    at = sum(g["transitions"] for g in got) / len(got)
-    return f"{sr:.0%}, {ret:.1f} (at {at:,.0f})"
-
-
-def firsts(per_seed: Sequence[Sequence[Mapping[str, Any]]], success: float, ret: float) -> str:
-    hits = [first_reaching(rs, success, ret) for rs in per_seed]
-    return " / ".join("never" if h is None else f"{h:,}" for h in hits)
-
-
-def loop_curves(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None) -> dict[str, list[list[Mapping[str, Any]]]]:
-    """Each controller's per-seed curves: the loops' rounds (random-data-only entries, ``<key>@<n>``, left out) and DQN's."""
-    curves = {k: [s["rounds"] for s in v["per_seed"]] for k, v in sorted((mbrl or {}).items()) if "@" not in k}
-    if dqn and "dqn" in dqn:
-        curves["dqn"] = [s["rounds"] for s in dqn["dqn"]["per_seed"]]
-    return curves
-
-
-def mbrl_section(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, figure: str | None) -> list[str]:
-    if not mbrl:
-        return []
-    curves = loop_curves(mbrl, dqn)
-    any_cfg = next(v["per_seed"][0]["config"] for k, v in mbrl.items() if "@" not in k)
-    rows = [[k, str(len(c)), *[budget_cell(c, b) for b in BUDGETS], firsts(c, 0.95, -80), firsts(c, 0.95, -70)] for k, c in curves.items()]
-    out = [
-        "## The model-based RL loop beside DQN",
-        "",
-        "`python -m nodempc.studies.mbrl` ([`metrics/mbrl.json`](../metrics/mbrl.json)): each loop gets only what an agent on Acrobot-v1 gets, "
-        f"episodes from Gymnasium's reset and its own actions. It starts from {any_cfg['initial_transitions']} random transitions "
-        f"(episodes of {any_cfg['initial_episode_length']} steps); each round trains on everything so far (warm-started), is evaluated "
-        f"with MPC on the {any_cfg['eval_episodes']} episode seeds from {any_cfg['eval_seed']} (the mpc stage's and DQN's, never used to "
-        f"collect), then collects {any_cfg['episodes_per_round']} MPC episodes of at most {any_cfg['collect_max_steps']} steps with "
-        f"epsilon = {any_cfg['epsilon']} random actions. `<model>_x<K>`: an ensemble of K bootstrapped members, planned with "
-        "trajectory sampling over them. DQN: `benchmarks/dqn.py`, evaluated the same way at its checkpoints.",
-        "",
-        "Cells: success and mean return at the last evaluation within the budget of env transitions, and the transitions it was "
-        "taken at (mean over seeds; `-`: a seed has no evaluation that early; a loop that stopped earlier shows its last); "
-        "then, per seed, the env transitions of its first evaluation with >= 95% success and mean "
-        "return >= -80 (the target: <= 1,000), and with >= -70 (target: <= 2,000).",
-        "",
-        table(["controller", "seeds", *[f"<= {b:,}" for b in BUDGETS], ">= 95% and >= -80 at", ">= 95% and >= -70 at"], rows),
-        "",
-    ]
-    if figure:
-        out += [f"![return and success against env transitions]({figure})", ""]
-    random_only = {k: v for k, v in mbrl.items() if "@" in k}
-    if random_only:
-        cells = [[k.partition("@")[2], k.partition("@")[0], str(len(v["per_seed"])), f"{v['rounds'][0]['success_rate']:.0%}",
-                  f"{v['rounds'][0]['mean_return']:.1f}", f"{v['rounds'][0]['mean_steps']:.0f}", _vs_single(k, mbrl)]
-                 for k, v in sorted(random_only.items(), key=lambda kv: (int(kv[0].partition("@")[2]), kv[0]))]
-        out += ["Random data alone (the loop's round 0 at other sizes, `--rounds 0 --initial N`): the ensemble against the single "
-                "model on the same reset-only random transitions (the same seed draws the same data), mean over seeds. Last column: "
-                "the ensemble's steps minus the single model's, paired over the same seeds and episode seeds, 95% t interval.", "",
-                table(["random transitions", "controller", "seeds", "success", "mean return", "mean steps", "vs single [steps]"], cells), ""]
-    return out
-
-
-def ensemble_vs_single(ensemble: Mapping[str, Any], single: Mapping[str, Any]) -> dict[str, Any] | None:
-    """Round 0's steps of an ensemble minus the single model's, paired by seed and episode seed (None without episodes):
-    ``stats.vs_reference`` of the per-seed differences (the seed is the replicate; no equivalence margin)."""
-    from nodempc.stats import vs_reference
-
-    by_seed = {s["config"]["seed"]: s["rounds"][0].get("episode_steps") for s in single["per_seed"]}
-    pairs = [(s["rounds"][0].get("episode_steps"), by_seed.get(s["config"]["seed"])) for s in ensemble["per_seed"]]
-    if not pairs or any(a is None or b is None or len(a) != len(b) for a, b in pairs):
-        return None
-    import numpy as np
-
-    diffs = np.array([np.subtract(a, b) for a, b in pairs], dtype=np.float64)  # (seeds, episodes)
-    out = vs_reference(diffs, np.zeros(diffs.shape[1]), margin=0.0)
-    return {"mean_diff_steps": out.pop("mean_diff"), **out}
-
-
-def _vs_single(key: str, mbrl: Mapping[str, Any]) -> str:
-    name, _, n = key.partition("@")
-    if "_x" not in name:
-        return ""
-    single = mbrl.get(f"{name.split('_x')[0]}@{n}")
-    p = ensemble_vs_single(mbrl[key], single) if single else None
-    return f"{_diff(p)}: {p['verdict']}" if p else "-"
-
-
 def section(summary: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, results_rel: str,
             mbrl: Mapping[str, Any] | None = None, loop_figure: str | None = None, stats: Mapping[str, Any] | None = None) -> list[str]:
-    """The data-efficiency section; ``stats``: params.yaml's ``stats`` (the equivalence margin and alpha of the verdicts)."""
+    """The data-efficiency section: the data-size study, then the loop beside the model-free agents (``report.loop``);
+    ``stats``: params.yaml's ``stats`` (the equivalence margin and alpha of the verdicts)."""
     fig = os.path.join(results_rel, "datasize.png") if summary and summary.get("rows") else None
     st = stats or {"equivalence_margin": 0.02, "alpha": 0.05}
-    return [*datasize_section(summary, fig, st["equivalence_margin"], st["alpha"]), *mbrl_section(mbrl, dqn, loop_figure), *dqn_section(dqn)]
+    return [*datasize_section(summary, fig, st["equivalence_margin"], st["alpha"]), *loop.section(mbrl, dqn, loop_figure, st),
+            *loop.model_free_section(dqn)]

@@ -204,8 +204,8 @@ def continuous_time(horizon_dt: Mapping[str, Any] | None, rates: Mapping[str, An
     return out
 
 
-def data_efficiency(datasize: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None) -> list[str]:
-    """The data-size study's success by size and model, and DQN's learning curve; nothing without the files."""
+def data_efficiency(datasize: Mapping[str, Any] | None) -> list[str]:
+    """The data-size study's success by size and model; nothing without the file (the model-free agents: ``model_based_loop``)."""
     out = []
     if datasize and datasize.get("rows"):
         rows = datasize["rows"]
@@ -224,13 +224,6 @@ def data_efficiency(datasize: Mapping[str, Any] | None, dqn: Mapping[str, Any] |
                     f" success and mean steps, mean over {n_seeds} model seeds on 20 episodes; the oracle's steps for scale):", "",
                     *_lines(["transitions", "oracle steps", "gru", "mlp", "node"],
                             [[f"{n:,}", f"{oracle[n]:.0f}", *[cell(n, m) for m in ("gru", "mlp", "node")]] for n in sizes]), ""]
-    if dqn and "dqn" in dqn:
-        d = dqn["dqn"]
-        first, last = d["transitions_to_95"], d["rounds"][-1]
-        reached = f"first >= 95% success at {first:,} env transitions" if first else "never >= 95% success"
-        out += [f"DQN (Stable-Baselines3, the RL Zoo's hyperparameters, {len(d['per_seed'])} agent seeds; [`benchmarks/dqn.json`]"
-                f"(benchmarks/dqn.json)), greedy on the MPC evaluation's episode seeds: {reached}; after {last['transitions']:,}:"
-                f" {last['success_rate']:.0%} success, mean return {last['mean_return']:.1f}.", ""]
     return out
 
 
@@ -258,19 +251,20 @@ def ablation(presets: Mapping[str, Mapping[str, Any]], docs: Mapping[str, str]) 
 
 
 def model_based_loop(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None) -> list[str]:
-    """The loop beside DQN at the issue's budgets of env transitions (the report's table, from the same helpers)."""
+    """The loop beside the model-free agents at budgets of training transitions (the report's table, from the same helpers)."""
     if not mbrl:
         return []
-    from nodempc.report import datasize as report_data
+    from nodempc.report import loop
 
-    curves = report_data.loop_curves(mbrl, dqn)
-    rows = [[k, str(len(c)), *[report_data.budget_cell(c, b) for b in report_data.BUDGETS], report_data.firsts(c, 0.95, -80)]
-            for k, c in curves.items()]
-    return ["Model-based RL loop beside DQN ([`metrics/mbrl.json`](metrics/mbrl.json), [`benchmarks/dqn.json`](benchmarks/dqn.json);"
-            " success and mean return on the 20 evaluation episodes at the last evaluation within each budget of env transitions"
-            " and the transitions it was taken at, mean over seeds (the ensembles ran 3 rounds); then each seed's first evaluation"
-            " with >= 95% success and return >= -80):", "",
-            *_lines(["controller", "seeds", *[f"<= {b:,}" for b in report_data.BUDGETS], ">= 95% and >= -80 at"], rows), ""]
+    cs = loop.curves(mbrl, dqn)
+    stale = [k for k, c in cs.items() if not loop.is_current(c["entry"])]
+    note = (f" Made by code that has changed since, or older code: {', '.join(f'`{k}`' for k in stale)} (`make status`)." if stale else "")
+    return ["Model-based RL loop beside DQN and QR-DQN ([`metrics/mbrl.json`](metrics/mbrl.json), [`benchmarks/dqn.json`](benchmarks/dqn.json);"
+            " success and mean return [95% t interval over seeds] at the last evaluation within each budget of training transitions,"
+            " and the transitions it was taken at; empty: the run stopped before the budget. `knows`: what the controller's cost knows"
+            " beyond the env's reward: `physics` the plant's masses, `shaping` tip height and speed from the predicted angles, `reward`"
+            f" nothing; the data each saw and the verdicts against the model-free agents: [`report/README.md`](report/README.md)).{note}", "",
+            *_lines(loop.BUDGET_HEADER, loop.budget_rows(cs)), ""]
 
 
 def task_suite(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]] | None) -> list[str]:
@@ -312,7 +306,7 @@ def render_block(src: Sources) -> str:
         "",
         *continuous_time(src.horizon_dt, src.rates, src.irregular),
         *task_suite(src.tasks),
-        *data_efficiency(src.datasize, src.dqn),
+        *data_efficiency(src.datasize),
         *model_based_loop(src.mbrl, src.dqn),
         *latency(src.bench),
         "Wall time of the last run of each stage ([`metrics/timings/`](metrics/timings/README.md); it excludes the interpreter's"

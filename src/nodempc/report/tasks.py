@@ -137,16 +137,21 @@ def _tradeoff(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mappin
 
 
 def _dqn(dqn: Mapping[str, Any] | None, samples: int) -> str:
-    if not dqn or "dqn" not in dqn:
+    """What the model-free agents saw and knew, beside the models' random data with its privileged starts."""
+    agents = {k: v for k, v in (dqn or {}).items() if isinstance(v, dict) and "per_seed" in v}
+    if not agents:
         return ""
-    d = dqn["dqn"]
-    seconds = [s["seconds"] for s in d["per_seed"]]
-    return (f" A model-free policy learns one reward: DQN ([`benchmarks/dqn.json`](../benchmarks/dqn.json)) took "
-            f"{d['protocol']['steps']:,} env steps and {min(seconds):.0f}-{max(seconds):.0f} s of training (with its checkpoint "
-            f"evaluations) per agent seed for the swing-up alone, first reaching 95% success at {d['transitions_to_95']:,} transitions; "
-            f"each task above would need a run of its own. The models above were trained once, on {samples:,} random-action "
-            "transitions, and took no further env step or training for any task: their cost per task is the planning below, "
-            "paid per action.")
+    parts = []
+    for k, d in sorted(agents.items()):
+        first = d.get("transitions_to_95")
+        reached = f"first reaching 95% success at {first:,} transitions" if first else "never reaching 95% success"
+        parts.append(f"`{k}` trained on {d['protocol']['steps']:,} env steps of its own, {reached}")
+    return (" A model-free policy learns one reward and knows nothing else ([`benchmarks/dqn.json`](../benchmarks/dqn.json): "
+            + "; ".join(parts) + "), from its own episodes from Gymnasium's reset; each task above would need a run of its own. "
+            f"The models above were trained once, on {samples:,} random-action transitions of which the `energy_bounded` half start "
+            "from simulator-set states no agent on Acrobot-v1 can reset to (privileged starts), and took no further env step or "
+            "training for any task; their planners' costs know what the task's cost uses (the swing-up's `hybrid`: the plant's "
+            "masses, `knows: physics`). Their cost per task is the planning below, paid per action.")
 
 
 def section(params: Mapping[str, Any], tasks: Mapping[str, Mapping[str, Mapping[str, Any]]] | None, figures: str,

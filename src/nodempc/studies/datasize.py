@@ -1,13 +1,20 @@
 """The data-size study: the whole pipeline at dataset sizes from 100 to 50,000 random transitions, as DVC experiments.
 
-Each (start distribution, size) is one experiment ``datasize-<start>-<size>`` of this commit, queued and run
-two at a time by DVC's queue (never inside the default ``dvc repro``), then exported like the ablation
-(``presets/results/datasize-<start>-<size>/``). ``rows`` flattens the exports into one row per
-(start, size, model, seed): the pipeline's own horizon and MPC metrics of each model seed.
+Each (start distribution, size, replicate) is one experiment ``datasize-<start>-<size>-r<k>`` of this commit: the
+pipeline with ``seed: k`` (its own collected data, split and model initialisation) and one model seed per
+architecture, so that a replicate is a dataset and a model, and the seed-level intervals over replicates hold the
+data's variance as well as the training's. Queued and run two at a time by DVC's queue (never inside the default
+``dvc repro``), then exported like the ablation (``presets/results/datasize-<start>-<size>-r<k>/``). ``rows``
+flattens the exports into one row per (start, size, model, replicate). Exports of the older layout
+(``datasize-<start>-<size>``: model seeds on one shared dataset) are read too, their rows marked ``data: shared``.
+
+``presets/results/datasize.json`` records the provenance of every experiment it reads (the pipeline's code at the
+commit each ran on, ``provenance.record_at``), and at its top the oldest of them.
 
     python -m nodempc.studies.datasize list                 # the experiments and their overrides
     python -m nodempc.studies.datasize run [JOBS] [START...]   # queue every one (of these starts), run JOBS at once (default 2), export each
     python -m nodempc.studies.datasize export               # export those that finished; write presets/results/datasize.json
+    python -m nodempc.studies.datasize summary              # rewrite presets/results/datasize.json from the exports alone
 
 Budget rules (the same for every model, as in the default):
 
@@ -19,8 +26,8 @@ Budget rules (the same for every model, as in the default):
 * the evaluation is the default's (20 MPC episodes with each of the 3 model seeds, the horizon sets) with the
   extra cost, the continuous-time queries and the rates stage trimmed to the plant's 0.2 s.
 
-The 50,000 mixture transitions are the default run (``metrics/``: the same data, budget and protocol); 50,000
-reset-only transitions are not run (about 25 minutes of the study's time on 2 cores).
+The 50,000 mixture transitions are the default run (``metrics/``: the same budget and protocol, its model seeds on one
+dataset: ``data: shared``); 50,000 reset-only transitions are not run (about 25 minutes of the study's time on 2 cores).
 """
 
 from __future__ import annotations
@@ -32,10 +39,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from nodempc.provenance import PIPELINE, git, record_at
 from nodempc.report.datasize import smallest  # the rule lives with the report that states it
 from nodempc.studies import presets
 
 SIZES = (100, 200, 500, 1000, 2000, 5000)  # run as experiments; 50,000 mixture transitions are the default run itself
+REPLICATES = 3  # datasets (and models) per size: replicate k is the pipeline at seed k
 STARTS = ("mixture", "reset")  # the default mixture of reset and energy-bounded starts; Gymnasium's reset only
 DEFAULT = ("mixture", 50000, Path("metrics"))  # the default pipeline: the same data, budget and evaluation protocol
 RESULTS = Path("presets/results")
@@ -59,14 +68,17 @@ def iterations(samples: int) -> int:
     return min(10_000, max(2_000, 2 * samples))
 
 
-def name(start: str, samples: int) -> str:
-    return f"datasize-{start}-{samples}"
+def name(start: str, samples: int, replicate: int | None = None) -> str:
+    """``datasize-<start>-<size>-r<k>``; without a replicate, the older layout's name (model seeds on one dataset)."""
+    return f"datasize-{start}-{samples}" + ("" if replicate is None else f"-r{replicate}")
 
 
-def overrides(start: str, samples: int) -> dict[str, Any]:
+def overrides(start: str, samples: int, replicate: int = 0) -> dict[str, Any]:
     """The -S overrides of one experiment (on the defaults)."""
     its = iterations(samples)
     out = {
+        "seed": replicate,
+        "train.common.seeds": 1,
         "collect.samples": samples,
         "collect.episode_length": episode_length(samples),
         "collect.start": start,
@@ -78,17 +90,28 @@ def overrides(start: str, samples: int) -> dict[str, Any]:
 
 
 def experiments(starts: tuple[str, ...] = STARTS) -> dict[str, dict[str, Any]]:
-    return {name(s, n): overrides(s, n) for s in starts for n in SIZES}
+    return {name(s, n, r): overrides(s, n, r) for s in starts for n in SIZES for r in range(REPLICATES)}
+
+
+def _found(results: Path, default: tuple[str, int, Path] | None) -> dict[str, tuple[str, int, Path, str]]:
+    """{experiment: (start, size, metrics folder, data)}: the replicate layout where exported, else the older one."""
+    found = {exp: (sets["collect.start"], sets["collect.samples"], results / exp / "metrics", "own") for exp, sets in experiments().items()
+             if (results / exp / "metrics").is_dir()}
+    for start in STARTS:
+        for n in SIZES:
+            if not any(v[0] == start and v[1] == n for v in found.values()) and (results / name(start, n) / "metrics").is_dir():
+                found[name(start, n)] = (start, n, results / name(start, n) / "metrics", "shared")
+    if default is not None:
+        found["default"] = (*default, "shared")
+    return found
 
 
 def rows(results: Path = RESULTS, default: tuple[str, int, Path] | None = DEFAULT) -> list[dict[str, Any]]:
     """One row per (start, size, model, seed) of the exported experiments (and of the default run, ``default``):
-    the valid horizons and MPC result of that seed."""
+    the valid horizons and MPC result of that seed; ``data``: ``own`` (a replicate's own dataset) or ``shared``
+    (the model seeds of one experiment share its dataset)."""
     out = []
-    found = {exp: (sets["collect.start"], sets["collect.samples"], results / exp / "metrics") for exp, sets in experiments().items()}
-    if default is not None:
-        found["default"] = default
-    for exp, (start, samples, d) in found.items():
+    for exp, (start, samples, d, data) in _found(results, default).items():
         if not ((d / "mpc.json").is_file() and (d / "horizon.json").is_file()):
             continue
         mpc, horizon = json.loads((d / "mpc.json").read_text()), json.loads((d / "horizon.json").read_text())
@@ -99,7 +122,7 @@ def rows(results: Path = RESULTS, default: tuple[str, int, Path] | None = DEFAUL
             train = json.loads((d / "train" / f"{model}.json").read_text())
             for k, seed in enumerate(mpc[model]["per_seed"]):
                 out.append({
-                    "experiment": exp, "start": start, "transitions": samples, "model": model,
+                    "experiment": exp, "start": start, "transitions": samples, "model": model, "data": data,
                     "seed": seed["seed"], "success_rate": seed["success_rate"], "mean_steps": seed["mean_steps"],
                     "episodes": seed["episodes"], "oracle_mean_steps": oracle["mean_steps"],
                     "test_mse": train["test_mse_per_seed"][k],
@@ -113,11 +136,8 @@ def rows(results: Path = RESULTS, default: tuple[str, int, Path] | None = DEFAUL
 def vs_oracle(results: Path = RESULTS, default: tuple[str, int, Path] | None = DEFAULT) -> dict[str, dict[str, dict[str, Any]]]:
     """{start: {size: {model: paired_vs_oracle}}}: each model's mean steps minus the oracle's over the same episode
     seeds (its seeds averaged first), with the 95% t interval, from each experiment's mpc.json."""
-    found = {exp: (sets["collect.start"], sets["collect.samples"], results / exp / "metrics") for exp, sets in experiments().items()}
-    if default is not None:
-        found["default"] = default
     out: dict[str, dict[str, dict[str, Any]]] = {}
-    for start, samples, d in found.values():
+    for start, samples, d, _ in _found(results, default).values():
         if (d / "mpc.json").is_file():
             mpc = json.loads((d / "mpc.json").read_text())
             paired = {m: mpc[m]["paired_vs_oracle"] for m in ("gru", "mlp", "node") if "paired_vs_oracle" in mpc.get(m, {})}
@@ -125,13 +145,37 @@ def vs_oracle(results: Path = RESULTS, default: tuple[str, int, Path] | None = D
     return {s: dict(sorted(v.items(), key=lambda kv: int(kv[0]))) for s, v in out.items()}
 
 
+def provenance(results: Path = RESULTS) -> dict[str, Any]:
+    """{"experiments": {name: provenance}} of every exported experiment read, and "provenance": the oldest's."""
+    per = {}
+    for exp, (_, _, d, _) in _found(results, None).items():
+        source = (d.parent / "SOURCE").read_text() if (d.parent / "SOURCE").is_file() else ""
+        commit = presets.export_commit(source)
+        params = (d.parent / "params.yaml").read_text() if (d.parent / "params.yaml").is_file() else None
+        per[exp] = (record_at(commit, PIPELINE, {"source": source.strip(), "overrides": _overrides_of(exp)}) if commit else None) or {
+            "commit": commit, "dirty": None, "code_digest": None, "entry": PIPELINE, "params": params}
+    when = {e: int(git("log", "-1", "--format=%ct", p["commit"]) or 0) if p.get("commit") else 0 for e, p in per.items()}
+    oldest = min(per, key=lambda e: when[e]) if per else None
+    return {"experiments": per, "provenance": per[oldest] if oldest else None}
+
+
+def _overrides_of(exp: str) -> dict[str, Any] | None:
+    if exp in experiments():
+        return experiments()[exp]
+    start, n = exp.removeprefix("datasize-").rsplit("-", 1)
+    return {k: v for k, v in overrides(start, int(n)).items() if k not in ("seed", "train.common.seeds")}
+
+
 def write_summary(results: Path = RESULTS) -> Path:
-    """presets/results/datasize.json ({"rows": [...], "smallest": {start: {model: ...}}}) and its figure."""
+    """presets/results/datasize.json ({"rows": [...], "smallest": {start: {model: ...}}, "provenance", ...}) and its figure."""
     table = rows(results)
     starts = [s for s in STARTS if any(r["start"] == s for r in table)]
     summary = {"rows": table, "smallest": {s: {m: smallest(table, s, m) for m in ("gru", "mlp", "node")} for s in starts},
                "vs_oracle": vs_oracle(results),
-               "rules": {"episode_length": "min(100, max(10, samples // 20))", "iterations": "min(10000, max(2000, 2 * samples))"}}
+               "rules": {"episode_length": "min(100, max(10, samples // 20))", "iterations": "min(10000, max(2000, 2 * samples))",
+                         "replicates": f"{REPLICATES} per size, each the pipeline at its own seed (data and model); older exports: "
+                                       "the model seeds of one dataset"},
+               **provenance(results)}
     SUMMARY.write_text(json.dumps(summary, indent=1) + "\n")
     if table:
         figure(table, results / "datasize.png")
@@ -214,6 +258,8 @@ def main(argv: list[str]) -> None:
         run(int(argv[1]) if len(argv) > 1 else 2, tuple(argv[2:]) or STARTS)
     elif argv[:1] == ["export"]:
         export_all()
+    elif argv[:1] == ["summary"]:
+        print(f"wrote {write_summary()}")
     else:
         raise SystemExit(__doc__)
 

@@ -99,6 +99,17 @@ def export(name: str, results: Path = RESULTS) -> Path:
     return out
 
 
+def export_commit(source: str) -> str | None:
+    """The commit a DVC experiment ref (refs/exps/<2>/<38>/<name>) was run on, or a workspace run's named commit."""
+    parts = source.strip().split()
+    ref = parts[0] if parts else ""
+    if ref.startswith("refs/exps/") and ref.count("/") >= 4:
+        _, _, a, b, _ = ref.split("/", 4)
+        return a + b
+    named = [w for w in parts if len(w) == 40 and all(c in "0123456789abcdef" for c in w)]
+    return named[0] if named else None
+
+
 def run_command(
     steps: dict[str, dict[str, Any]], step: str, rest: list[str], studies: dict[str, dict[str, Any]] | None = None, mode: str = "--temp"
 ) -> tuple[str, list[str]]:

@@ -19,6 +19,7 @@ import logging
 import os
 import signal
 import socket
+import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,8 +31,6 @@ os.environ.setdefault("DO_NOT_TRACK", "1")
 import mlflow  # noqa: E402
 from mlflow.entities import Metric, RunStatus  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
-
-from nodempc.provenance import git  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +115,11 @@ def tracking_uri() -> str:
 
 
 def git_commit(cwd: Path | None = None) -> str:
-    return git("rev-parse", "HEAD", cwd=cwd or Path.cwd()) or "unknown"
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, check=True, timeout=10)
+        return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
 
 
 # The pipeline's own git-tracked outputs: rewriting them is what a run does, not a code change.
@@ -125,7 +128,12 @@ _OUTPUTS = (":!dvc.lock", ":!metrics", ":!report", ":!presets/results")
 
 def git_dirty(cwd: Path | None = None) -> bool:
     """Whether tracked files other than the pipeline's outputs differ from the commit."""
-    return bool(git("status", "--porcelain", "--untracked-files=no", "--", ".", *_OUTPUTS, cwd=cwd or Path.cwd()))
+    try:
+        cmd = ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *_OUTPUTS]
+        out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=10)
+        return bool(out.stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        return False
 
 
 def pipeline_key(params: dict[str, Any]) -> str:
