@@ -7,7 +7,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := 1
 
-.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl server push pull
+.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl status server push pull
 
 venv: $(STAMP)
 
@@ -50,17 +50,27 @@ datasize: venv
 	$(RUN) python -m nodempc.studies.datasize run 2
 	$(RUN) dvc repro
 
-# The model-free peer: SB3 DQN with the RL Zoo's Acrobot-v1 hyperparameters -> benchmarks/dqn.json (~8 min per seed).
+# The model-free peers (benchmarks/dqn.py -> benchmarks/dqn.json): DQN's low-budget settings chosen on the tuning episodes
+# (~10 min), DQN and QR-DQN at them to 10k transitions (~10 min), then at the RL Zoo's settings to 100k (~55 min), 3 seeds each.
 dqn: venv
-	$(RUN) python benchmarks/dqn.py
+	$(RUN) python benchmarks/dqn.py --tune --algos dqn
+	$(RUN) python benchmarks/dqn.py --configs low
+	$(RUN) python benchmarks/dqn.py --configs zoo
 
-# The model-based RL loop (NODE, MLP, GRU, 3 seeds), 5-member ensembles over its first rounds, and single models
-# against ensembles on random data alone -> metrics/mbrl.json; the report draws them beside benchmarks/dqn.json.
+# The model-based RL loop (metrics/mbrl.json): its settings chosen on the tuning episodes (benchmarks/loop_tuning.py), the loop
+# (NODE, MLP, GRU x 3 seeds) planning with the shaping cost and with the physics cost, 5-member ensembles over its first rounds,
+# and single models against ensembles on random data alone; then the report draws them beside benchmarks/dqn.json.
 mbrl: venv
-	$(RUN) python -m nodempc.studies.mbrl
+	$(RUN) python benchmarks/loop_tuning.py --models node --rounds 4
+	$(RUN) python -m nodempc.studies.mbrl --knows shaping physics
 	$(RUN) python -m nodempc.studies.mbrl --models node mlp --members 5 --rounds 3
 	$(RUN) python -m nodempc.studies.mbrl --models node mlp --members 1 5 --rounds 0 --initial 500
 	$(RUN) dvc repro
+
+# Which study results (metrics/mbrl.json, benchmarks/dqn*.json, the loop's tuning, the data-size study, the exported
+# experiments under presets/results/) were made by code other than the code now: each with why.
+status: venv
+	$(RUN) python -m nodempc.studies.status
 
 bench: venv
 	$(RUN) python benchmarks/latency.py

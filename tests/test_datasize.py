@@ -16,7 +16,34 @@ def test_every_experiment_gives_valid_params_with_enough_episodes_to_split():
         assert episodes >= 10 and p.collect.episode_length >= p.train.gru.window + 2, name  # a GRU window fits an episode
         assert p.train.common.iterations % p.train.common.eval_every == 0 and p.mpc.rates == [] and p.mpc.extra_costs == []
     assert datasize.iterations(100) == 2000 and datasize.iterations(2000) == 4000 and datasize.iterations(50000) == 10000
-    assert len(datasize.experiments()) == len(datasize.SIZES) * len(datasize.STARTS)
+    assert len(datasize.experiments()) == len(datasize.SIZES) * len(datasize.STARTS) * datasize.REPLICATES
+    seeds = {(sets["collect.start"], sets["collect.samples"]): set() for sets in datasize.experiments().values()}
+    for sets in datasize.experiments().values():  # each replicate of a size: its own data (seed) and one model seed
+        seeds[(sets["collect.start"], sets["collect.samples"])].add(sets["seed"])
+        assert sets["train.common.seeds"] == 1
+    assert all(len(v) == datasize.REPLICATES for v in seeds.values())
+
+
+def test_rows_say_whether_a_replicate_had_its_own_data(tmp_path):
+    import json
+
+    def export(name, seeds):
+        d = tmp_path / name / "metrics"
+        (d / "train").mkdir(parents=True)
+        mpc = {"oracle": {"mean_steps": 66.0}, **{m: {"per_seed": [{"seed": s, "success_rate": 1.0, "mean_steps": 70.0, "episodes": 20}
+                                                                   for s in seeds]} for m in ("gru", "mlp", "node")}}
+        (d / "mpc.json").write_text(json.dumps(mpc))
+        (d / "horizon.json").write_text(json.dumps({m: {"reset": {"valid_horizon": 9.0}} for m in ("gru", "mlp", "node")}))
+        for m in ("gru", "mlp", "node"):
+            (d / "train" / f"{m}.json").write_text(json.dumps({"test_mse_per_seed": [0.1] * len(seeds)}))
+
+    export("datasize-mixture-100-r0", [0])
+    export("datasize-mixture-100-r1", [1])
+    export("datasize-mixture-200", [0, 1, 2])  # the older layout, read where no replicate of its size was exported
+    export("datasize-mixture-100", [0, 1, 2])  # superseded by the replicates of the same size
+    rows = datasize.rows(tmp_path, default=None)
+    by = {(r["transitions"], r["data"]) for r in rows}
+    assert by == {(100, "own"), (200, "shared")} and len(rows) == 3 * 2 + 3 * 3
 
 
 def _row(n, model, seed, success, steps):
@@ -46,4 +73,5 @@ def test_smallest_sizes_need_every_seed():
     assert "node 500 / 1,000" in text and "gru not by 1,000 / not by 1,000" in text and "every larger size run (up to 1,000)" in text
     # Recomputed at seed level from the rows (each seed's mean steps minus the oracle's 66; t over the 2 seeds; Holm over 3)
     assert "../presets/results/datasize.png" in text and "| 1,000 | - | - | +4.5 [-1.9, +10.9]: no detectable difference |" in text
+    assert "**older code** (no provenance)" in text and "share one dataset among their model seeds" in text  # rows without `data`
     assert report_data.section(None, None, "x") == []

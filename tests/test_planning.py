@@ -310,3 +310,29 @@ def test_an_ensemble_of_copies_plans_as_its_member_and_disagreement_changes_plan
     assert not np.array_equal(mixed[0].actions, mixed[1].actions)
     with pytest.raises(ValueError, match="recurrent"):
         make_controller("gru", planner, CostParams(), [_tiny("gru")])
+
+
+def test_the_shaping_cost_reads_angles_alone_and_every_cost_says_what_it_knows(monkeypatch):
+    from nodempc.planning import costs
+    from nodempc.planning.knowledge import KNOWS, knows, shaping_cost, tip_speed
+
+    assert set(costs.COSTS) <= set(KNOWS) and knows("random", "hybrid") == "reward" and knows("node", "hybrid") == "physics"
+    assert knows("node", "shaping") == "shaping" and KNOWS["tip_energy"] == "physics"  # tip_energy uses g
+    # The tip's speed from consecutive predicted positions: link 1 swinging at w rad/s with link 2 aligned moves the tip at 2 w m/s.
+    w, dt = 1.0, 0.01
+    th = torch.arange(5, dtype=torch.float64) * w * dt
+    states = torch.stack([th, torch.zeros_like(th), torch.full_like(th, w), torch.zeros_like(th)], -1)[None]
+    torch.testing.assert_close(tip_speed(states, dt), torch.full((1, 5), 2 * w, dtype=torch.float64), rtol=1e-4, atol=0)
+    # No masses, no g and no joint velocities: changing them leaves the cost as it was, unlike hybrid's.
+    torch.manual_seed(0)
+    s = torch.randn(8, 6, 4, dtype=torch.float64)
+    before, hybrid_before = shaping_cost()(s), costs.make_cost("hybrid")(s)
+    monkeypatch.setattr(acrobot, "LINK_MASS_1", 3.0)
+    monkeypatch.setattr(acrobot, "GRAVITY", 1.0)
+    monkeypatch.setattr(acrobot, "UPRIGHT_ENERGY", 7.0)
+    velocities = s.clone()
+    velocities[..., 2:] = 0.0
+    torch.testing.assert_close(shaping_cost()(velocities), before)
+    assert not torch.allclose(costs.make_cost("hybrid")(s), hybrid_before)
+    up = torch.tensor([[[np.pi, 0.0, 0.0, 0.0]] * 3], dtype=torch.float64)
+    assert float(shaping_cost()(up)) == 0.0  # upright: the line is reached, nothing to pay

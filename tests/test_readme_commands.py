@@ -38,12 +38,12 @@ STAND_INS = {
     "make ablation": "make -n ablation",
     # 50 minutes: 11 queued experiments; the study's sizes and budgets are listed
     "make datasize": f"make -n datasize && {ON_PATH} python -m nodempc.studies.datasize list",
-    # 40 minutes: the loop on tiny settings (one MLP seed, round 0)
+    # 1.5 hours: the loop on tiny settings (one MLP seed, round 0)
     "make mbrl": f"make -n mbrl && {ON_PATH} python -m nodempc.studies.mbrl --models mlp --seeds 0 --rounds 0 --jobs 1 --out metrics/mbrl-tiny.json",
     # a server that runs until stopped: a dry run here (tests/test_sharing.py starts it for real)
     "make server &": "make -n server",
-    # 16 minutes: DQN for 600 env steps (one evaluation)
-    "make dqn": f"make -n dqn && {ON_PATH} python benchmarks/dqn.py --steps 600 --seeds 0 --workers 1 --out benchmarks/dqn-tiny.json",
+    # 75 minutes: DQN and QR-DQN for 600 env steps each (two evaluations)
+    "make dqn": f"make -n dqn && {ON_PATH} python benchmarks/dqn.py --configs zoo --steps 600 --seeds 0 --workers 1 --out benchmarks/dqn-tiny.json",
 }
 
 

@@ -77,7 +77,7 @@ def _verdict_cell(c: Mapping[str, Any] | None) -> str:
 
 def _replicates(study: Sequence[Mapping[str, Any]], summary: Mapping[str, Any]) -> str:
     """What a replicate is in the rows read, and which commits the experiments ran on."""
-    shared = sorted({r["experiment"] for r in study if r.get("data", "shared") == "shared"} - {"default"})
+    shared = sorted({r.get("experiment", "?") for r in study if r.get("data", "shared") == "shared"} - {"default"})
     commits = sorted({(p or {}).get("commit") or "unknown" for p in (summary.get("experiments") or {}).values()})
     made = f" The experiments ran at commit{'s' if len(commits) > 1 else ''} {', '.join(f'`{c[:8]}`' for c in commits)}." if commits else ""
     if not shared:

@@ -25,7 +25,8 @@ from nodempc.report.tables import table
 # The entry points of the results this report judges current or stale (its stage depends on their code: dvc.yaml).
 JUDGED = ("nodempc.studies.mbrl", "benchmarks/dqn.py", PIPELINE)
 BUDGETS = (250, 500, 1000, 2000, 5000, 10_000)  # training transitions at which the curves are read
-VERSUS_BUDGETS = (500, 1000, 2000)  # where the loop is held against the low-budget model-free agents
+VERSUS_BUDGETS = (500, 1000, 2000)
+MAX_STEPS = 500  # Acrobot-v1's episode cap: returns lie in [-500, 0]  # where the loop is held against the low-budget model-free agents
 MODEL_FREE = {
     "dqn": "DQN, the RL Zoo's settings (tuned by the Zoo for 100k steps)",
     "dqn_low": "DQN, exploration, target updates and replay ratio tuned for 10k steps",
@@ -70,6 +71,7 @@ def budget_cell(curve: Mapping[str, Any], budget: int) -> str:
         return ""
     sr = np.mean([g["success_rate"] for g in got])
     ret, lo, hi = stats.mean_ci95([g["mean_return"] for g in got])
+    lo, hi = max(lo, -MAX_STEPS), min(hi, 0.0)  # a t interval over few seeds can leave the returns' range: clipped to it
     at = np.mean([g["transitions"] for g in got])
     ci = f" [{lo:.0f}, {hi:.0f}]" if len(got) > 1 else ""
     return f"{sr:.0%}, {ret:.0f}{ci} @{at:,.0f}"
@@ -195,8 +197,9 @@ def section(mbrl: Mapping[str, Any] | None, dqn: Mapping[str, Any] | None, figur
         table(["controller", "knows", "data", "made by"], _knowledge_rows(cs)),
         "",
         "Cells: success and mean return at the last evaluation within the budget of training transitions (mean over seeds, the "
-        "return's 95% t interval over seeds), and the transitions it was taken at; empty where a run stopped before the budget and "
-        "before its protocol's end. Last column: each seed's first evaluation with >= 95% success and mean return >= -80.",
+        "return's 95% t interval over seeds, clipped to the returns' range [-500, 0]), and the transitions it was taken at; "
+        "empty where a run stopped before the budget and before its protocol's end. Last column: each seed's first evaluation "
+        "with >= 95% success and mean return >= -80.",
         "",
         table(BUDGET_HEADER, budget_rows(cs)),
         "",
