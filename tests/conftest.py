@@ -39,7 +39,8 @@ _BASE_ENV = dict(os.environ)
 
 # What a pipeline run needs of the project; copied into a temporary git repo.
 PIPELINE_FILES = ["dvc.yaml", "params.yaml", "stages", "src", "presets", ".dvc/config", ".dvcignore", ".gitignore", "pyproject.toml",
-                  "metrics/mbrl.json", "benchmarks/dqn.json"]  # results of runs outside the pipeline that the report reads
+                  "metrics/mbrl.json", "benchmarks/dqn.json",  # results of runs outside the pipeline that the report reads
+                  "benchmarks/dqn.py"]  # and code it judges them by
 
 
 @pytest.fixture(autouse=True)

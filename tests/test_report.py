@@ -110,7 +110,8 @@ def test_render_shows_model_seeds_paired_differences_and_costs_side_by_side():
     assert "| mlp | 100% in 68.0 steps | worse than `oracle`: +2.1 steps [+1.9, +2.3] over 5 model seeds (Holm p" in text
     assert "mpc/mlp@tip_energy.gif" not in text  # the stage draws no GIF for a cost variant
     lines = "\n".join(findings(train, horizon, _new_format(mpc)))
-    assert "(QR-DQN -69.1); on 20 paired episodes: better than `oracle`: -1.5 steps" in lines
+    assert "knows: physics`, and its model's data hold simulator-set starts); on 20 paired episodes: better than `oracle`: -1.5 steps" in lines
+    assert "(the RL Zoo's QR-DQN: -69.1, knowing only the reward" in lines
     assert "- **Control, node**: success 100% of 20 episodes (5 model seeds; over seeds 90% ± 10%, mean steps 68.0 ± 1.6)" in lines
     assert "**Does the NODE control better?**" in lines and "better than `mlp`: -3.5 steps" in lines and "equivalent to `gru` within ±1.4" in lines
     assert "**Planning with `tip_energy`**" in lines and "which needs no masses or inertias" in lines

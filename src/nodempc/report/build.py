@@ -106,7 +106,8 @@ def _control_finding(m: str, mpc: Mapping[str, Mapping[str, Any]]) -> str:
         pooled += (f" ({len(d['per_seed'])} model seeds; over seeds {sr[0]:.0%} ± {sr[1]:.0%}, "
                    f"mean steps {steps[0]:.1f} ± {steps[1]:.2g})")
     line = (f"- **Control, {m}**: {pooled}, mean steps {d['mean_steps']:.1f}, mean return {d['mean_return']:.1f} "
-            f"(QR-DQN {RL_ZOO['QR-DQN'][0]})")
+            f"(the RL Zoo's QR-DQN: {RL_ZOO['QR-DQN'][0]}, knowing only the reward, from its own reset episodes; this controller's "
+            "cost knows the plant's masses, `knows: physics`, and its model's data hold simulator-set starts)")
     if "paired_vs_oracle" in d:
         return f"{line}; on {d['paired_vs_oracle']['n']} paired episodes: {paired_verdict(d['paired_vs_oracle'], paired_reference(m))}."
     return f"{line}; {100 * (d['mean_steps'] - ref) / ref:+.1f}% mean steps vs the oracle's {ref:.1f}."
