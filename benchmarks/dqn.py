@@ -27,6 +27,7 @@ seeds per checkpoint), "per_seed", "transitions_to_95", "knows", "data", "protoc
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import multiprocessing
 import time
@@ -110,7 +111,7 @@ def train_one(job: tuple[str, dict[str, Any], int, int, list[int]]) -> dict[str,
 
     tic = time.perf_counter()
     cls = {"dqn": DQN, "qrdqn": QRDQN}[algo]
-    model = cls("MlpPolicy", "Acrobot-v1", seed=seed, verbose=0, device="cpu", **hp)
+    model = cls("MlpPolicy", "Acrobot-v1", seed=seed, verbose=0, device="cpu", **copy.deepcopy(hp))  # SB3 fills policy_kwargs in place
     model.learn(total_timesteps=steps, callback=Checkpoints())
     return {"seed": seed, "rounds": rounds, "seconds": time.perf_counter() - tic}
 
