@@ -42,6 +42,8 @@ STAND_INS = {
     "make mbrl": f"make -n mbrl && {ON_PATH} python -m nodempc.studies.mbrl --models mlp --seeds 0 --rounds 0 --jobs 1 --out metrics/mbrl-tiny.json",
     # a server that runs until stopped: a dry run here (tests/test_sharing.py starts it for real)
     "make server &": "make -n server",
+    # seconds, but a make target takes the venv's lock: the same command, beside the other blocks
+    "make status": f"make -n status && {ON_PATH} python -m nodempc.studies.status",
     # 75 minutes: DQN and QR-DQN for 600 env steps each (two evaluations)
     "make dqn": f"make -n dqn && {ON_PATH} python benchmarks/dqn.py --configs zoo --steps 600 --seeds 0 --workers 1 --out benchmarks/dqn-tiny.json",
 }
