@@ -105,7 +105,13 @@ stages:
         - src/nodempc/kernels.py
         - src/nodempc/seeding.py
         - src/nodempc/data
-        - src/nodempc/models
+        - src/nodempc/models/__init__.py
+        - src/nodempc/models/base.py
+        - src/nodempc/models/fit.py
+        - src/nodempc/models/gru.py
+        - src/nodempc/models/mlp.py
+        - src/nodempc/models/node.py
+        - src/nodempc/models/training.py
         - src/nodempc/plants
         - src/nodempc/tracking/__init__.py
         - src/nodempc/tracking/registry.py
@@ -133,6 +139,51 @@ stages:
             x: iteration
             y: val_loss
             title: ${item} validation loss
+
+  value:
+    cmd: python3 stages/value.py --train data/split/train.parquet --test data/split/test.parquet --out data/value
+      --metrics metrics/value.json --curve metrics/value_loss.csv
+    deps:
+      - stages/value.py
+      - stages/_env.py
+      - src/nodempc/__init__.py
+      - src/nodempc/cli.py
+      - src/nodempc/config.py
+      - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/data
+      - src/nodempc/models/__init__.py
+      - src/nodempc/models/base.py
+      - src/nodempc/models/gru.py
+      - src/nodempc/models/mlp.py
+      - src/nodempc/models/node.py
+      - src/nodempc/models/training.py
+      - src/nodempc/models/value.py
+      - src/nodempc/plants
+      - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/runs.py
+      - src/nodempc/tracking/timings.py
+      - data/split/train.parquet
+      - data/split/test.parquet
+    params:
+      - seed
+      - value
+    outs:
+      - data/value
+    metrics:
+      - metrics/value.json:
+          cache: false
+    plots:
+      - metrics/value_loss.csv:
+          cache: false
+          x: iteration
+          y: td_loss
+          title: learned value, fitted Q iteration (TD loss, Huber on steps / 100)
+      - metrics/value_heldout.csv:
+          cache: false
+          x: iteration
+          y: heldout_td_error_steps
+          title: learned value, held-out TD error (RMS, steps)
 
   horizon:
     cmd: python3 stages/horizon.py --models data/models --metrics metrics/horizon.json --figures metrics/figures/horizon
@@ -257,10 +308,12 @@ stages:
       - src/nodempc/models/mlp.py
       - src/nodempc/models/node.py
       - src/nodempc/models/training.py
+      - src/nodempc/models/value.py
       - src/nodempc/planning/__init__.py
       - src/nodempc/planning/costs.py
       - src/nodempc/planning/episodes.py
       - src/nodempc/planning/fused.py
+      - src/nodempc/planning/knowledge.py
       - src/nodempc/planning/mpc.py
       - src/nodempc/planning/optimizers.py
       - src/nodempc/plants
@@ -270,6 +323,7 @@ stages:
       - src/nodempc/tracking/runs.py
       - src/nodempc/tracking/timings.py
       - data/models
+      - data/value
     params:
       - stats
       - seed
@@ -443,6 +497,7 @@ stages:
       - stages/tasks.py
       - stages/train.py
       - stages/validate.py
+      - stages/value.py
       - presets/results
       - metrics/mbrl.json
       - benchmarks/dqn.json

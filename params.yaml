@@ -72,6 +72,20 @@ train:
     optimizer:
     lr:
 
+value:                       # stage value: the learned steps-to-go V for cost `value` (src/nodempc/models/value.py)
+  successors: data           # data: fitted Q iteration on the training split's own transitions: no model, no physics;
+                             # one V serves every controller (the oracle's and each learned model's)
+  iterations: 30000
+  batch_size: 512
+  lr: 1.0e-3
+  target_every: 250          # [iterations] per copy into the target network: 120 backups of the undiscounted steps-to-go
+  hidden:
+  - 128
+  - 128
+  cap: 500                   # [steps] targets never exceed this (Acrobot-v1's cap)
+  eval_every: 1000           # [iterations] held-out TD error on the test split
+  log_every: 50
+
 horizon:
   steps: 100                 # [steps] open-loop prediction length
   threshold: 0.5             # [rad] angle error that ends the valid horizon
@@ -112,7 +126,7 @@ mpc:
   device: cpu
   threads: 2                 # torch threads while planning (episodes are planned together: 20 x samples rows)
   planner:
-    method: cem              # cem | random_shooting
+    method: cem              # cem | icem | random_shooting
     horizon: 15              # [steps]
     samples: 50              # sequences per iteration: the rule of benchmarks/planner_grid.py on the tuning episodes
     iterations: 3
@@ -122,13 +136,18 @@ mpc:
     warm_start: true         # shift the previous distribution
     keep_best: true          # previous best plan, shifted, among the candidates
     stale_best: false        # the report's bug: the best cost never reset between steps
+    population_decay: 1.0    # icem: samples / decay^i sequences at iteration i
+    keep_elites: 0.0         # icem: fraction of the elites kept into the next iteration and, shifted, the next step
+    stick: 0.0               # icem: probability that a sampled action repeats the previous step's (action runs)
   cost:
-    kind: hybrid             # height | energy | hybrid | tip_energy | time | report (hybrid's energy uses the true masses)
+    kind: hybrid             # height | energy | hybrid | tip_energy | time | report | value (hybrid's energy uses the true masses;
+                             # value: steps to the line plus stage value's V at the horizon's end, knows only the reward)
     height_weight: 1.0
     energy_weight: 1.0
   extra_costs:               # learned controllers and the oracle also plan with these (keys <name>@<cost> in mpc.json):
                              # tip_energy needs no masses or inertias, only link lengths and velocities
   - tip_energy
+  - value
   gif: true
   rates:                     # [s] stage rates: plan and act at each step on Acrobot-v1 with its dt set; the planning
                              # horizon (planner.horizon x 0.2 s) and the cap (max_steps x 0.2 s) stay in seconds

@@ -8,6 +8,7 @@ import logging
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -16,8 +17,10 @@ from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
 from nodempc.io import write_json
 from nodempc.models.training import load_trained
+from nodempc.models.value import VALUE_FILE, ValueFunction
 from nodempc.planning import controller_variants, make_controller, paired_reference
 from nodempc.planning.episodes import compare_entries, latency, render_gif, run_episodes, summarize, summarize_seeds
+from nodempc.planning.knowledge import knows
 from nodempc.plants import acrobot
 from nodempc.report import plotting
 from nodempc.seeding import resolve_device
@@ -34,16 +37,20 @@ def main(params: Params, args: argparse.Namespace) -> None:
     learned = [c for c in p.controllers if c in params.models]
     models, _ = load_trained(args.models, learned, device)
     seeds = list(range(p.seed, p.seed + p.episodes))  # the same episode seeds for every controller: paired
-    summary, tips, times = {}, {}, {}
+    value = ValueFunction.load(Path(args.value) / VALUE_FILE) if "value" in (p.cost.kind, *p.extra_costs) else None
+    summary, tips, times, to_go = {}, {}, {}, {}
     with tracking.stage_run("mpc", params.model_dump()) as run:
         run.log_params(flatten({"models": params.models, "mpc": p.model_dump(), "stats": params.stats.model_dump()}))
         for key, name, cost in tqdm(controller_variants(p.controllers, params.models, p.cost, p.extra_costs), desc="mpc", unit="controller"):
             tic = time.perf_counter()
-            by_seed = [run_episodes(make_controller(name, p.planner, cost, m, seed=p.seed, device=device), seeds, p.max_steps, p.start)
+            by_seed = [run_episodes(make_controller(name, p.planner, cost, m, seed=p.seed, device=device, value=value), seeds, p.max_steps, p.start)
                        for m in models.get(name, [None])]
             seconds = time.perf_counter() - tic
             s = summary[key] = summarize_seeds(by_seed, [params.seed + k for k in range(len(by_seed))]) if name in models else summarize(by_seed[0])
+            s["knows"] = knows(name, "report" if name == "oracle_report" else cost.kind)
             episodes = [e for eps in by_seed for e in eps]
+            if value is not None and name == "oracle" and cost.kind in ("value", p.cost.kind):  # V against the steps still taken
+                to_go[key] = [(e.steps - np.arange(e.steps), value(torch.as_tensor(e.states[:-1])).numpy()) for e in by_seed[0] if e.terminated]
             tips[key] = [acrobot.tip_height(e.states) for e in episodes]
             times[key] = {**latency(episodes), "seconds": seconds, "episodes_per_minute": 60 * len(episodes) / seconds}
             mkey = key.replace("@", ":")  # MLflow metric names allow no "@"
@@ -71,8 +78,12 @@ def main(params: Params, args: argparse.Namespace) -> None:
         timings.record("mpc", {f"{n}/{k}": v for n, t in times.items() for k, v in t.items()})
         plotting.tip_heights(tips, Path(args.figures) / "tip_height.png")
         plotting.mpc_summary(summary, Path(args.figures) / "summary.png")
+        figs = ["tip_height.png", "summary.png"]
+        if to_go:
+            plotting.value_vs_steps_to_go(to_go, Path(args.figures) / "value.png")
+            figs.append("value.png")
         run.log_artifact(args.metrics)
-        for fig in ("tip_height.png", "summary.png"):
+        for fig in figs:
             run.log_artifact(Path(args.figures) / fig, "figures")
         log.info("read %s; wrote %s and figures in %s", args.models, args.metrics, args.figures)
 
@@ -80,6 +91,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--models", default="data/models")
+    parser.add_argument("--value", default="data/value", help="stage value's output (read when a cost is 'value')")
     parser.add_argument("--metrics", default="metrics/mpc.json")
     parser.add_argument("--figures", default="metrics/figures/mpc")
     run_stage("mpc", main, parser)

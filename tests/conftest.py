@@ -63,6 +63,7 @@ def tiny_params(p: dict) -> dict:
     p["train"]["mlp"]["hidden"] = [32, 32]
     p["train"]["node"]["hidden"] = [32]
     p["train"]["gru"].update(hidden_size=16, head=[16], window=4)
+    p["value"].update(iterations=200, eval_every=100, target_every=20, hidden=[16])
     p["horizon"].update(steps=20, starts=8, swing_up_episodes=1, report_steps=[1, 10, 20], seconds=2.0, dts=[0.1, 0.2, 0.4])
     p["mpc"].update(episodes=2, max_steps=30, threads=1)
     p["mpc"]["planner"].update(horizon=5, samples=30, iterations=2)

@@ -100,7 +100,7 @@ def test_render_shows_model_seeds_paired_differences_and_costs_side_by_side():
     params = Params().model_dump()
     params["mpc"].update(seed=1000, episodes=20, tuning_seed=5000, tuning_episodes=20, extra_costs=["tip_energy"])
     text = render(params, train, horizon, _new_format(mpc), figures="../metrics/figures")
-    assert "| gru | 20 | 100% [84%, 100%] | 90% ± 10%, 68.0 ± 1.6 | 68.0 [66.0, 70.0] |" in text  # each episode once, then over seeds
+    assert "| gru | ? | 20 | 100% [84%, 100%] | 90% ± 10%, 68.0 ± 1.6 | 68.0 [66.0, 70.0] |" in text  # each episode once, then over seeds
     assert "no detectable difference from `oracle`: +0.5 steps" in text
     assert "worse than `oracle`: +2.1 steps" in text and "better than `oracle`: -1.5 steps" in text
     assert "no detectable difference from `oracle@tip_energy`: +0.5 steps" in text  # an @cost controller is paired with the oracle under its cost

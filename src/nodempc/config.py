@@ -143,6 +143,20 @@ class TrainParams(_Strict):
     gru: GRUParams = GRUParams()
 
 
+class ValueParams(_Strict):
+    """Stage value: the learned steps-to-go V by fitted Q iteration (nodempc.models.value), for the ``value`` cost."""
+
+    successors: Literal["data"] = "data"  # data: the training split's observed transitions (model-free; one V serves every controller)
+    iterations: PosInt = 30_000
+    batch_size: PosInt = 512
+    lr: PosFloat = 1e-3
+    target_every: PosInt = 250  # [iterations] between copies into the target network (one backup each)
+    hidden: list[PosInt] = [128, 128]
+    cap: Annotated[float, Field(gt=1, le=500)] = 500.0  # [steps] targets never exceed this
+    eval_every: PosInt = 1000  # [iterations] held-out TD error (the test split)
+    log_every: PosInt = 50
+
+
 class HorizonParams(_Strict):
     """Open-loop prediction from held-out starts."""
 
@@ -176,7 +190,7 @@ class HorizonParams(_Strict):
 
 
 class PlannerParams(_Strict):
-    method: Literal["cem", "random_shooting"] = "cem"
+    method: Literal["cem", "icem", "random_shooting"] = "cem"
     horizon: PosInt = 15  # [steps]
     samples: PosInt = 50  # action sequences per iteration (benchmarks/planner_grid.py chose it on the tuning episodes)
     iterations: PosInt = 3
@@ -186,9 +200,12 @@ class PlannerParams(_Strict):
     warm_start: bool = True
     keep_best: bool = True
     stale_best: bool = False  # the report's bug: the best cost is never reset between steps
+    population_decay: Annotated[float, Field(ge=1)] = 1.0  # icem: samples / decay^i draws at iteration i
+    keep_elites: Annotated[float, Field(ge=0, le=1)] = 0.0  # icem: fraction of the elites kept into the next iteration and step
+    stick: Annotated[float, Field(ge=0, lt=1)] = 0.0  # icem: probability that a draw repeats the previous step's action
 
 
-CostKind = Literal["height", "energy", "hybrid", "tip_energy", "time", "report"]
+CostKind = Literal["height", "energy", "hybrid", "tip_energy", "time", "report", "value"]
 
 
 class CostParams(_Strict):
@@ -230,6 +247,9 @@ class MPCParams(_Strict):
                              f"episodes {evaluation.start}..{evaluation.stop - 1}")
         if self.cost.kind in self.extra_costs:
             raise ValueError(f"mpc.extra_costs: {self.cost.kind!r} is already mpc.cost.kind")
+        if self.cost.kind == "value":
+            raise ValueError("mpc.cost.kind: 'value' plans in stage mpc only (stages rates and tasks have no learned value); "
+                             "list it in mpc.extra_costs")
         if len(set(self.rates)) != len(self.rates):
             raise ValueError(f"mpc.rates: each step once, got {self.rates}")
         for dt in self.rates:
@@ -378,6 +398,7 @@ class Params(_Strict):
     collect: CollectParams = CollectParams()
     split: SplitParams = SplitParams()
     train: TrainParams = TrainParams()
+    value: ValueParams = ValueParams()
     horizon: HorizonParams = HorizonParams()
     mpc: MPCParams = MPCParams()
     tasks: TasksParams = TasksParams()

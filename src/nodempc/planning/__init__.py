@@ -8,9 +8,9 @@ import torch
 
 from nodempc.config import CostParams, PlannerParams, steps_in
 from nodempc.models import TransitionModel
-from nodempc.planning.costs import COSTS, CostFn, make_cost
+from nodempc.planning.costs import COSTS, CostFn, Value, make_cost
 from nodempc.planning.mpc import EnsembleDynamics, ModelDynamics, MPCController, RandomController, TrueDynamics
-from nodempc.planning.optimizers import CEM, RandomShooting
+from nodempc.planning.optimizers import CEM, ICEM, RandomShooting
 from nodempc.plants import acrobot
 
 # The report's MPC (its Algorithm 1 as its code ran it): random shooting, 4 candidates x 5 iterations over
@@ -54,6 +54,7 @@ def make_controller(
     share_prefixes: bool | None = None,
     dt: float | None = None,
     disagreement: float = 0.0,
+    value: Value | None = None,
 ) -> MPCController | RandomController:
     """Build a controller: ``random``, ``oracle`` (true dynamics), ``oracle_report`` (true dynamics under the
     report's planner and cost, whatever ``planner`` and ``cost`` say) or a learned ``model``'s MPC.
@@ -84,12 +85,15 @@ def make_controller(
         raise ValueError(f"controller {kind!r} needs a trained model")
     if planner.method == "cem":
         opt = CEM(planner.samples, planner.iterations, planner.elite_fraction, planner.smoothing, planner.prob_floor)
+    elif planner.method == "icem":
+        opt = ICEM(planner.samples, planner.iterations, planner.elite_fraction, planner.smoothing, planner.prob_floor,
+                   planner.population_decay, planner.keep_elites, planner.stick)
     else:
         opt = RandomShooting(planner.samples, planner.iterations)
     context = model.context if isinstance(model, TransitionModel) else 0
     if callable(cost) and step != acrobot.DT:
         raise ValueError(f"a cost function counts Acrobot-v1's {acrobot.DT} s steps; at dt = {step:g} s pass its CostParams")
-    cost_fn = cost if callable(cost) else make_cost(cost.kind, cost.height_weight, cost.energy_weight, step)
+    cost_fn = cost if callable(cost) else make_cost(cost.kind, cost.height_weight, cost.energy_weight, step, value)
     return MPCController(
         dynamics, cost_fn, opt, steps_in(planner.horizon * acrobot.DT, step),
         warm_start=planner.warm_start, keep_best=planner.keep_best, context=context, stale_best=planner.stale_best, seed=seed, device=device,
@@ -98,6 +102,7 @@ def make_controller(
 
 
 __all__ = [
-    "CEM", "COSTS", "REPORT_COST", "REPORT_PLANNER", "EnsembleDynamics", "MPCController", "ModelDynamics", "RandomController", "RandomShooting",
+    "CEM", "COSTS", "ICEM", "REPORT_COST", "REPORT_PLANNER", "EnsembleDynamics", "MPCController", "ModelDynamics", "RandomController",
+    "RandomShooting",
     "TrueDynamics", "controller_variants", "make_controller", "make_cost", "paired_reference",
 ]

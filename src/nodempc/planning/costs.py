@@ -16,7 +16,8 @@ import torch
 from nodempc.plants import acrobot
 
 CostFn = Callable[..., torch.Tensor]  # (states (M, H, 4), actions (M, H) int64) -> (M,)
-COSTS = ("height", "energy", "hybrid", "tip_energy", "time", "report")
+COSTS = ("height", "energy", "hybrid", "tip_energy", "time", "report", "value")
+Value = Callable[[torch.Tensor], torch.Tensor]  # (M, 4) states -> (M,) learned steps-to-go (nodempc.models.value)
 
 
 def alive_mask(states: torch.Tensor, reached: torch.Tensor | None = None) -> torch.Tensor:
@@ -50,7 +51,23 @@ def tip_energy_gap(states: torch.Tensor) -> torch.Tensor:
     return (specific - g * (l1 + l2)).abs() / (2 * g * (l1 + l2))
 
 
-def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0, dt: float = acrobot.DT) -> CostFn:
+def value_cost(value: Value) -> CostFn:
+    """Steps to the line over the plan plus the learned steps-to-go ``value`` at its end (undiscounted, in 0.2 s steps).
+
+    A plan that crosses at its k-th step costs k (that step counts: Acrobot-v1 pays -1 for it); one that stays
+    below the line for all H steps costs H + V(s_H). The env's termination test on the predicted angles and a
+    value learned from the reward are all it knows (``knows: reward``)."""
+
+    def cost(states: torch.Tensor, _actions: torch.Tensor | None = None) -> torch.Tensor:
+        alive = alive_mask(states)  # (M, H)
+        steps = 1.0 + alive[:, :-1].sum(1)
+        return steps + alive[:, -1] * value(states[:, -1])
+
+    return cost
+
+
+def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0, dt: float = acrobot.DT,
+              value: Value | None = None) -> CostFn:
     """Build a cost (states (M, H, 4), actions) -> (M,), over predicted states every ``dt`` [s].
 
     Every cost counts time in units of Acrobot-v1's 0.2 s step: each predicted state weighs dt / 0.2, so
@@ -65,7 +82,15 @@ def make_cost(kind: str, height_weight: float = 1.0, energy_weight: float = 1.0,
       link lengths and velocities only, no masses or inertias.
     * ``time``: steps alive (time to the line), with the final height gap as a tie-break.
     * ``report``: the report's L2 of (tip height - 1) over the horizon, not absorbing.
+    * ``value``: steps to the line plus a learned steps-to-go ``value`` at the horizon's end (``value_cost``);
+      at Acrobot-v1's 0.2 s step only (the value counts its steps).
     """
+    if kind == "value":
+        if value is None:
+            raise ValueError("cost 'value' needs a learned value (stage value's data/value/value.pt)")
+        if abs(dt - acrobot.DT) > 1e-12:
+            raise ValueError(f"cost 'value' counts Acrobot-v1's {acrobot.DT} s steps; it cannot plan at dt = {dt:g} s")
+        return value_cost(value)
     cost = _per_step_cost(kind, height_weight, energy_weight)
     weight = dt / acrobot.DT
     if weight == 1.0:

@@ -6,7 +6,8 @@ Every controller and loop carries one of three labels (``knows`` in its entry):
   ``tip_energy``: g and the joint velocities);
 * ``shaping``: hand-made terms computed from the predicted angles and their changes alone (tip height, tip speed
   from consecutive predicted tip positions), with weights chosen on tuning episodes, no masses or g;
-* ``reward``: the env's termination and -1 per step only, everything else learned (DQN, QR-DQN, a random policy).
+* ``reward``: the env's termination and -1 per step only, everything else learned (DQN, QR-DQN, a random policy,
+  the ``value`` cost: steps to the line plus a value learned by fitted Q iteration, nodempc.models.value).
 
 ``shaping_cost`` is the swing-up cost at the ``shaping`` level: one per step alive (time to the line, the env's own
 termination test on the predicted angles) plus the tip's height gap and the gap of a speed-aware height,
@@ -27,6 +28,7 @@ Knows = Literal["physics", "shaping", "reward"]
 KNOWS: dict[str, Knows] = {
     "hybrid": "physics", "energy": "physics", "tip_energy": "physics",
     "height": "shaping", "time": "shaping", "report": "shaping", "shaping": "shaping",
+    "value": "reward",  # the env's termination on the predicted angles plus a value learned from transitions and the reward
 }
 
 

@@ -20,7 +20,7 @@ from nodempc.models import TransitionModel
 from nodempc.models.base import Hidden
 from nodempc.planning.costs import CostFn
 from nodempc.planning.fused import fused_rollout, prefix_tree_rollout, true_rollout, true_step
-from nodempc.planning.optimizers import CEM, RandomShooting
+from nodempc.planning.optimizers import CEM, ICEM, RandomShooting
 from nodempc.plants import acrobot
 
 SHARE_MIN_ROWS_NUMPY = 400  # rows per plan below which the NumPy oracle rolls out densely (measured)
@@ -185,10 +185,11 @@ class MPCController:
     Args:
         dynamics: batched predictor of the plant.
         cost: (predicted states (N, H, 4), their action sequences (N, H)) -> (N,) costs.
-        optimizer: ``CEM`` or ``RandomShooting``.
+        optimizer: ``CEM``, ``ICEM`` or ``RandomShooting``.
         horizon: planning horizon [steps].
         warm_start: start each plan from the episode's previous distribution shifted by one step.
-        keep_best: add the episode's previous best plan (shifted) to its first batch of candidates.
+        keep_best: add the episode's previous best plan (shifted) to its first batch of candidates, and the
+            previous plan's kept elites (shifted), if the optimiser keeps any (``ICEM``).
         context: observed steps fed to a recurrent model before each plan.
         stale_best: reproduce the report's planner bug: the best (sequence, cost) is kept across steps
             and only replaced by a cheaper plan, although its cost was computed from an older state.
@@ -201,7 +202,7 @@ class MPCController:
         self,
         dynamics: Dynamics,
         cost: CostFn,
-        optimizer: CEM | RandomShooting,
+        optimizer: CEM | ICEM | RandomShooting,
         horizon: int,
         warm_start: bool = True,
         keep_best: bool = True,
@@ -228,6 +229,7 @@ class MPCController:
         self.best = torch.zeros(n, self.horizon, dtype=torch.int64, device=self.device)  # (E, H)
         self.best_cost = torch.full((n,), float("inf"), dtype=torch.float64, device=self.device)
         self._planned = np.zeros(n, dtype=bool)  # whether an episode has a best plan yet
+        self.elites: torch.Tensor | None = None  # (E, k, H) each episode's kept elites of its last plan (ICEM)
         self._history: list[deque[tuple[np.ndarray, int]]] = [deque(maxlen=self._context) for _ in range(n)]
 
     def observe(self, states: np.ndarray, actions: np.ndarray, idx: Sequence[int] | None = None) -> None:
@@ -292,10 +294,14 @@ class MPCController:
         if self.keep_best and planned.any():
             if not planned.all():
                 raise ValueError("keep_best: episodes planned together must start together (reset them in one call)")
-            best = self.best[r]
-            candidates = torch.cat([best[:, 1:], best[:, -1:]], 1)[:, None]  # (n, 1, H)
+            kept = self.best[r][:, None] if self.elites is None else torch.cat([self.best[r][:, None], self.elites[r]], 1)
+            candidates = torch.cat([kept[..., 1:], kept[..., -1:]], -1)  # (n, k, H): shifted by one step
         result = self.optimizer.optimize(objective, probs, [self.generators[i] for i in rows], candidates)
         self.probs[r] = result.probs
+        if result.elites is not None:
+            if self.elites is None:
+                self.elites = torch.zeros(len(self.generators), *result.elites.shape[1:], dtype=torch.int64, device=self.device)
+            self.elites[r] = result.elites
         replace = torch.ones_like(result.best_cost, dtype=torch.bool)
         if self.stale_best:
             replace = result.best_cost < self.best_cost[r]

@@ -22,9 +22,22 @@ def sample_categorical(probs: torch.Tensor, n: int, generator: torch.Generator) 
     return (u > cdf).sum(-1).clamp_max(probs.shape[1] - 1)
 
 
-def sample_batch(probs: torch.Tensor, n: int, generators: Sequence[torch.Generator]) -> torch.Tensor:
-    """``sample_categorical`` for each problem from its own generator: probs (E, H, A) -> (E, n, H)."""
-    return torch.stack([sample_categorical(p, n, g) for p, g in zip(probs, generators, strict=True)])
+def sample_sticky(probs: torch.Tensor, n: int, generator: torch.Generator, stick: float) -> torch.Tensor:
+    """``sample_categorical`` whose draws repeat the previous step's action with probability ``stick``: runs of one
+    action, a discrete analogue of iCEM's coloured noise. probs (H, A) -> (n, H) int64 (``stick=0``: independent)."""
+    draws = sample_categorical(probs, n, generator)
+    if stick <= 0 or probs.shape[0] < 2:
+        return draws
+    keep = torch.rand(n, probs.shape[0], generator=generator, dtype=probs.dtype, device=probs.device) < stick
+    keep[:, 0] = False
+    steps = torch.arange(probs.shape[0], device=probs.device).expand(n, -1)
+    source = torch.where(keep, 0, steps).cummax(1).values  # the last step that drew its own action
+    return draws.gather(1, source)
+
+
+def sample_batch(probs: torch.Tensor, n: int, generators: Sequence[torch.Generator], stick: float = 0.0) -> torch.Tensor:
+    """``sample_sticky`` for each problem from its own generator: probs (E, H, A) -> (E, n, H)."""
+    return torch.stack([sample_sticky(p, n, g, stick) for p, g in zip(probs, generators, strict=True)])
 
 
 def with_candidates(seqs: torch.Tensor, candidates: torch.Tensor | None) -> torch.Tensor:
@@ -39,6 +52,7 @@ class OptimResult:
     best: torch.Tensor  # (E, H) best action sequence found per problem
     best_cost: torch.Tensor  # (E,) float64
     probs: torch.Tensor  # (E, H, A) final sampling distributions
+    elites: torch.Tensor | None = None  # (E, k, H) the last iteration's best sequences, for the next step (ICEM)
 
 
 def _keep_better(best: OptimResult | None, seqs: torch.Tensor, costs: torch.Tensor, probs: torch.Tensor) -> OptimResult:
@@ -89,6 +103,67 @@ class CEM:
             probs = self._update(probs, elites)
         assert best is not None
         best.probs = probs
+        return best
+
+
+def _elites(seqs: torch.Tensor, costs: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The k cheapest (E, k, H) sequences of (E, M, H) and their (E, k) costs (stable: first index wins ties)."""
+    idx = torch.argsort(costs, dim=1, stable=True)[:, :k]
+    return torch.gather(seqs, 1, idx[..., None].expand(-1, -1, seqs.shape[2])), torch.gather(costs, 1, idx)
+
+
+class ICEM(CEM):
+    """CEM with iCEM's improvements (Pinneri et al. 2020), for categorical actions.
+
+    * the population shrinks across iterations: ``samples / population_decay^i`` draws at iteration i
+      (at least twice the elites);
+    * a ``keep_elites`` fraction of the elites joins the next iteration (already scored), and is returned
+      (``OptimResult.elites``) for the controller to shift into the next step's first draw;
+    * the distribution's mode sequence (its shifted previous mean) is among the last iteration's candidates;
+    * draws repeat the previous step's action with probability ``stick`` (``sample_sticky``).
+
+    Elites are taken from each iteration's draws plus the kept ones, so a good sequence is never lost.
+    """
+
+    def __init__(self, samples: int, iterations: int, elite_fraction: float, smoothing: float, prob_floor: float,
+                 population_decay: float = 1.0, keep_elites: float = 0.0, stick: float = 0.0) -> None:
+        super().__init__(samples, iterations, elite_fraction, smoothing, prob_floor)
+        if population_decay < 1:
+            raise ValueError(f"population_decay must be >= 1, got {population_decay}")
+        self.population_decay, self.stick = population_decay, stick
+        self.n_keep = round(keep_elites * self.n_elite)
+
+    def population(self, i: int) -> int:
+        """Draws at iteration i (0-based)."""
+        return max(2 * self.n_elite, round(self.samples / self.population_decay**i))
+
+    def rollouts(self) -> int:
+        """Sequences scored per plan (without the candidates): the planning cost's count."""
+        return sum(self.population(i) for i in range(self.iterations))
+
+    def optimize(
+        self, objective: Objective, probs: torch.Tensor, generators: Sequence[torch.Generator], candidates: torch.Tensor | None = None
+    ) -> OptimResult:
+        best, kept, kept_cost = None, None, None
+        for i in range(self.iterations):
+            seqs = sample_batch(probs, self.population(i), generators, self.stick)  # (E, M_i, H)
+            if i == 0:
+                seqs = with_candidates(seqs, candidates)
+            if i == self.iterations - 1:  # the mode sequence, after any candidates
+                at = candidates.shape[1] if i == 0 and candidates is not None else 0
+                if at < seqs.shape[1]:
+                    seqs = torch.cat([seqs[:, :at], probs.argmax(-1)[:, None], seqs[:, at + 1 :]], 1)
+            costs = objective(seqs)
+            if kept is not None:
+                seqs, costs = torch.cat([kept, seqs], 1), torch.cat([kept_cost, costs], 1)
+            best = _keep_better(best, seqs, costs, probs)
+            elites, elite_cost = _elites(seqs, costs, self.n_elite)
+            probs = self._update(probs, elites)
+            if self.n_keep:
+                kept, kept_cost = elites[:, : self.n_keep], elite_cost[:, : self.n_keep]
+        assert best is not None
+        best.probs = probs
+        best.elites = kept
         return best
 
 

@@ -283,9 +283,9 @@ def mpc_section(m: Mapping[str, Any], mpc: Mapping[str, Mapping[str, Any]]) -> l
         " (model seeds, then episodes) is in `metrics/mpc.json` beside it.",
         "",
         table(
-            ["controller", "episodes", "success", "over model seeds: success, mean steps", "mean steps", "median steps",
+            ["controller", "knows", "episodes", "success", "over model seeds: success, mean steps", "mean steps", "median steps",
              "mean return", "vs oracle (paired steps)"],
-            [[n, str(d["episodes"]), ci_cell(d, "success_rate", ".0%"), _over_seeds(d), ci_cell(d, "mean_steps", ".1f"),
+            [[n, d.get("knows", "?"), str(d["episodes"]), ci_cell(d, "success_rate", ".0%"), _over_seeds(d), ci_cell(d, "mean_steps", ".1f"),
               _f(d["median_steps"]), ci_cell(d, "mean_return", ".1f"), _vs_oracle(n, d)] for n, d in mpc.items()],
         ),
         "",
@@ -295,6 +295,15 @@ def mpc_section(m: Mapping[str, Any], mpc: Mapping[str, Mapping[str, Any]]) -> l
                 " controller, the learned ones included: they learn the dynamics, not the reward, so the swing-up results"
                 " assume the reward is known. `tip_energy` needs only the link lengths, gravity and the velocities (tip height"
                 " plus the tip's speed squared / 2g).", ""]
+    out += ["*knows*: what a controller's cost knows beyond the env's own termination and -1 per step (`physics`: the plant's"
+            " masses, inertias or g; `shaping`: hand-made terms of the predicted angles; `reward`: nothing more, the rest learned;"
+            " src/nodempc/planning/knowledge.py). The dynamics are the oracle's true ones or a model learned from the data.", ""]
+    if "value" in m.get("extra_costs", []):
+        out += ["**A value learned from the reward.** `@value` plans the steps to the line plus V at the horizon's end, where V is"
+                " fitted by Q iteration on the training split's transitions (stage `value`, `metrics/value.json`). Its data are"
+                " the collected episodes (`collect.start`; the default mixes Gymnasium's resets with `energy_bounded` starts that"
+                " the simulator sets: privileged starts a real agent could not choose). The figure `mpc/value.png` compares V with the steps the"
+                " oracle's episodes still took from each state.", ""]
     bases, costs = cost_variants(mpc)
     if bases:
         out += [f"The same controllers under each cost of `mpc.extra_costs` ({', '.join(f'`{c}`' for c in costs)}), side by side"

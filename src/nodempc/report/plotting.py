@@ -256,28 +256,18 @@ def rates_summary(results: Mapping[str, Mapping[str, Mapping]], path: str | Path
     _save(fig, path)
 
 
-def learning_vs_transitions(curves: Mapping[str, Sequence[Sequence[Mapping[str, float]]]], path: str | Path) -> None:
-    """Mean return and success of the evaluation episodes against env transitions, log x: one line per controller
-    (mean over its seeds, round by round; band: the seeds' range), e.g. the model-based loops beside DQN."""
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for name, per_seed in curves.items():
-        n = min(len(s) for s in per_seed)
-        x = np.mean([[r["transitions"] for r in s[:n]] for s in per_seed], 0)
-        style = {"color": COLORS.get(name.split("_x")[0], "black"), "ls": "--" if "_x" in name else "-"}
-        if name == "dqn":
-            style = {"color": "black", "ls": ":"}
-        for ax, key in zip(axes, ("mean_return", "success_rate"), strict=True):
-            y = np.array([[r[key] for r in s[:n]] for s in per_seed])
-            ax.plot(x, y.mean(0), marker="o", ms=3, label=name, **style)
-            if len(per_seed) > 1:
-                ax.fill_between(x, y.min(0), y.max(0), color=style["color"], alpha=0.12, lw=0)
-    for level in (-80, -100):
-        axes[0].axhline(level, color="gray", lw=0.6, ls="--")
-    axes[0].set(xscale="log", xlabel="env transitions (all the agent has seen)", ylabel="mean return (evaluation episodes)",
-                title="Return against env transitions", ylim=(-510, -50))
-    axes[1].set(xscale="log", xlabel="env transitions (all the agent has seen)", ylabel="success rate", title="Swing-up success",
-                ylim=(-0.03, 1.03))
-    axes[0].legend(fontsize=8)
+def value_vs_steps_to_go(runs: Mapping[str, Sequence[tuple[np.ndarray, np.ndarray]]], path: str | Path) -> None:
+    """The learned value against the steps each episode actually took from there: one panel per controller,
+    one point per visited state (``runs``: name -> [(steps to go (T,), predicted (T,)), ...]); the diagonal is exact."""
+    fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 3.8), squeeze=False)
+    for ax, (name, pairs) in zip(axes[0], runs.items(), strict=True):
+        actual = np.concatenate([a for a, _ in pairs]) if pairs else np.zeros(0)
+        pred = np.concatenate([p for _, p in pairs]) if pairs else np.zeros(0)
+        ax.scatter(actual, pred, s=3, alpha=0.3, color=_color(name.split("@")[0]))
+        top = float(max(actual.max(initial=1), pred.max(initial=1)))
+        ax.plot([0, top], [0, top], color="gray", lw=0.8, ls="--")
+        rms = float(np.sqrt(np.mean((pred - actual) ** 2))) if len(actual) else float("nan")
+        ax.set(xlabel="steps the episode still took", ylabel="learned value V [steps]", title=f"{name} (RMS {rms:.1f} steps)")
     _save(fig, path)
 
 

@@ -28,9 +28,11 @@ COST_DOC = {
                   "of the mechanical energy",
     "time": "the steps until the line, the final height gap breaking ties",
     "report": "the report's L2 of (tip height - 1) over the horizon",
+    "value": "the steps until the line plus a value learned from the reward alone (fitted Q iteration on the training split's"
+             " transitions, stage value) at the horizon's end",
 }
 PLANT_COSTS = ("energy", "hybrid")  # costs whose energy term uses the plant's true masses and inertias
-_PLANNER_NAMES = {"cem": "cross-entropy method", "random_shooting": "random shooting"}
+_PLANNER_NAMES = {"cem": "cross-entropy method", "icem": "iCEM", "random_shooting": "random shooting"}
 
 
 def read_metrics(path: str | Path) -> dict[str, Any]:
@@ -74,6 +76,8 @@ def describe_planner(p: PlannerParams) -> str:
         flags.append("keeps its best sequence")
     if p.stale_best:
         flags.append("the best cost never reset between steps")
+    if p.method == "icem":
+        flags.append(f"population decay {p.population_decay:g}, {p.keep_elites:.0%} of the elites kept, action runs sticking at {p.stick:g}")
     return (f"{_PLANNER_NAMES.get(p.method, p.method)}, {p.samples} samples x {p.iterations} iterations of {p.horizon}-step "
             f"sequences, {', '.join(flags)}")
 
