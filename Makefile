@@ -7,7 +7,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := 1
 
-.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl status server push pull
+.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl status planners server push pull
 
 venv: $(STAMP)
 
@@ -63,9 +63,15 @@ dqn: venv
 mbrl: venv
 	$(RUN) python benchmarks/loop_tuning.py --models node --rounds 4
 	$(RUN) python -m nodempc.studies.mbrl --knows shaping physics
+	$(RUN) python -m nodempc.studies.mbrl --knows reward --models node
 	$(RUN) python -m nodempc.studies.mbrl --models node mlp --members 5 --rounds 3
 	$(RUN) python -m nodempc.studies.mbrl --models node mlp --members 1 5 --rounds 0 --initial 500
 	$(RUN) dvc repro
+
+# The planner table (benchmarks/planners.md): costs by what they know x CEM / iCEM x horizons chosen on the tuning
+# episodes, then 100 evaluation episodes beside DQN and QR-DQN (run after `make repro`: it reads data/models and data/value).
+planners: venv
+	$(RUN) python benchmarks/planners.py --tune --eval
 
 # Which study results (metrics/mbrl.json, benchmarks/dqn*.json, the loop's tuning, the data-size study, the exported
 # experiments under presets/results/) were made by code other than the code now: each with why.

@@ -162,3 +162,11 @@ def test_an_ensemble_is_compared_with_its_single_model_on_the_same_seeds_and_epi
     p = report_loop.ensemble_vs_single(ensemble, single)
     assert p["mean_diff_steps"] == -10.0 and p["n"] == 3 and p["verdict"] == "better" and p["seed_level"]["n"] == 2
     assert report_loop.ensemble_vs_single(entry({0: [1, 2, 3]}), entry({1: [1, 2, 3]})) is None  # no common seed
+
+
+def test_a_loop_that_knows_only_the_reward_learns_its_own_value_each_round():
+    cfg = LoopConfig(model="mlp", knows="reward", value_iterations_first=30, value_iterations_per_round=10, **TINY)
+    out = run_loop(cfg, _fitting(), PLANNER, CostParams())
+    assert cfg.key == "mlp-reward" and [r["round"] for r in out["rounds"]] == [0, 1]
+    assert all(np.isfinite(r["value_td_error"]) for r in out["rounds"])  # a value fitted on the loop's own transitions, each round
+    assert out["initial_data_digest"] == run_loop(LoopConfig(model="mlp", **TINY), _fitting(), PLANNER, CostParams())["initial_data_digest"]

@@ -177,12 +177,18 @@ def test_mpc_outputs_and_report(pipeline_repo):
             assert _within(-max_steps, diff["mean_diff_steps"], max_steps) and diff["ci95"][0] <= diff["mean_diff_steps"] <= diff["ci95"][1]
             assert diff["seed_level"]["n"] == seeds and len(diff["seed_level"]["ci95"]) == 2 and len(diff["bootstrap"]["ci95"]) == 2
             assert diff["verdict"] in VERDICTS and diff["family"] == len(MODELS) + len(MODELS) - 1  # vs the oracle, and the NODE's
+        assert s["knows"] == ("reward" if name.endswith("@value") or name == "random" else "shaping" if name == "oracle_report" else
+                              "physics"), name  # what each cost knows beyond the env's termination and reward
         if name in ("node", "node@tip_energy"):
             assert set(s["paired_vs"]) == {"gru", "mlp"} and all(c["verdict"] in VERDICTS for c in s["paired_vs"].values())
             assert all(c["seed_level"]["n"] == seeds and {"mean_diff_steps", "ci95", "bootstrap"} <= set(c) for c in s["paired_vs"].values())
     ms = _json(root, "metrics/timings/mpc.json")
     assert ms["oracle/ms_per_plan"] > 10 * ms["random/ms_per_plan"]  # planning takes time; random does not
     report = (root / "report/README.md").read_text()
+    assert {f"{c}@value" for c in ("oracle", *MODELS)} <= set(mpc)  # every learned model and the oracle end plans with the value
+    value = _json(root, "metrics/value.json")
+    assert value["knows"] == "reward" and value["train_transitions"] > 0 and math.isfinite(value["heldout_td_error_steps"])
+    assert (root / "data/value/value.pt").stat().st_size > 1000 and (root / "metrics/figures/mpc/value.png").stat().st_size > 1000
     for fig in ["horizon/error.png", "horizon/traj_reset.png", "mpc/tip_height.png", "mpc/summary.png", "mpc/oracle.gif"]:
         assert f"../metrics/figures/{fig}" in report and (root / "metrics/figures" / fig).stat().st_size > 1000
     assert "figures/learning_curves.png" in report and (root / "report/figures/learning_curves.png").stat().st_size > 1000
@@ -254,6 +260,8 @@ def test_mlflow_store_holds_the_runs(pipeline_repo):
     assert train.data.params["train.common.iterations"] == str(common["iterations"])
     artifacts = {a.path for a in client.list_artifacts(train.info.run_id)} | {a.path for a in client.list_artifacts(train.info.run_id, "model")}
     assert {f"model/seed{k}.pt" for k in range(common["seeds"])} | {"mlp.json"} <= artifacts
+    history = client.get_metric_history(by_name["value"].info.run_id, "value/td_loss")
+    assert [m.step for m in history] == list(range(p["value"]["log_every"], p["value"]["iterations"] + 1, p["value"]["log_every"]))
     mpc_art = {a.path for a in client.list_artifacts(by_name["mpc"].info.run_id, "figures")}
     assert {"figures/tip_height.png", "figures/oracle.gif"} <= mpc_art
     assert by_name["mpc"].data.metrics["mpc/oracle/episodes"] == p["mpc"]["episodes"]
@@ -334,6 +342,7 @@ def test_nothing_to_do_then_only_the_stages_a_param_feeds_rerun(repo_copy):
                                         ("horizon", "dts", [0.2], {"horizon_dt", "report"}),
                                         ("horizon", "report_steps", [1, 20], {"horizon", "report"}),
                                         ("tasks", "episodes", 3, {"tasks", "report"}),
+                                        ("value", "iterations", original["value"]["iterations"] + 10, {"value", "mpc", "report"}),
                                         ("mpc", "planner", {**original["mpc"]["planner"], "samples": 31},
                                          {"horizon", "horizon_dt", "mpc", "rates", "tasks", "report"})):
         params = copy.deepcopy(original)

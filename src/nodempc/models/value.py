@@ -195,11 +195,14 @@ def td_error(q: QNetwork, target: QNetwork, pairs: _Pairs, cap: float, chunk: in
 
 
 def fit_value(train: Transitions, cfg: ValueConfig, val: Transitions | None = None, terminal: Terminal = acrobot.is_terminal,
-              log: Callable[[str], None] | None = None) -> ValueResult:
-    """Fitted Q iteration on ``train`` (module docstring); ``val``'s TD error every ``eval_every`` iterations."""
+              log: Callable[[str], None] | None = None, init: ValueFunction | None = None) -> ValueResult:
+    """Fitted Q iteration on ``train`` (module docstring); ``val``'s TD error every ``eval_every`` iterations.
+    ``init``: a value to start from (its network's weights, e.g. the last round's in the model-based loop)."""
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
     q = QNetwork(cfg.features, train.states.shape[1], train.mask.shape[1], cfg.hidden, cfg.scale)
+    if init is not None:
+        q.load_state_dict(init.q.state_dict())
     target = copy.deepcopy(q).eval()
     pairs = _Pairs.of(train, q, terminal)
     val_pairs = None if val is None else _Pairs.of(val, q, terminal)

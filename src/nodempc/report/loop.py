@@ -225,7 +225,7 @@ def figure(curves: Mapping[str, Mapping[str, Any]], path: str | Path) -> None:
     (mean over its seeds, round by round; band: the seeds' range), the model-based loops beside the model-free agents.
 
     ``curves``: ``curves``. Loops: the model's colour, solid when it knows ``shaping``, dashed with
-    ``physics``, dash-dotted for an ensemble; the model-free agents in black and gray."""
+    ``physics``, dotted with ``reward``, dash-dotted for an ensemble; the model-free agents in black and gray."""
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for name, c in curves.items():
         per_seed = c["per_seed"]
@@ -235,7 +235,7 @@ def figure(curves: Mapping[str, Mapping[str, Any]], path: str | Path) -> None:
             color, ls = MODEL_FREE_STYLE[name]
         else:
             color = COLORS.get(name.split("_x")[0].split("-")[0], "tab:purple")
-            ls = "--" if c.get("knows") == "physics" else "-." if "_x" in name else "-"
+            ls = "--" if c.get("knows") == "physics" else ":" if c.get("knows") == "reward" else "-." if "_x" in name else "-"
         for ax, key in zip(axes, ("mean_return", "success_rate"), strict=True):
             y = np.array([[r[key] for r in s[:n]] for s in per_seed])
             ax.plot(x, y.mean(0), marker="o", ms=3, label=f"{name} ({c.get('knows', '?')})", color=color, ls=ls)

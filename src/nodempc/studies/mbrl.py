@@ -16,8 +16,10 @@ Each round:
 
 What the loop knows (``knows``): ``shaping`` (the default) plans with ``planning.knowledge.shaping_cost``, the
 tip's height and speed from the predicted angles, no masses or g; ``physics`` with ``mpc.cost`` (``hybrid``: the
-mechanical energy with the plant's true masses and inertias), a labelled variant (key ``<controller>-physics``).
-Both use the env's termination test on the predicted angles; neither sees simulator-set starts.
+mechanical energy with the plant's true masses and inertias), a labelled variant (key ``<controller>-physics``);
+``reward`` with the steps to the line plus a value the loop learns from its own transitions each round (fitted Q
+iteration, ``nodempc.models.value``, warm-started round to round; key ``<controller>-reward``). All use the env's
+termination test on the predicted angles; none sees simulator-set starts.
 
 Ensembles (``--members K``): K members of one architecture, each trained on its own bootstrap resample of the
 windows (its own initialisation and batches), warm-started member by member; planned with trajectory sampling over
@@ -26,6 +28,7 @@ spread). Their key is ``<model>_x<K>``.
 
     python -m nodempc.studies.mbrl                     # NODE, MLP, GRU, seeds 0-2, 8 rounds, shaping, two loops at a time
     python -m nodempc.studies.mbrl --knows physics     # the same with the physics cost
+    python -m nodempc.studies.mbrl --knows reward --models node   # the NODE knowing only the reward (its own learned value)
     python -m nodempc.studies.mbrl --models node mlp --members 5 --rounds 3
     python -m nodempc.studies.mbrl --models node mlp --members 1 5 --rounds 0 --initial 500   # random data alone: <controller>@500
     make mbrl                                  # all of them, then the report
@@ -59,8 +62,9 @@ from nodempc.data import NEXT_COLUMNS, SCHEMA, STATE_COLUMNS
 from nodempc.models import TransitionModel
 from nodempc.models.fit import CodecConfig, fit_seeds
 from nodempc.models.training import TrainConfig
+from nodempc.models.value import ValueConfig, ValueFunction, fit_value, transitions_from_table
 from nodempc.planning import RandomController, make_controller
-from nodempc.planning.costs import CostFn
+from nodempc.planning.costs import CostFn, value_cost
 from nodempc.planning.episodes import Episode, run_episodes, summarize
 from nodempc.planning.knowledge import knows, shaping_cost
 from nodempc.plants import acrobot
@@ -72,7 +76,7 @@ COLLECT_STRIDE = 100_000  # loop seed s collects from reset seeds collect_seed +
 class LoopConfig:
     model: str = "node"
     seed: int = 0
-    knows: Literal["shaping", "physics"] = "shaping"
+    knows: Literal["shaping", "physics", "reward"] = "shaping"
     speed_scale: float = 10.0  # the shaping cost's weight of tip speed against height [m/s^2] (benchmarks/loop_tuning.py)
     initial_transitions: int = 100
     initial_episode_length: int = 25
@@ -89,10 +93,12 @@ class LoopConfig:
     collect_seed: int = 20_000
     members: int = 1  # > 1: an ensemble of bootstrapped members
     disagreement: float = 0.0  # weight of the members' cost spread in an ensemble's plans
+    value_iterations_first: int = 4000  # knows reward: fitted Q iterations of the value on round 0's data
+    value_iterations_per_round: int = 2000  # ... and on each later round's, warm-started
 
     @property
     def key(self) -> str:
-        """The controller's name: the model, ``<model>_x<K>`` for an ensemble, ``-physics`` when it plans with physics."""
+        """The controller's name: the model, ``<model>_x<K>`` for an ensemble, ``-<knows>`` unless it knows ``shaping``."""
         name = self.model if self.members == 1 else f"{self.model}_x{self.members}"
         return name if self.knows == "shaping" else f"{name}-{self.knows}"
 
@@ -186,9 +192,23 @@ def fit_round(previous: list[TransitionModel] | None, fit_table: pa.Table, val_t
     return [r.result.model.eval() for r in results], float(np.mean([r.result.best_val_loss for r in results]))
 
 
-def planning_cost(cfg: LoopConfig, physics: CostParams) -> CostParams | CostFn:
-    """The cost the loop plans with: the shaping cost, or the pipeline's physics cost (``mpc.cost``)."""
+def planning_cost(cfg: LoopConfig, physics: CostParams, value: ValueFunction | None = None) -> CostParams | CostFn:
+    """The cost the loop plans with: the shaping cost, the pipeline's physics cost (``mpc.cost``), or the steps to the
+    line plus the loop's own learned value (``knows: reward``)."""
+    if cfg.knows == "reward":
+        if value is None:
+            raise ValueError("knows reward plans with the loop's learned value; none given")
+        return value_cost(value)
     return shaping_cost(speed_scale=cfg.speed_scale) if cfg.knows == "shaping" else physics
+
+
+def fit_loop_value(previous: ValueFunction | None, fit_table: pa.Table, val_table: pa.Table, cfg: LoopConfig, r: int) -> tuple[ValueFunction, float]:
+    """The round's value by fitted Q iteration on the loop's own transitions (``knows: reward``), warm-started from the
+    last round's; returns it and its held-out TD error on the validation episodes [steps]."""
+    iterations = cfg.value_iterations_first if previous is None else cfg.value_iterations_per_round
+    vcfg = ValueConfig(iterations=iterations, batch_size=256, eval_every=iterations, seed=cfg.seed * 10_000 + r)
+    result = fit_value(transitions_from_table(fit_table), vcfg, transitions_from_table(val_table), init=previous)
+    return result.value, result.val_curve[-1][1]
 
 
 def run_loop(cfg: LoopConfig, fitting: Fitting, planner: PlannerParams, physics: CostParams,
@@ -209,13 +229,14 @@ def run_loop(cfg: LoopConfig, fitting: Fitting, planner: PlannerParams, physics:
         is_val[-1] = True
     if all(is_val):
         is_val[0] = False
-    cost = planning_cost(cfg, physics)
     models: list[TransitionModel] | None = None
+    value: ValueFunction | None = None
+    value_error = None
     rounds = []
 
     def controller(seed: int) -> Any:
         plan = models[0] if cfg.members == 1 else models
-        return make_controller(cfg.model, planner, cost, plan, seed=seed, disagreement=cfg.disagreement)
+        return make_controller(cfg.model, planner, planning_cost(cfg, physics, value), plan, seed=seed, disagreement=cfg.disagreement)
 
     for r in range(cfg.rounds + 1):
         tic = time.perf_counter()
@@ -226,12 +247,14 @@ def run_loop(cfg: LoopConfig, fitting: Fitting, planner: PlannerParams, physics:
         val_table = episodes_table([data[i] for i in val_ids], val_ids)
         members = [cfg.seed * 10_000 + r * 100 + k for k in range(cfg.members)]
         models, val_loss = fit_round(models, fit_table, val_table, fitting, cfg, iterations, members)
+        if cfg.knows == "reward":
+            value, value_error = fit_loop_value(value, fit_table, val_table, cfg, r)
         episodes = run_episodes(controller(cfg.eval_seed), eval_seeds, cfg.eval_max_steps)
         ev = summarize(episodes)
         rounds.append({"round": r, "transitions": int(sum(e.steps for e in data)), "success_rate": ev["success_rate"],
                        "mean_return": ev["mean_return"], "mean_steps": ev["mean_steps"], "val_loss": val_loss,
                        "seconds": time.perf_counter() - tic, "episode_steps": [int(e.steps) for e in episodes],
-                       "validation_episodes": val_ids})
+                       "validation_episodes": val_ids, **({"value_td_error": value_error} if cfg.knows == "reward" else {})})
         if on_round:
             on_round(rounds[-1])
         if r == cfg.rounds:
@@ -290,7 +313,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--models", nargs="+", default=["node", "mlp", "gru"], choices=["node", "mlp", "gru"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--knows", nargs="+", default=["shaping"], choices=["shaping", "physics"])
+    parser.add_argument("--knows", nargs="+", default=["shaping"], choices=["shaping", "physics", "reward"])
     parser.add_argument("--rounds", type=int, default=LoopConfig.rounds)
     parser.add_argument("--members", type=int, nargs="+", default=[1], help="ensemble sizes to run (1: the single model)")
     parser.add_argument("--disagreement", type=float, default=0.0)

@@ -4,7 +4,7 @@ The default pipeline's outputs are DVC's to judge (``dvc status``). The study re
 here, each by its own record:
 
 * ``metrics/mbrl.json`` (per entry), ``benchmarks/dqn.json`` (per entry), ``benchmarks/dqn_tuning.json``,
-  ``benchmarks/loop_tuning.json`` and ``presets/results/datasize.json``: their ``provenance``
+  ``benchmarks/loop_tuning.json``, ``presets/results/datasize.json`` and ``benchmarks/planners.json``: their ``provenance``
   (``nodempc.provenance.is_stale``: the digest of the code their entry point imports, now against then);
 * the exported DVC experiments (``presets/results/<name>/SOURCE``): the pipeline's code at the commit their ref
   names (``provenance.record_at``: dvc.yaml and every code file its stages depend on; ``params.yaml`` aside, an
@@ -32,9 +32,11 @@ RECORDED = {
     "benchmarks/dqn_tuning.json": False,
     "benchmarks/loop_tuning.json": False,
     "presets/results/datasize.json": False,
+    "benchmarks/planners.json": False,
 }
 # The entry points those records name: the report's stage depends on their code (it says which results are stale).
-ENTRIES = ("nodempc.studies.mbrl", "benchmarks/dqn.py", "benchmarks/loop_tuning.py", "nodempc.studies.datasize")
+ENTRIES = ("nodempc.studies.mbrl", "benchmarks/dqn.py", "benchmarks/loop_tuning.py", "nodempc.studies.datasize",
+           "benchmarks/planners.py")
 EXPORTS = Path("presets/results")
 
 
