@@ -70,7 +70,8 @@ def one_episode_ms(name: str, plan: PlannerParams, cost: CostParams, model: Any,
     return 1000 * statistics.median(ep.seconds_per_action)
 
 
-def tune(params: Any, models: dict[str, list[Any]], value: ValueFunction, controllers: tuple[str, ...] = CONTROLLERS) -> list[dict[str, Any]]:
+def tune(params: Any, models: dict[str, list[Any]], value: ValueFunction, controllers: tuple[str, ...] = CONTROLLERS,
+         horizons: tuple[int, ...] = HORIZONS) -> list[dict[str, Any]]:
     m = params.mpc
     seeds = list(range(m.tuning_seed, m.tuning_seed + m.tuning_episodes))
     rows = []
@@ -79,7 +80,7 @@ def tune(params: Any, models: dict[str, list[Any]], value: ValueFunction, contro
         for kind in COSTS:
             cost = CostParams(kind=kind)
             for sampler in SAMPLERS:
-                for h in HORIZONS:
+                for h in horizons:
                     plan = planner(sampler, h)
                     tic = time.perf_counter()
                     eps = run_episodes(make_controller(name, plan, cost, model, seed=m.tuning_seed, value=value), seeds, m.max_steps)
@@ -204,6 +205,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--model-seeds", type=int, default=3)
     ap.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    ap.add_argument("--horizons", type=int, nargs="+", default=list(HORIZONS), help="the tuning's horizons [steps]")
     args = ap.parse_args(argv)
     params = load_params(args.params)
     torch.set_num_threads(params.mpc.threads)
@@ -213,10 +215,14 @@ def main(argv: list[str] | None = None) -> None:
     out = Path(args.out)
     result = json.loads(out.read_text()) if out.exists() else {}
     prov = record("benchmarks/planners.py", {"episodes": args.episodes, "model_seeds": args.model_seeds, "controllers": args.controllers})
-    if args.tune:
-        old = [r for r in result.get("tuning", []) if r["controller"] not in args.controllers]
-        result["tuning"] = old + tune(params, models, value, tuple(args.controllers))
-        result["chosen"] = choose(result["tuning"])
+    if args.tune:  # one controller at a time, the file written after each
+        for name in args.controllers:
+            old = [r for r in result.get("tuning", []) if r["controller"] != name]
+            result["tuning"] = old + tune(params, models, value, (name,), tuple(args.horizons))
+            result["chosen"] = choose(result["tuning"])
+            result["provenance"] = prov
+            write_json(out, result)
+        result["tuned_with"] = {**result.get("tuned_with", {}), **{c: args.horizons for c in args.controllers}}
     if args.eval:
         if "chosen" not in result:
             sys.exit("planners: no tuning in the file; run with --tune first")
