@@ -13,7 +13,8 @@ The rule, per (controller, cost): the highest success, then the fewest mean step
 settings within ``FAST_MS`` ms per action (``fast``).
 
 ``--eval``: each chosen setting on ``--episodes`` evaluation episodes (``mpc.seed`` ...) with the first ``--model-seeds``
-model seeds; success and mean steps with their intervals (each episode averaged over the model seeds first), and the
+model seeds; success and mean steps with their intervals (each episode averaged over the model seeds first), the
+milliseconds per action measured again (one evaluation episode alone, one thread, EVAL_LATENCY_STEPS steps), and the
 steps on the episodes benchmarks/dqn.json measured DQN and QR-DQN on, compared at seed level (Welch over the seeds of
 each side, ``stats.between``, Holm over the table). Writes benchmarks/planners.json and planners.md.
 """
@@ -52,6 +53,7 @@ SAMPLERS: dict[str, dict[str, Any]] = {  # 150 and 161 sequences per plan
 HORIZONS = (5, 10, 15, 25, 40)
 FAST_MS = 20.0
 LATENCY_STEPS = 20
+EVAL_LATENCY_STEPS = 60  # the evaluation measures each chosen setting again, longer (the tuning's runs share the machine)
 PEERS = ("dqn_low", "qrdqn_low")
 
 
@@ -59,12 +61,13 @@ def planner(sampler: str, horizon: int) -> PlannerParams:
     return PlannerParams(**{**SAMPLERS[sampler], "horizon": horizon})
 
 
-def one_episode_ms(name: str, plan: PlannerParams, cost: CostParams, model: Any, value: ValueFunction, seed: int) -> float:
-    """Median milliseconds per action of one episode planned alone on one thread, over its first LATENCY_STEPS steps."""
+def one_episode_ms(name: str, plan: PlannerParams, cost: CostParams, model: Any, value: ValueFunction, seed: int,
+                   steps: int = LATENCY_STEPS) -> float:
+    """Median milliseconds per action of one episode planned alone on one thread, over its first ``steps`` steps."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        ep = run_episodes(make_controller(name, plan, cost, model, seed=seed, value=value), [seed], LATENCY_STEPS)[0]
+        ep = run_episodes(make_controller(name, plan, cost, model, seed=seed, value=value), [seed], steps)[0]
     finally:
         torch.set_num_threads(threads)
     return 1000 * statistics.median(ep.seconds_per_action)
@@ -136,7 +139,8 @@ def evaluate(params: Any, models: dict[str, list[Any]], value: ValueFunction, ch
                        for net in nets]
             s = summarize_seeds(by_seed, list(range(len(nets))))
             entry = {"controller": name, "cost": kind, "knows": knows(name, kind), "choice": which, "sampler": pick["sampler"],
-                     "horizon": pick["horizon"], "planner": plan.model_dump(), "ms_per_action": pick["ms_per_action"],
+                     "horizon": pick["horizon"], "planner": plan.model_dump(), "tuning_ms_per_action": pick["ms_per_action"],
+                     "ms_per_action": one_episode_ms(name, plan, CostParams(kind=kind), nets[0], value, m.seed, EVAL_LATENCY_STEPS),
                      "seconds": time.perf_counter() - tic, **{k: s[k] for k in s if k != "per_seed"}, "vs": {}}
             steps = np.array([[e.steps for e in eps] for eps in by_seed], dtype=np.float64)
             for peer in PEERS:

@@ -116,7 +116,7 @@ planner-fixes:
     mpc.planner.keep_best: true
     mpc.planner.stale_best: false
 horizon:
-  doc: "Planning horizon 15 steps (the default); the controllers also plan with the mass-free tip-energy cost"
+  doc: "Planning horizon 15 steps (the default); the controllers also plan with the mass-free tip-energy cost and the learned value"
   set:
     mpc.planner.horizon: 15
-    mpc.extra_costs: [tip_energy]
+    mpc.extra_costs: [tip_energy, value]

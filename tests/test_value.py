@@ -141,3 +141,30 @@ def test_params_take_the_sampler_and_the_value_and_refuse_what_cannot_run():
         with pytest.raises(ParamsError, match=msg):
             parse_params(r)
     assert acrobot.DT == 0.2
+
+
+def _planners():
+    import importlib.util
+    import sys
+
+    from conftest import ROOT
+
+    spec = importlib.util.spec_from_file_location("planners", ROOT / "benchmarks/planners.py")
+    mod = sys.modules["planners"] = importlib.util.module_from_spec(spec)  # a script, not a package: load it by path
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_planner_table_picks_full_success_then_fewest_steps_and_the_best_within_the_latency_budget():
+    planners = _planners()
+    row = lambda h, sr, steps, ms: {"controller": "node", "cost": "value", "knows": "reward", "sampler": "cem", "horizon": h,  # noqa: E731
+                                    "success_rate": sr, "mean_steps": steps, "ms_per_action": ms, "seconds": 1.0}
+    rows = [row(5, 1.0, 80.0, 5.0), row(15, 0.95, 60.0, 15.0), row(25, 1.0, 64.0, 40.0), row(40, 1.0, 66.0, 70.0)]
+    chosen = planners.choose(rows)["node@value"]
+    assert chosen["best"]["horizon"] == 25  # every episode first, then the fewest steps
+    assert chosen["fast"]["horizon"] == 5  # the best of those within FAST_MS: 95% loses to 100%
+    seeds, steps = planners.peer_steps({"dqn_low": {"protocol": {"eval_seeds": [1000, 1002]},
+                                                    "per_seed": [{"rounds": [{"episode_steps": [70, 80, 90]}]}] * 2}}, "dqn_low")
+    assert seeds == [1000, 1001, 1002] and steps.shape == (2, 3)
+    text = planners.markdown({"tuning": rows, "provenance": {"commit": "abcdef123", "dirty": False}})
+    assert "| node | `value` (reward) | cem | 25 | 100% | 64.0 | 40.0 |" in text

@@ -229,7 +229,7 @@ class MPCParams(_Strict):
     planner: PlannerParams = PlannerParams()
     cost: CostParams = CostParams()
     # Every learned controller and the oracle also plan with each of these costs (mpc.json keys <name>@<cost>).
-    extra_costs: list[CostKind] = ["tip_energy"]
+    extra_costs: list[CostKind] = ["tip_energy", "value"]
     gif: bool = True
     # Control rates (stage rates): the oracle and every model that can answer at the step plan and act at each
     # dt [s] on Acrobot-v1 with its dt set; the planning horizon and the episode cap stay in seconds

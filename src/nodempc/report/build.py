@@ -302,8 +302,11 @@ def mpc_section(m: Mapping[str, Any], mpc: Mapping[str, Mapping[str, Any]]) -> l
         out += ["**A value learned from the reward.** `@value` plans the steps to the line plus V at the horizon's end, where V is"
                 " fitted by Q iteration on the training split's transitions (stage `value`, `metrics/value.json`). Its data are"
                 " the collected episodes (`collect.start`; the default mixes Gymnasium's resets with `energy_bounded` starts that"
-                " the simulator sets: privileged starts a real agent could not choose). The figure `mpc/value.png` compares V with the steps the"
-                " oracle's episodes still took from each state.", ""]
+                " the simulator sets: privileged starts a real agent could not choose). The figure"
+                " [`mpc/value.png`](../metrics/figures/mpc/value.png) sets V against the steps the oracle's episodes still took from"
+                " each state. Costs, samplers (CEM, iCEM) and horizons chosen on the tuning episodes, then measured on 100 evaluation"
+                " episodes beside DQN and QR-DQN: [`benchmarks/planners.md`](../benchmarks/planners.md) (made outside the pipeline,"
+                " with its own provenance; `docs/planning.md`).", ""]
     bases, costs = cost_variants(mpc)
     if bases:
         out += [f"The same controllers under each cost of `mpc.extra_costs` ({', '.join(f'`{c}`' for c in costs)}), side by side"
