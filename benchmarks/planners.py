@@ -218,6 +218,7 @@ def main(argv: list[str] | None = None) -> None:
     value = ValueFunction.load(args.value)
     out = Path(args.out)
     result = json.loads(out.read_text()) if out.exists() else {}
+    result.pop("tuned_with", None)  # older files: the tuning rows themselves say which horizons each controller ran
     prov = record("benchmarks/planners.py", {"episodes": args.episodes, "model_seeds": args.model_seeds, "controllers": args.controllers})
     if args.tune:  # one controller at a time, the file written after each
         for name in args.controllers:
@@ -226,7 +227,6 @@ def main(argv: list[str] | None = None) -> None:
             result["chosen"] = choose(result["tuning"])
             result["provenance"] = prov
             write_json(out, result)
-        result["tuned_with"] = {**result.get("tuned_with", {}), **{c: args.horizons for c in args.controllers}}
     if args.eval:
         if "chosen" not in result:
             sys.exit("planners: no tuning in the file; run with --tune first")
