@@ -209,6 +209,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--model-seeds", type=int, default=3)
     ap.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    ap.add_argument("--costs", nargs="+", default=list(COSTS), choices=COSTS, help="the costs --eval measures")
     ap.add_argument("--horizons", type=int, nargs="+", default=list(HORIZONS), help="the tuning's horizons [steps]")
     args = ap.parse_args(argv)
     params = load_params(args.params)
@@ -231,8 +232,9 @@ def main(argv: list[str] | None = None) -> None:
         if "chosen" not in result:
             sys.exit("planners: no tuning in the file; run with --tune first")
         dqn = json.loads((ROOT / "benchmarks" / "dqn.json").read_text())
-        mine = {k: v for k, v in result["chosen"].items() if k.split("@")[0] in args.controllers}
-        kept = {k: v for k, v in result.get("evaluation", {}).items() if v["controller"] not in args.controllers}
+        mine = {k: v for k, v in result["chosen"].items() if k.split("@")[0] in args.controllers and k.split("@")[1] in args.costs}
+        kept = {k: v for k, v in result.get("evaluation", {}).items()
+                if v["controller"] not in args.controllers or v["cost"] not in args.costs}
         result["evaluation"] = {**kept, **evaluate(params, models, value, mine, args.episodes, args.model_seeds, dqn)}
     result["provenance"] = prov
     write_json(out, result)

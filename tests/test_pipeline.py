@@ -29,7 +29,8 @@ from nodempc.models.training import load_checkpoint
 from nodempc.stats import VERDICTS, wilson_interval
 
 MODELS = ("gru", "mlp", "node")
-STAGES = {"validate", "collect", "split", "train@gru", "train@mlp", "train@node", "horizon", "horizon_dt", "mpc", "rates", "tasks", "report"}
+STAGES = {"validate", "collect", "split", "train@gru", "train@mlp", "train@node", "value", "horizon", "horizon_dt", "mpc", "rates", "tasks",
+          "report"}
 LOGGED = STAGES - {"validate"}  # the stages that log an MLflow run
 
 
@@ -342,7 +343,7 @@ def test_nothing_to_do_then_only_the_stages_a_param_feeds_rerun(repo_copy):
                                         ("horizon", "dts", [0.2], {"horizon_dt", "report"}),
                                         ("horizon", "report_steps", [1, 20], {"horizon", "report"}),
                                         ("tasks", "episodes", 3, {"tasks", "report"}),
-                                        ("value", "iterations", original["value"]["iterations"] + 10, {"value", "mpc", "report"}),
+                                        ("value", "iterations", original["value"]["iterations"] + 10, {"value"}),  # mpc follows if V changes
                                         ("mpc", "planner", {**original["mpc"]["planner"], "samples": 31},
                                          {"horizon", "horizon_dt", "mpc", "rates", "tasks", "report"})):
         params = copy.deepcopy(original)
