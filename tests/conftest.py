@@ -24,6 +24,9 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
+# A pipeline command that runs longer than this hangs: the tiny pipeline takes about 3.5 minutes alone on 2 cores, and
+# `dvc repro --force` beside the long scenarios took 10 minutes (the test suite's own time is measured, not asserted).
+HANG_S = 1500
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("DVC_NO_ANALYTICS", "1")
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
@@ -85,7 +88,7 @@ class Repo:
 
     def run(self, cmd: list[str], check: bool = True) -> subprocess.CompletedProcess:
         """Run a command in the repo; with ``check``, a failure raises with the end of its output."""
-        out = subprocess.run(cmd, cwd=self.root, env=self.env, capture_output=True, text=True, timeout=600)
+        out = subprocess.run(cmd, cwd=self.root, env=self.env, capture_output=True, text=True, timeout=HANG_S)
         if check and out.returncode != 0:
             raise AssertionError(f"{cmd} failed ({out.returncode}):\n{out.stdout[-3000:]}\n{out.stderr[-3000:]}")
         return out
@@ -186,7 +189,7 @@ class _SessionPipelines:
     def _run(self, cmd: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess:
         proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self._procs.append(proc)
-        out, err = proc.communicate(timeout=600)
+        out, err = proc.communicate(timeout=HANG_S)
         if proc.returncode != 0:
             raise AssertionError(f"{cmd} failed ({proc.returncode}):\n{out[-3000:]}\n{err[-3000:]}")
         return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
