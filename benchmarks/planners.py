@@ -121,16 +121,16 @@ def peer_steps(dqn: dict[str, Any], peer: str) -> tuple[list[int], np.ndarray] |
 
 
 def evaluate(params: Any, models: dict[str, list[Any]], value: ValueFunction, chosen: dict[str, dict[str, Any]], episodes: int,
-             model_seeds: int, dqn: dict[str, Any]) -> dict[str, Any]:
+             model_seeds: int, dqn: dict[str, Any], choices: tuple[str, ...] = ("best", "fast")) -> dict[str, Any]:
     m = params.mpc
     seeds = list(range(m.seed, m.seed + episodes))
     table: dict[str, Any] = {}
     family = []
     for key, picks in chosen.items():
         name, kind = key.split("@")
-        for which in ("best", "fast"):
+        for which in choices:
             pick = picks[which]
-            if pick is None or (which == "fast" and pick == picks["best"]):
+            if pick is None or (which == "fast" and pick == picks["best"] and "best" in choices):
                 continue
             plan = planner(pick["sampler"], pick["horizon"])
             nets = models[name][:model_seeds] if name in models else [None]
@@ -210,6 +210,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--model-seeds", type=int, default=3)
     ap.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
     ap.add_argument("--costs", nargs="+", default=list(COSTS), choices=COSTS, help="the costs --eval measures")
+    ap.add_argument("--choices", nargs="+", default=["best", "fast"], choices=["best", "fast"], help="the picks --eval measures")
     ap.add_argument("--horizons", type=int, nargs="+", default=list(HORIZONS), help="the tuning's horizons [steps]")
     args = ap.parse_args(argv)
     params = load_params(args.params)
@@ -234,8 +235,9 @@ def main(argv: list[str] | None = None) -> None:
         dqn = json.loads((ROOT / "benchmarks" / "dqn.json").read_text())
         mine = {k: v for k, v in result["chosen"].items() if k.split("@")[0] in args.controllers and k.split("@")[1] in args.costs}
         kept = {k: v for k, v in result.get("evaluation", {}).items()
-                if v["controller"] not in args.controllers or v["cost"] not in args.costs}
-        result["evaluation"] = {**kept, **evaluate(params, models, value, mine, args.episodes, args.model_seeds, dqn)}
+                if v["controller"] not in args.controllers or v["cost"] not in args.costs or v["choice"] not in args.choices}
+        result["evaluation"] = {**kept, **evaluate(params, models, value, mine, args.episodes, args.model_seeds, dqn, tuple(args.choices))}
+        stats.decide([c for e in result["evaluation"].values() for c in e["vs"].values()], params.stats.alpha)  # Holm over the table
     result["provenance"] = prov
     write_json(out, result)
     out.with_suffix(".md").write_text(markdown(result))

@@ -53,7 +53,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
         v = result.value(test.states)
         metrics = {
             "successors": p.successors, "knows": "reward", "train_transitions": len(train), "test_transitions": len(test),
-            "heldout_td_error_steps": result.val_curve[-1][1], "train_seconds": round(result.seconds, 2),
+            "heldout_td_error_steps": result.val_curve[-1][1],  # no seconds here: an output, so the same on every rerun
             "test_value_steps": {q: float(np.quantile(v.numpy(), x)) for q, x in (("p10", 0.1), ("median", 0.5), ("p90", 0.9))},
         }
         write_json(args.metrics, metrics)
