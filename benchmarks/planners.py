@@ -151,8 +151,12 @@ def evaluate(params: Any, models: dict[str, list[Any]], value: ValueFunction, ch
                 cols = [seeds.index(x) for x in peer_seeds if x in seeds]
                 if len(cols) != len(peer_seeds):
                     continue
-                c = stats.between(steps[:, cols], theirs, params.stats.equivalence_margin * float(theirs.mean()),
-                                  resamples=params.stats.bootstrap, seed=len(family))
+                margin = params.stats.equivalence_margin * float(theirs.mean())
+                if len(nets) == 1 and name == "oracle":  # no model seeds: the planner's episodes are fixed, the test is over the agent's seeds
+                    # (-theirs) - (-ours) = ours - theirs per agent seed, paired by episode: fewer steps for the planner reads "better"
+                    c = stats.vs_reference(-theirs, -steps[0, cols], margin, resamples=params.stats.bootstrap, seed=len(family))
+                else:
+                    c = stats.between(steps[:, cols], theirs, margin, resamples=params.stats.bootstrap, seed=len(family))
                 entry["vs"][peer] = c
                 family.append(c)
             table[f"{key}:{which}"] = entry
@@ -178,11 +182,12 @@ def markdown(result: dict[str, Any]) -> str:
     ev = result.get("evaluation", {})
     if ev:
         any_entry = next(iter(ev.values()))
-        out += ["", f"## Evaluation: {any_entry['episodes']} episodes, {any_entry['model_seeds']} model seeds each", "",
+        out += ["", f"## Evaluation: {any_entry['episodes']} episodes", "",
                 "The model-free agents (`benchmarks/dqn.json`, knows: reward; their own episodes from resets) were measured on the"
-                " first 20 of these episodes only: the difference is on those, Welch over the seeds of each side, Holm over the table.", "",
-                "| controller | cost (knows) | choice | sampler, H | success | mean steps | ms/action | vs dqn_low (steps) | vs qrdqn_low (steps) |",
-                "|---|---|---|---|---|---|---|---|---|"]
+                " first 20 of these episodes only: the difference (planner minus agent) is on those, Welch over the seeds of each side"
+                " (the oracle, without model seeds: a t test over the agent's seeds, paired by episode), Holm over the table.", "",
+                "| controller | cost (knows) | choice | sampler, H | model seeds | success | mean steps | ms/action | vs dqn_low (steps) "
+                "| vs qrdqn_low (steps) |", "|---|---|---|---|---|---|---|---|---|---|"]
         for e in ev.values():
             vs = []
             for peer in PEERS:
@@ -193,7 +198,7 @@ def markdown(result: dict[str, Any]) -> str:
                 sl = c["seed_level"]
                 ci = f" [{sl['ci95'][0]:+.1f}, {sl['ci95'][1]:+.1f}]" if sl["ci95"] else ""
                 vs.append(f"{sl['mean_diff']:+.1f}{ci}: {c['verdict']}")
-            out.append(f"| {e['controller']} | `{e['cost']}` ({e['knows']}) | {e['choice']} | {e['sampler']}, {e['horizon']} "
+            out.append(f"| {e['controller']} | `{e['cost']}` ({e['knows']}) | {e['choice']} | {e['sampler']}, {e['horizon']} | {e['model_seeds']} "
                        f"| {_ci(e, 'success_rate', '.0%')} | {_ci(e, 'mean_steps', '.1f')} | {e['ms_per_action']:.1f} | {vs[0]} | {vs[1]} |")
     return "\n".join(out) + "\n"
 
