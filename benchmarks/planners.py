@@ -161,8 +161,7 @@ def evaluate(params: Any, models: dict[str, list[Any]], value: ValueFunction, ch
                 family.append(c)
             table[f"{key}:{which}"] = entry
             print(f"{key} ({which}: {pick['sampler']} H{pick['horizon']}): {s['success_rate']:.0%}, {s['mean_steps']:.1f} steps", flush=True)
-    stats.decide(family, params.stats.alpha)
-    return table
+    return table  # undecided: main() applies Holm once, over the merged table
 
 
 def _ci(d: dict[str, Any], k: str, fmt: str) -> str:
