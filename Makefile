@@ -7,7 +7,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := 1
 
-.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl status planners server push pull
+.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl status planners server push pull observe
 
 venv: $(STAMP)
 
@@ -124,3 +124,9 @@ lock:
 
 clean-venv:
 	rm -rf $(VENV)
+
+# The hidden-state study (presets/studies.yaml, entry observe): observation-history models trained once per observation kind,
+# evaluated at every drop and noise level, into presets/results/observe.json (about an hour on 2 cores); the report shows it.
+observe: venv
+	$(RUN) python -m nodempc.studies.observe run --jobs 2
+	$(RUN) dvc repro report

@@ -9,3 +9,9 @@ irregular:
     horizon.dts: [0.025, 0.05, 0.1, 0.2, 0.4, 0.5]
     mpc.rates: [0.2, 0.1]
     tasks.model_seeds: 1   # the study reports horizon_dt and rates; its task suite runs the seed-0 models only
+observe:
+  doc: "Hidden state: angles only, noisy and missing observations. GRU (dt input), latent ODE (ODE-RNN encoder) and an MLP on a stack of observations, trained once per observation kind (3 seeds), against the true dynamics with a least-squares estimate; prediction at 0/30/60% dropped x 0/0.02/0.05 rad noise, MPC under state, angles, drop 0.3 and 0.6, noise 0.02"
+  module: nodempc.studies.observe   # not a DVC experiment: `python -m nodempc.studies.observe run` (make observe)
+  study:                            # overrides of nodempc.studies.observe.StudyConfig
+    seeds: 3
+    iterations: 6000

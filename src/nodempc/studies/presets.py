@@ -43,6 +43,8 @@ def overrides(steps: dict[str, dict[str, Any]], name: str, studies: dict[str, di
     if studies and name in studies:
         if name in steps:
             raise KeyError(f"preset {name!r} is both an ablation step and a study")
+        if "module" in studies[name]:
+            raise KeyError(f"study {name!r} is not a DVC experiment: run it with python -m {studies[name]['module']} run")
         return dict(studies[name]["set"])
     if name not in steps:
         raise KeyError(f"unknown preset {name!r}; choose one of {[*steps, *(studies or {})]}")
@@ -203,7 +205,7 @@ def main(argv: list[str]) -> None:
         base = yaml.safe_load(Path("params.yaml").read_text())
         for name in steps:
             parse_params(apply(base, overrides(steps, name)), f"preset {name}")
-        for name in studies:
+        for name in (n for n, spec in studies.items() if "module" not in spec):  # a module's study validates its own settings
             parse_params(apply(base, overrides(steps, name, studies)), f"study {name}")
         if parse_params(apply(base, overrides(steps, list(steps)[-1]))) != Params.model_validate(base):
             raise SystemExit("the last ablation step does not give the default params")
