@@ -249,7 +249,9 @@ stages:
       - src/nodempc/io.py
       - src/nodempc/stats.py
       - src/nodempc/data
-      - src/nodempc/evaluation
+      - src/nodempc/evaluation/__init__.py
+      - src/nodempc/evaluation/continuous.py
+      - src/nodempc/evaluation/horizon.py
       - src/nodempc/models/__init__.py
       - src/nodempc/models/base.py
       - src/nodempc/models/gru.py
@@ -470,6 +472,7 @@ stages:
       - src/nodempc/data
       - src/nodempc/evaluation
       - src/nodempc/models
+      - src/nodempc/observation
       - src/nodempc/planning
       - src/nodempc/plants
       - src/nodempc/report/__init__.py
@@ -480,6 +483,8 @@ stages:
       - src/nodempc/report/plotting.py
       - src/nodempc/report/results.py
       - src/nodempc/report/tables.py
+      - src/nodempc/report/observe.py
+      - src/nodempc/studies/observe.py
       - src/nodempc/report/tasks.py
       - src/nodempc/studies/__init__.py
       - src/nodempc/studies/mbrl.py

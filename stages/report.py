@@ -18,6 +18,7 @@ from nodempc.io import write_text
 from nodempc.report import continuous as report_continuous
 from nodempc.report import datasize as report_data
 from nodempc.report import loop as report_loop
+from nodempc.report import observe as report_observe
 from nodempc.report import plotting
 from nodempc.report import tasks as report_tasks
 from nodempc.report.build import presets_section, render
@@ -57,7 +58,10 @@ def main(params: Params, args: argparse.Namespace) -> None:
         data = report_data.section(read_metrics(datasize) if datasize.is_file() else None, dqn,
                                    os.path.relpath(args.presets, out.parent), mbrl, loop_fig, params.stats.model_dump())
         suite = report_tasks.section(params.model_dump(), read_metrics(metrics / "tasks.json"), figures, dqn)
-        text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section, continuous=[*continuous, *suite, *data])
+        observe = Path(args.presets) / "observe.json"  # the hidden-state study's (python -m nodempc.studies.observe run)
+        hidden = report_observe.section(read_metrics(observe) if observe.is_file() else None, os.path.relpath(args.presets, out.parent))
+        text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section,
+                      continuous=[*continuous, *suite, *data, *hidden])
         write_text(out, text)
         run.log_artifact(out)
         run.log_artifact(out.parent / "figures" / "learning_curves.png", "figures")

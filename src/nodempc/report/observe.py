@@ -20,7 +20,7 @@ def _pct(x: Any) -> str:
     return "-" if x is None else f"{x:.0%}"
 
 
-def _control_cell(d: Mapping[str, Any] | None) -> str:
+def control_cell(d: Mapping[str, Any] | None) -> str:
     if not d or "success_rate" not in d:
         return "-"
     lo, hi = d["mean_steps_ci95"]
@@ -56,7 +56,7 @@ def section(observe: Mapping[str, Any] | None, figures: str) -> list[str]:
              "models), against the true dynamics with a least-squares state estimate. Every controller plans with the same cost "
              "from predicted angles only (`knows: shaping`), the `state` condition too.", "",
              "**Control** (success, mean steps [95% CI over episodes, each averaged over the model seeds]):", ""]
-    rows = [[c, *[_control_cell(cond[c].get(m)) for m in CONTROLLERS]] for c in control]
+    rows = [[c, *[control_cell(cond[c].get(m)) for m in CONTROLLERS]] for c in control]
     lines += table(["condition", *[LABELS[m] for m in CONTROLLERS]], rows) + [""]
     lines += ["**Valid horizon** of open-loop prediction from a history window (median over starts, mean over model seeds, "
               "(min-max of the seeds)):", ""]

@@ -62,6 +62,7 @@ class Sources:
     dqn: dict[str, Any] | None = None  # benchmarks/dqn.json, None when missing
     mbrl: dict[str, Any] | None = None  # metrics/mbrl.json, None when missing
     tasks: dict[str, Any] | None = None  # metrics/tasks.json, None when missing
+    observe: dict[str, Any] | None = None  # presets/results/observe.json, None when missing
 
 
 def load_sources(root: Path) -> Sources:
@@ -86,6 +87,7 @@ def load_sources(root: Path) -> Sources:
         dqn=read_metrics(root / "benchmarks/dqn.json") if (root / "benchmarks/dqn.json").is_file() else None,
         mbrl=read_metrics(root / "metrics/mbrl.json") if (root / "metrics/mbrl.json").is_file() else None,
         tasks=read_metrics(root / "metrics/tasks.json") if (root / "metrics/tasks.json").is_file() else None,
+        observe=read_metrics(root / "presets/results/observe.json") if (root / "presets/results/observe.json").is_file() else None,
     )
 
 
@@ -286,6 +288,22 @@ def task_suite(tasks: Mapping[str, Mapping[str, Mapping[str, Any]]] | None) -> l
             *_lines(["task", *controllers], rows), ""]
 
 
+def hidden_state(observe: Mapping[str, Any] | None) -> list[str]:
+    """The observe study's control table: success and mean steps per condition and controller (valid horizons: the report)."""
+    if not observe:
+        return []
+    from nodempc.report import observe as report_observe
+
+    cond = observe["conditions"]
+    names = report_observe.CONTROLLERS
+    rows = [[f"`{c}`", *[report_observe.control_cell(cond[c].get(m)) for m in names]] for c in cond
+            if any("success_rate" in cond[c].get(m, {}) for m in names)]
+    return ["Hidden state ([`presets/results/observe.json`](presets/results/observe.json), `make observe`; success, mean steps"
+            " [95% CI over episodes]; every controller plans from its belief with a cost of predicted angles only, `knows: shaping`;"
+            " valid horizons and verdicts: [`report/README.md`](report/README.md)):", "",
+            *_lines(["observation", *[report_observe.LABELS[m] for m in names]], rows), ""]
+
+
 def render_block(src: Sources) -> str:
     """The whole block, markers included."""
     seeds = max((len(d.get("seeds", [])) for d in src.train.values()), default=0)
@@ -308,6 +326,7 @@ def render_block(src: Sources) -> str:
         *task_suite(src.tasks),
         *data_efficiency(src.datasize),
         *model_based_loop(src.mbrl, src.dqn),
+        *hidden_state(src.observe),
         *latency(src.bench),
         "Wall time of the last run of each stage ([`metrics/timings/`](metrics/timings/README.md); it excludes the interpreter's"
         " start-up):",

@@ -119,7 +119,7 @@ def _digest(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-MODEL_CODE = ["src/nodempc/observation.py", "src/nodempc/models/base.py", "src/nodempc/models/belief.py", "src/nodempc/models/latent_ode.py",
+MODEL_CODE = ["src/nodempc/observation/model.py", "src/nodempc/models/base.py", "src/nodempc/models/belief.py", "src/nodempc/models/latent_ode.py",
               "src/nodempc/models/belief_training.py"]  # a cached model is reused only while these are unchanged
 
 

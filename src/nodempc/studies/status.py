@@ -33,10 +33,11 @@ RECORDED = {
     "benchmarks/loop_tuning.json": False,
     "presets/results/datasize.json": False,
     "benchmarks/planners.json": False,
+    "presets/results/observe.json": False,
 }
 # The entry points those records name: the report's stage depends on their code (it says which results are stale).
 ENTRIES = ("nodempc.studies.mbrl", "benchmarks/dqn.py", "benchmarks/loop_tuning.py", "nodempc.studies.datasize",
-           "benchmarks/planners.py")
+           "benchmarks/planners.py", "nodempc.studies.observe")
 EXPORTS = Path("presets/results")
 
 

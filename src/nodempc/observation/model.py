@@ -4,7 +4,7 @@ The observation model lives beside the plant (``nodempc.plants``), not inside an
 episodes of control pass the plant's true state through the same ``ObservationModel``, and nothing downstream of it
 sees the truth (the study keeps the true state beside the observations, for evaluation only). At run time
 ``Observed`` wraps a controller so that it is handed observations instead of the states ``run_episodes`` recovers.
-(It is a module of its own, not ``plants/observation.py``: the ``plants`` folder is a dependency of every stage of
+(It is a wing of its own, not ``plants/observation.py``: the ``plants`` folder is a dependency of every stage of
 ``dvc repro``, and the default pipeline does not read observations yet.)
 
 =========  ==========================================================  =====
