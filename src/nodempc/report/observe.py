@@ -57,11 +57,11 @@ def section(observe: Mapping[str, Any] | None, figures: str) -> list[str]:
              "from predicted angles only (`knows: shaping`), the `state` condition too.", "",
              "**Control** (success, mean steps [95% CI over episodes, each averaged over the model seeds]):", ""]
     rows = [[c, *[control_cell(cond[c].get(m)) for m in CONTROLLERS]] for c in control]
-    lines += table(["condition", *[LABELS[m] for m in CONTROLLERS]], rows) + [""]
+    lines += [table(["condition", *[LABELS[m] for m in CONTROLLERS]], rows), ""]
     lines += ["**Valid horizon** of open-loop prediction from a history window (median over starts, mean over model seeds, "
               "(min-max of the seeds)):", ""]
     rows = [[c, *[_vh_cell(cond[c].get(m)) for m in CONTROLLERS]] for c in cond]
-    lines += table(["condition", *[LABELS[m] for m in CONTROLLERS]], rows) + [""]
+    lines += [table(["condition", *[LABELS[m] for m in CONTROLLERS]], rows), ""]
     vs = observe.get("valid_horizon_vs_latent_ode", {})
     verdicts = [f"{c}: vs {o} {d['verdict']} ({d['mean_diff']:+.1f} steps)" for c, by in vs.items() for o, d in by.items()
                 if "verdict" in d and "mean_diff" in d]
