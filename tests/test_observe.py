@@ -167,6 +167,11 @@ def test_the_study_reads_its_settings_and_is_no_dvc_experiment(tmp_path):
         load_config(spec)
     spec.write_text("observe:\n  doc: x\n  module: nodempc.studies.observe\n  study:\n    seeds: 2\n")
     assert load_config(spec) == StudyConfig(seeds=2)
+    for bad, named in (("kinds: [pixels]", "pixels"), ("episodes: 0", "observe.study.episodes"),
+                       ("control_conditions: [angles-drop]", "control_conditions"), ("kinds: [angles]", "needs models trained on 'state'")):
+        spec.write_text(f"observe:\n  doc: x\n  module: nodempc.studies.observe\n  study:\n    {bad}\n")
+        with pytest.raises(SystemExit, match=named):
+            load_config(spec)
     with pytest.raises(KeyError, match="python -m nodempc.studies.observe"):
         presets.overrides({}, "observe", presets.load_studies(spec))
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import pyarrow as pa
 import torch
 
 from nodempc.evaluation.horizon import valid_horizon
@@ -22,6 +23,12 @@ from nodempc.observation import ObservationModel, angles
 def prediction_starts(episodes: Sequence[tuple[np.ndarray, np.ndarray]], context: int, steps: int, every: int) -> list[tuple[int, int]]:
     """(episode, start step) pairs: every ``every`` steps from ``context - 1`` on, with ``steps`` true actions after each."""
     return [(e, t) for e, (_, acts) in enumerate(episodes) for t in range(context - 1, len(acts) - steps + 1, every)]
+
+
+def start_kinds(table: pa.Table) -> list[str]:
+    """Each episode's start distribution (``collect``'s ``start`` column), in the episode order of ``trajectories``."""
+    ep, start = table["episode"].to_numpy(), table["start"].to_numpy()
+    return [str(start[np.flatnonzero(ep == e)[0]]) for e in np.unique(ep)]
 
 
 def observed_test(episodes: Sequence[tuple[np.ndarray, np.ndarray]], observation: ObservationModel) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -52,9 +59,11 @@ def angle_errors(model: BeliefModel, episodes: Sequence[tuple[np.ndarray, np.nda
 
 
 def horizon_summary(err: np.ndarray, threshold: float, dt: float, report_steps: Sequence[int]) -> dict[str, float]:
-    """Medians over starts: the valid horizon [steps and s] and the angle error at ``report_steps`` (0: the reconstruction)."""
+    """Medians over starts: the valid horizon [steps and s] and the angle error at ``report_steps`` (0: the reconstruction);
+    ``censored``: the fraction of starts still valid at the last predicted step (their horizon is at least that long)."""
     vh = valid_horizon(err, threshold)
-    out = {"valid_horizon_steps": float(np.median(vh)), "valid_horizon_s": float(np.median(vh) * dt)}
+    out = {"valid_horizon_steps": float(np.median(vh)), "valid_horizon_s": float(np.median(vh) * dt),
+           "censored": float(np.mean(vh >= err.shape[1] - 1))}
     for k in report_steps:
         if k < err.shape[1]:
             out[f"angle_error_step{k}"] = float(np.median(err[:, k]))

@@ -32,7 +32,8 @@ def _vh_cell(d: Mapping[str, Any] | None) -> str:
         return "-"
     seeds = d.get("valid_horizon_s_per_seed", [])
     spread = f" ({min(seeds):.1f}-{max(seeds):.1f})" if len(seeds) > 1 else ""
-    return f"{d['valid_horizon_s']:.1f} s{spread}"
+    censored = d.get("valid_horizon_censored", 0.0)
+    return f"{d['valid_horizon_s']:.1f} s{spread}" + (f", {censored:.0%} at the cap" if censored > 0 else "")
 
 
 def _source(observe: Mapping[str, Any], folder: str) -> str:
@@ -58,8 +59,10 @@ def section(observe: Mapping[str, Any] | None, figures: str) -> list[str]:
              "**Control** (success, mean steps [95% CI over episodes, each averaged over the model seeds]):", ""]
     rows = [[c, *[control_cell(cond[c].get(m)) for m in CONTROLLERS]] for c in control]
     lines += [table(["condition", *[LABELS[m] for m in CONTROLLERS]], rows), ""]
-    lines += ["**Valid horizon** of open-loop prediction from a history window (median over starts, mean over model seeds, "
-              "(min-max of the seeds)):", ""]
+    lines += ["**Valid horizon** of open-loop prediction from a history window, on the held-out episodes of the "
+              "`energy_bounded` starts, until the mean angle error passes 0.5 rad (median over starts, mean over model seeds, "
+              "(min-max of the seeds); \"at the cap\": the fraction of starts still valid at the last predicted step, whose horizon "
+              "is longer than shown):", ""]
     rows = [[c, *[_vh_cell(cond[c].get(m)) for m in CONTROLLERS]] for c in cond]
     lines += [table(["condition", *[LABELS[m] for m in CONTROLLERS]], rows), ""]
     vs = observe.get("valid_horizon_vs_latent_ode", {})

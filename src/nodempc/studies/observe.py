@@ -41,10 +41,18 @@ import yaml
 
 from nodempc import provenance
 from nodempc.data.table import read_table
-from nodempc.evaluation.belief_horizon import angle_errors, belief_trace, horizon_summary, observed_test, prediction_starts
+from nodempc.evaluation.belief_horizon import (
+    angle_errors,
+    belief_trace,
+    horizon_summary,
+    observed_test,
+    prediction_starts,
+    start_kinds,
+)
 from nodempc.evaluation.horizon import compare_models, valid_horizon
 from nodempc.io import write_json
 from nodempc.models.belief_training import (
+    BELIEF_MODELS,
     REFERENCE,
     BeliefTrainConfig,
     build_belief_model,
@@ -54,10 +62,11 @@ from nodempc.models.belief_training import (
     train_belief,
     trajectories,
 )
-from nodempc.observation import DIMS, ObservationModel, Observed
+from nodempc.observation import DIMS, KINDS, ObservationModel, Observed
 from nodempc.planning.belief_mpc import KNOWS, BeliefMPC
 from nodempc.planning.episodes import compare_entries, latency, run_episodes, summarize, summarize_seeds
 from nodempc.planning.optimizers import CEM
+from nodempc.plants import acrobot
 from nodempc.seeding import seed_everything
 
 ENTRY = "src/nodempc/studies/observe.py"
@@ -87,8 +96,9 @@ class StudyConfig:
         "state", "angles", "angles-noise0.02", "angles-noise0.05", "angles-drop0.3", "angles-drop0.3-noise0.02", "angles-drop0.3-noise0.05",
         "angles-drop0.6", "angles-drop0.6-noise0.02", "angles-drop0.6-noise0.05")
     control_conditions: tuple[str, ...] = ("state", "angles", "angles-drop0.3", "angles-drop0.6", "angles-noise0.02")
-    predict_steps: int = 40
-    predict_every: int = 10
+    predict_steps: int = 60  # [steps] predicted from each start: 12 s, long enough that few starts stay valid throughout
+    predict_every: int = 5
+    predict_start: str = "energy_bounded"  # the held-out episodes predicted from: their start distribution (the pipeline's hard set)
     episodes: int = 20
     observation_seed: int = 7  # the observation draws' base seed (noise and gaps), the same for every controller
     speed_scale: float = 40.0
@@ -104,9 +114,30 @@ def load_config(studies: Path = Path("presets/studies.yaml"), quick: bool = Fals
     if unknown:
         raise SystemExit(f"{studies}: observe.study: unknown keys {unknown}; known: {sorted(known)}")
     cfg = StudyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()})
+    _check(cfg, f"{studies}: observe.study")
     if quick:  # a smoke run: minutes, not hours; never the reported numbers
         cfg = replace(cfg, seeds=1, iterations=200, episodes=2, control_conditions=("angles",), predict_conditions=("angles", "angles-drop0.6"))
     return cfg
+
+
+def _check(cfg: StudyConfig, where: str) -> None:
+    """Raise SystemExit naming the first bad setting of ``cfg``."""
+    bad = [k for k in cfg.kinds if k not in KINDS] or [m for m in cfg.models if m not in BELIEF_MODELS]
+    if bad:
+        raise SystemExit(f"{where}: unknown kind or model {bad[0]!r}; kinds {list(KINDS)}, models {sorted(BELIEF_MODELS)}")
+    for key in ("seeds", "iterations", "copies", "episodes", "predict_steps", "predict_every"):
+        if getattr(cfg, key) < 1:
+            raise SystemExit(f"{where}.{key}: must be >= 1, got {getattr(cfg, key)}")
+    if not (0.0 <= cfg.drop_max < 1.0 and cfg.noise_max >= 0.0 and cfg.lr > 0.0):
+        raise SystemExit(f"{where}: drop_max in [0, 1), noise_max >= 0 and lr > 0 (got {cfg.drop_max}, {cfg.noise_max}, {cfg.lr})")
+    for key in ("predict_conditions", "control_conditions"):
+        for name in getattr(cfg, key):
+            try:
+                kind = ObservationModel.from_name(name).kind
+            except ValueError as err:
+                raise SystemExit(f"{where}.{key}: {err}") from None
+            if kind not in cfg.kinds:
+                raise SystemExit(f"{where}.{key}: {name!r} needs models trained on {kind!r}, not in kinds {list(cfg.kinds)}")
 
 
 def _train_config(cfg: StudyConfig, kind: str) -> BeliefTrainConfig:
@@ -115,7 +146,7 @@ def _train_config(cfg: StudyConfig, kind: str) -> BeliefTrainConfig:
                              noise_max=cfg.noise_max if aug else 0.0, eval_every=max(1, cfg.iterations // 12))
 
 
-def _digest(obj: Any) -> str:
+def digest(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -127,14 +158,14 @@ def model_path(cfg: StudyConfig, kind: str, name: str, seed: int, data_digest: s
     """The cache file of one trained model: keyed by its training settings, architecture, data and code."""
     key = {"train": asdict(_train_config(cfg, kind)), "arch": cfg.arch.get(name, {}), "data": data_digest,
            "code": provenance.digest(MODEL_CODE)}
-    return CACHE / kind / name / f"seed{seed}-{_digest(key)}.pt"
+    return CACHE / kind / name / f"seed{seed}-{digest(key)}.pt"
 
 
 def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def _train_one(args: tuple[StudyConfig, str, str, int, str, str]) -> dict[str, Any]:
+def train_one(args: tuple[StudyConfig, str, str, int, str, str]) -> dict[str, Any]:
     """Train one (kind, model, seed) on the training split; returns its record."""
     cfg, kind, name, seed, train_path, data_digest = args
     path = model_path(cfg, kind, name, seed, data_digest)
@@ -166,7 +197,10 @@ def _load(cfg: StudyConfig, kind: str, name: str, seed: int, data_digest: str) -
 def _predict_one(args: tuple[StudyConfig, str, str, int, str, str]) -> dict[str, Any]:
     cfg, condition, name, seed, test_path, data_digest = args
     obs_model = ObservationModel.from_name(condition, cfg.observation_seed)
-    episodes = trajectories(read_table(test_path))
+    table = read_table(test_path)
+    episodes = [e for e, k in zip(trajectories(table), start_kinds(table), strict=True) if k == cfg.predict_start]
+    if not episodes:
+        raise SystemExit(f"{test_path}: no held-out episode starts {cfg.predict_start!r} (observe.study.predict_start)")
     context = max(int(a.get("context", 1)) for a in cfg.arch.values())
     starts = prediction_starts(episodes, context, cfg.predict_steps, cfg.predict_every)
     model = _load(cfg, obs_model.kind, name, seed, data_digest)
@@ -187,11 +221,11 @@ def _control_one(args: tuple[StudyConfig, str, str, int, str, dict[str, Any], li
             **latency(eps)}
 
 
-def _pool(jobs: int) -> ProcessPoolExecutor:
+def pool(jobs: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
 
 
-def _file_digest(path: Path) -> str:
+def file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
@@ -200,17 +234,17 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
     train_path, test_path = data / "train.parquet", data / "test.parquet"
     for p in (train_path, test_path):
         read_table(p)  # a missing or corrupt split stops here, naming the file
-    data_digest = _digest([_file_digest(train_path), _file_digest(test_path)])
+    data_digest = digest([file_digest(train_path), file_digest(test_path)])
     tic = time.perf_counter()
-    with _pool(jobs) as pool:
-        trained = list(pool.map(_train_one, [(cfg, k, m, s, str(train_path), data_digest) for k, m, s in cfg.kind_models()]))
+    with pool(jobs) as workers:
+        trained = list(workers.map(train_one, [(cfg, k, m, s, str(train_path), data_digest) for k, m, s in cfg.kind_models()]))
         seeded = lambda name: range(1) if name == REFERENCE else range(cfg.seeds)  # noqa: E731
         everyone = [*cfg.models, REFERENCE]
-        preds = list(pool.map(_predict_one, [(cfg, c, m, s, str(test_path), data_digest) for c in cfg.predict_conditions
+        preds = list(workers.map(_predict_one, [(cfg, c, m, s, str(test_path), data_digest) for c in cfg.predict_conditions
                                              for m in everyone for s in seeded(m)]))
         mpc = params["mpc"]
         episode_seeds = [mpc["seed"] + i for i in range(cfg.episodes)]
-        controls = list(pool.map(_control_one, [(cfg, c, m, s, data_digest, mpc["planner"], episode_seeds) for c in cfg.control_conditions
+        controls = list(workers.map(_control_one, [(cfg, c, m, s, data_digest, mpc["planner"], episode_seeds) for c in cfg.control_conditions
                                                 for m in everyone for s in seeded(m)]))
     summary = summarize_study(cfg, params, trained, preds, controls)
     summary["seconds"] = time.perf_counter() - tic
@@ -235,6 +269,7 @@ def summarize_study(cfg: StudyConfig, params: dict[str, Any], trained: Sequence[
             per_seed = [p["valid_horizon_s"] for p in rows]
             entry = conditions.setdefault(c, {}).setdefault(m, {})
             entry.update({"valid_horizon_s": float(np.mean(per_seed)), "valid_horizon_s_per_seed": per_seed, "seeds": len(rows),
+                          "valid_horizon_censored": float(np.mean([p["censored"] for p in rows])),
                           "angle_error_rad": {k.removeprefix("angle_error_"): float(np.mean([p[k] for p in rows])) for k in rows[0]
                                               if k.startswith("angle_error_")}})
     vs = compare_models({c: {m: v for m, v in h.items() if m != REFERENCE} for c, h in horizons.items()}, "latent_ode",
@@ -277,7 +312,7 @@ def targets(conditions: dict[str, dict[str, Any]], cfg: StudyConfig) -> dict[str
     return out
 
 
-BELIEF_CONDITION = "angles-drop0.3"  # the belief figure's condition, on the first held-out episode
+BELIEF_CONDITION = "angles-drop0.3"  # the belief figure's condition, on the held-out episode whose tip travels highest and lowest
 
 
 def _figures(cfg: StudyConfig, summary: dict[str, Any], test_path: Path, data_digest: str, folder: Path) -> None:
@@ -286,7 +321,8 @@ def _figures(cfg: StudyConfig, summary: dict[str, Any], test_path: Path, data_di
     summary_figure(summary, folder / "observe.png")
     condition = BELIEF_CONDITION if BELIEF_CONDITION in cfg.predict_conditions else cfg.predict_conditions[0]
     obs_model = ObservationModel.from_name(condition, cfg.observation_seed)
-    states, actions = trajectories(read_table(test_path))[0]
+    episodes = trajectories(read_table(test_path))
+    states, actions = max(episodes, key=lambda e: float(np.ptp(acrobot.tip_height(e[0]))))
     obs, mask = observed_test([(states, actions)], obs_model)[0]
     traces = {m: belief_trace(_load(cfg, obs_model.kind, m, 0, data_digest), actions, obs, mask) for m in [*cfg.models, REFERENCE]}
     belief_figure(traces, states[: len(actions)], condition, folder / "observe-belief.png")
