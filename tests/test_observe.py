@@ -181,8 +181,8 @@ def test_the_report_section_shows_each_condition_and_says_when_its_code_changed(
 
     entry = {"success_rate": 0.95, "mean_steps": 80.0, "mean_steps_ci95": [75.0, 85.0], "valid_horizon_s": 3.2,
              "valid_horizon_s_per_seed": [3.0, 3.4]}
-    summary = {"conditions": {"angles": {m: dict(entry) for m in report_observe.CONTROLLERS},
-                              "angles-drop0.6-noise0.05": {"gru": {"valid_horizon_s": 1.0, "valid_horizon_s_per_seed": [1.0]}}},
+    summary = {"angles": {m: dict(entry) for m in report_observe.CONTROLLERS},
+               "angles-drop0.6-noise0.05": {"gru": {"valid_horizon_s": 1.0, "valid_horizon_s_per_seed": [1.0]}},
                "valid_horizon_vs_latent_ode": {"angles": {"gru": {"verdict": "no detectable difference", "mean_diff": 0.5}}},
                "provenance": {"entry": "src/nodempc/studies/observe.py", "commit": "0" * 40, "code_digest": "x"}}
     text = "\n".join(report_observe.section(summary, "../presets/results"))

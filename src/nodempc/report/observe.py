@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from nodempc.observation import ObservationModel
 from nodempc.provenance import is_stale
 from nodempc.report.tables import table
 
@@ -16,8 +17,16 @@ CONTROLLERS = ("gru", "latent_ode", "mlp_stack", "estimator")
 LABELS = {"gru": "GRU (dt input)", "latent_ode": "latent ODE", "mlp_stack": "MLP on a stack", "estimator": "true dynamics + estimator"}
 
 
-def _pct(x: Any) -> str:
-    return "-" if x is None else f"{x:.0%}"
+def conditions(observe: Mapping[str, Any]) -> dict[str, Any]:
+    """The condition entries of observe.json (its keys named ``<kind>[-drop<p>][-noise<std>]``), in the file's order."""
+    out = {}
+    for key, value in observe.items():
+        try:
+            ObservationModel.from_name(key)
+        except ValueError:
+            continue
+        out[key] = value
+    return out
 
 
 def control_cell(d: Mapping[str, Any] | None) -> str:
@@ -49,7 +58,7 @@ def section(observe: Mapping[str, Any] | None, figures: str) -> list[str]:
     to the report."""
     if not observe:
         return []
-    cond = observe["conditions"]
+    cond = conditions(observe)
     control = [c for c in cond if any("success_rate" in cond[c].get(m, {}) for m in CONTROLLERS)]
     lines = ["## When the state is hidden: angles only, noisy and missing observations", "",
              "The observe study (`python -m nodempc.studies.observe run`, `presets/results/observe.json`): models that infer the "
@@ -82,7 +91,7 @@ def summary_figure(observe: Mapping[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cond = observe.get("conditions", {})
+    cond = conditions(observe)
     control = [c for c in cond if any("success_rate" in cond[c].get(m, {}) for m in CONTROLLERS)]
     if not control:
         return

@@ -294,7 +294,7 @@ def hidden_state(observe: Mapping[str, Any] | None) -> list[str]:
         return []
     from nodempc.report import observe as report_observe
 
-    cond = observe["conditions"]
+    cond = report_observe.conditions(observe)
     names = report_observe.CONTROLLERS
     rows = [[f"`{c}`", *[report_observe.control_cell(cond[c].get(m)) for m in names]] for c in cond
             if any("success_rate" in cond[c].get(m, {}) for m in names)]

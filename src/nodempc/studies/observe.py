@@ -257,7 +257,8 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
 
 def summarize_study(cfg: StudyConfig, params: dict[str, Any], trained: Sequence[dict[str, Any]], preds: Sequence[dict[str, Any]],
                     controls: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """observe.json: {condition: {controller: {...}}, "training", "valid_horizon_vs", "targets"} (module docstring)."""
+    """observe.json: {condition: {controller: {...}}, ..., "valid_horizon_vs_latent_ode", "training", "targets"} (module
+    docstring); ``run`` adds "seconds" and "provenance". ``report.observe.conditions`` reads the conditions back."""
     st = params["stats"]
     conditions: dict[str, dict[str, Any]] = {}
     horizons: dict[str, dict[str, np.ndarray]] = {}
@@ -292,7 +293,7 @@ def summarize_study(cfg: StudyConfig, params: dict[str, Any], trained: Sequence[
             e["seeds"] = e.pop("model_seeds", 1)
             conditions.setdefault(c, {}).setdefault(m, {}).update(e)
     training = [{k: r[k] for k in ("kind", "model", "seed", "best_iteration", "best_val_loss", "train_seconds", "cached")} for r in trained]
-    return {"conditions": conditions, "valid_horizon_vs_latent_ode": vs, "training": training, "targets": targets(conditions, cfg)}
+    return {**conditions, "valid_horizon_vs_latent_ode": vs, "training": training, "targets": targets(conditions, cfg)}
 
 
 def targets(conditions: dict[str, dict[str, Any]], cfg: StudyConfig) -> dict[str, Any]:
