@@ -18,6 +18,7 @@ import torch
 from nodempc.evaluation.horizon import valid_horizon
 from nodempc.models.belief import BeliefModel
 from nodempc.observation import ObservationModel, angles
+from nodempc.plants import acrobot
 
 
 def prediction_starts(episodes: Sequence[tuple[np.ndarray, np.ndarray]], context: int, steps: int, every: int) -> list[tuple[int, int]]:
@@ -53,7 +54,7 @@ def angle_errors(model: BeliefModel, episodes: Sequence[tuple[np.ndarray, np.nda
         truth = np.stack([episodes[e][0][t : t + steps + 1, :2] for e, t in part])  # (n, steps + 1, 2) true angles
         belief = model.filter(torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(mask), torch.as_tensor(hist))
         pred = torch.cat([model.reconstruct(belief)[:, None], model.predict(belief, torch.as_tensor(future))], 1).double().numpy()
-        diff = np.abs(np.remainder(angles(pred) - truth + np.pi, 2 * np.pi) - np.pi)  # (n, steps + 1, 2)
+        diff = np.abs(acrobot.wrap_angle(angles(pred) - truth))  # (n, steps + 1, 2)
         out.append(np.nan_to_num(diff.mean(-1), nan=np.pi))
     return np.concatenate(out)
 
@@ -84,4 +85,4 @@ def belief_trace(model: BeliefModel, actions: np.ndarray, obs: np.ndarray, mask:
         th.append(angles(model.reconstruct(belief).double().numpy())[0])
         th_next.append(angles(model.predict(belief, torch.as_tensor(actions[None, t : t + 1])).double().numpy())[0, 0])
     th_a, next_a = np.array(th), np.array(th_next)
-    return {"angles": th_a, "velocities": (np.remainder(next_a - th_a + np.pi, 2 * np.pi) - np.pi) / model.dt}
+    return {"angles": th_a, "velocities": acrobot.wrap_angle(next_a - th_a) / model.dt}

@@ -11,7 +11,6 @@ plant's own map, no learning anywhere.
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from nodempc.models.belief import BeliefModel
@@ -27,10 +26,6 @@ def _features(states: torch.Tensor, dim: int) -> torch.Tensor:
     if dim == 6:
         cols += [states[..., 2], states[..., 3]]
     return torch.stack(cols, -1)
-
-
-def _wrap(d: torch.Tensor) -> torch.Tensor:
-    return torch.remainder(d + np.pi, 2 * np.pi) - np.pi
 
 
 class Estimator(BeliefModel):
@@ -61,7 +56,7 @@ class Estimator(BeliefModel):
             prev = before.clamp_min(0)
             th_prev = torch.atan2(obs[rows, prev][:, [1, 3]], obs[rows, prev][:, [0, 2]])
             gap = ((last - before).clamp_min(1) * self.dt)[:, None]
-            vel = torch.where((before >= 0)[:, None], _wrap(th - th_prev) / gap, torch.zeros_like(th))
+            vel = torch.where((before >= 0)[:, None], acrobot.wrap_angle(th - th_prev) / gap, torch.zeros_like(th))
         x = torch.cat([th, vel], -1).nan_to_num()
         for t in range(length - 1):  # flow each row from its last observed step to the present
             moved = acrobot.step(x, actions[:, t])
@@ -76,8 +71,8 @@ class Estimator(BeliefModel):
             res.append(torch.where(mask[:, t, None], _features(state, self.obs_dim) - obs[:, t].nan_to_num(), torch.zeros((), dtype=x.dtype)))
             if t > 0:
                 state = acrobot.rk4_step(state, _TORQUES[actions[:, t - 1]], -self.dt)
-                state = torch.cat([_wrap(state[:, :2]), state[:, 2:]], -1)
-        delta = torch.cat([_wrap(x[:, :2] - guess[:, :2]), x[:, 2:] - guess[:, 2:]], -1)
+                state = torch.cat([acrobot.wrap_angle(state[:, :2]), state[:, 2:]], -1)
+        delta = torch.cat([acrobot.wrap_angle(x[:, :2] - guess[:, :2]), x[:, 2:] - guess[:, 2:]], -1)
         return torch.cat([*res, self.prior**0.5 * delta], -1)
 
     @torch.no_grad()

@@ -53,7 +53,6 @@ class BeliefMPC:
                  keep_best: bool = True, seed: int = 0, speed_scale: float = SPEED_SCALE) -> None:
         self.model, self.optimizer, self.horizon, self.speed_scale = model.eval(), optimizer, horizon, speed_scale
         self.warm_start, self.keep_best = warm_start, keep_best
-        self.beliefs: list[list[np.ndarray]] = []  # per episode, each step's reconstructed observation (for figures)
         self.reset([seed])
 
     def _uniform(self, n: int, steps: int) -> torch.Tensor:
@@ -67,7 +66,6 @@ class BeliefMPC:
         self._planned = np.zeros(n, dtype=bool)
         self._obs: list[list[np.ndarray]] = [[] for _ in range(n)]
         self._actions: list[list[int]] = [[] for _ in range(n)]
-        self.beliefs = [[] for _ in range(n)]
 
     def observe(self, observations: np.ndarray, actions: np.ndarray, idx: Sequence[int] | None = None) -> None:
         """Record the executed (n,) actions of episodes ``idx`` (their observations were recorded by ``act``)."""
@@ -99,8 +97,6 @@ class BeliefMPC:
         obs, mask, acts = self._history(rows)
         belief = self.model.filter(obs, mask, acts)  # (n, Z)
         current = self.model.reconstruct(belief)  # (n, D)
-        for i, c in zip(rows, current.numpy(), strict=True):
-            self.beliefs[i].append(c)
 
         def objective(seqs: torch.Tensor) -> torch.Tensor:
             n, m, h = seqs.shape

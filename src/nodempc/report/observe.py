@@ -53,6 +53,12 @@ def _source(observe: Mapping[str, Any], folder: str) -> str:
             f"`{str(prov.get('commit'))[:8]}`{', uncommitted changes' if prov.get('dirty') else ''}; {state}).")
 
 
+def _threshold(observe: Mapping[str, Any]) -> str:
+    """The valid horizon's threshold the study ran with (params' ``horizon.threshold``, recorded in its provenance)."""
+    t = observe.get("provenance", {}).get("params", {}).get("threshold")
+    return f"{t:g} rad" if isinstance(t, int | float) else "params' `horizon.threshold`"
+
+
 def section(observe: Mapping[str, Any] | None, figures: str) -> list[str]:
     """Markdown lines of the section (empty when the study has not been run); ``figures``: its folder (presets/results) relative
     to the report."""
@@ -69,7 +75,7 @@ def section(observe: Mapping[str, Any] | None, figures: str) -> list[str]:
     rows = [[c, *[control_cell(cond[c].get(m)) for m in CONTROLLERS]] for c in control]
     lines += [table(["condition", *[LABELS[m] for m in CONTROLLERS]], rows), ""]
     lines += ["**Valid horizon** of open-loop prediction from a history window, on the held-out episodes of the "
-              "`energy_bounded` starts, until the mean angle error passes 0.5 rad (median over starts, mean over model seeds, "
+              f"`energy_bounded` starts, until the mean angle error passes {_threshold(observe)} (median over starts, mean over model seeds, "
               "(min-max of the seeds); \"at the cap\": the fraction of starts still valid at the last predicted step, whose horizon "
               "is longer than shown):", ""]
     rows = [[c, *[_vh_cell(cond[c].get(m)) for m in CONTROLLERS]] for c in cond]

@@ -25,6 +25,7 @@ settings; the summary ``presets/results/observe.json`` records its provenance.
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import multiprocessing
@@ -194,19 +195,27 @@ def _load(cfg: StudyConfig, kind: str, name: str, seed: int, data_digest: str) -
     return load_belief(model_path(cfg, kind, name, seed, data_digest))[0]
 
 
-def _predict_one(args: tuple[StudyConfig, str, str, int, str, str]) -> dict[str, Any]:
-    cfg, condition, name, seed, test_path, data_digest = args
-    obs_model = ObservationModel.from_name(condition, cfg.observation_seed)
+@functools.lru_cache(maxsize=2)
+def _test_episodes(test_path: str, start: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The held-out episodes that start from ``start``, read once per worker process."""
     table = read_table(test_path)
-    episodes = [e for e, k in zip(trajectories(table), start_kinds(table), strict=True) if k == cfg.predict_start]
+    episodes = [e for e, k in zip(trajectories(table), start_kinds(table), strict=True) if k == start]
     if not episodes:
-        raise SystemExit(f"{test_path}: no held-out episode starts {cfg.predict_start!r} (observe.study.predict_start)")
+        raise SystemExit(f"{test_path}: no held-out episode starts {start!r} (observe.study.predict_start)")
+    return episodes
+
+
+def _predict_one(args: tuple[StudyConfig, str, str, int, str, str, float]) -> dict[str, Any]:
+    """One model seed's open-loop prediction under one condition; ``threshold`` [rad] is params' ``horizon.threshold``."""
+    cfg, condition, name, seed, test_path, data_digest, threshold = args
+    obs_model = ObservationModel.from_name(condition, cfg.observation_seed)
+    episodes = _test_episodes(test_path, cfg.predict_start)
     context = max(int(a.get("context", 1)) for a in cfg.arch.values())
     starts = prediction_starts(episodes, context, cfg.predict_steps, cfg.predict_every)
     model = _load(cfg, obs_model.kind, name, seed, data_digest)
     err = angle_errors(model, episodes, observed_test(episodes, obs_model), starts, context, cfg.predict_steps)
-    return {"condition": condition, "model": name, "seed": seed, "valid_horizon": valid_horizon(err, 0.5).tolist(),
-            **horizon_summary(err, 0.5, model.dt, (0, 1, 5, 10, 20))}
+    return {"condition": condition, "model": name, "seed": seed, "valid_horizon": valid_horizon(err, threshold).tolist(),
+            **horizon_summary(err, threshold, model.dt, (0, 1, 5, 10, 20))}
 
 
 def _control_one(args: tuple[StudyConfig, str, str, int, str, dict[str, Any], list[int]]) -> dict[str, Any]:
@@ -240,7 +249,8 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
         trained = list(workers.map(train_one, [(cfg, k, m, s, str(train_path), data_digest) for k, m, s in cfg.kind_models()]))
         seeded = lambda name: range(1) if name == REFERENCE else range(cfg.seeds)  # noqa: E731
         everyone = [*cfg.models, REFERENCE]
-        preds = list(workers.map(_predict_one, [(cfg, c, m, s, str(test_path), data_digest) for c in cfg.predict_conditions
+        threshold = params["horizon"]["threshold"]
+        preds = list(workers.map(_predict_one, [(cfg, c, m, s, str(test_path), data_digest, threshold) for c in cfg.predict_conditions
                                              for m in everyone for s in seeded(m)]))
         mpc = params["mpc"]
         episode_seeds = [mpc["seed"] + i for i in range(cfg.episodes)]
@@ -249,6 +259,7 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
     summary = summarize_study(cfg, params, trained, preds, controls)
     summary["seconds"] = time.perf_counter() - tic
     summary["provenance"] = provenance.record(ENTRY, {"study": asdict(cfg), "planner": params["mpc"]["planner"], "stats": params["stats"],
+                                                      "threshold": params["horizon"]["threshold"],
                                                       "data": {"train": str(train_path), "test": str(test_path), "digest": data_digest}})
     write_json(out, summary)
     _figures(cfg, summary, test_path, data_digest, out.parent)
