@@ -24,6 +24,7 @@ from conftest import Repo
 from mlflow.tracking import MlflowClient
 from test_interrupts import default_sigint
 
+from nodempc.config import ParamsError, load_params
 from nodempc.models import macs_per_step
 from nodempc.models.training import load_checkpoint
 from nodempc.stats import VERDICTS, wilson_interval
@@ -302,6 +303,18 @@ def _write_params(repo: Repo, params: dict) -> None:
     (repo.root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
 
 
+def _status(root: Path) -> dict:
+    """What `dvc status --json` prints in ``root`` ({stage: changes}; empty when up to date), from DVC's Python API in this
+    process: the call the CLI makes, under the same repo lock, without a CLI start-up per question. DVC names a stage
+    relative to the process's working directory (``<path>/dvc.yaml:mpc`` from elsewhere); in the repo's root, as the CLI
+    runs, it is the stage's name (``mpc``)."""
+    from dvc.repo import Repo as DvcRepo
+    from dvc.repo import lock_repo
+
+    with DvcRepo(str(root)) as dvc, lock_repo(dvc):
+        return {name.rpartition("dvc.yaml:")[2]: changes for name, changes in dvc.status().items()}
+
+
 @pytest.mark.slow
 def test_interrupted_repro_leaves_no_partial_output_and_recovers(pipeline_repo, repo_copy, tmp_path):
     root = repo_copy.root
@@ -331,7 +344,7 @@ def test_interrupted_repro_leaves_no_partial_output_and_recovers(pipeline_repo, 
     (root / "params.yaml").write_bytes((pipeline_repo.root / "params.yaml").read_bytes())
     repo_copy.run(["dvc", "repro"])
     assert (root / "dvc.lock").read_bytes() == lock
-    assert "up to date" in repo_copy.run(["dvc", "status"]).stdout
+    assert _status(root) == {}  # up to date
 
 
 @pytest.mark.slow
@@ -349,8 +362,12 @@ def test_nothing_to_do_then_only_the_stages_a_param_feeds_rerun(repo_copy):
         params = copy.deepcopy(original)
         params[section][key] = value
         _write_params(repo_copy, params)
-        status = repo_copy.run(["dvc", "status", "--json"])
-        assert set(json.loads(status.stdout)) == stages | {"validate"}, (section, key)  # validate reads all of params.yaml
+        if section == "mpc" and key == "episodes":  # the first change through the CLI, the others through the API it calls
+            stale = json.loads(repo_copy.run(["dvc", "status", "--json"]).stdout)
+            assert stale == _status(repo_copy.root)
+        else:
+            stale = _status(repo_copy.root)
+        assert set(stale) == stages | {"validate"}, (section, key)  # validate reads all of params.yaml
 
 
 @pytest.mark.slow
@@ -371,9 +388,14 @@ def test_bad_params_stop_a_stage_and_keep_outputs(repo_copy):
         params = copy.deepcopy(original)
         params["tasks"]["tip_height"][key] = value
         _write_params(repo_copy, params)
-        out = repo_copy.run([sys.executable, "stages/tasks.py"], check=False)
-        errors = [line for line in out.stderr.splitlines() if "ERROR" in line]
-        assert out.returncode == 2 and len(errors) == 1 and message in errors[0], out.stderr[-2000:]
+        if key == "height":  # the stage itself, end to end
+            out = repo_copy.run([sys.executable, "stages/tasks.py"], check=False)
+            errors = [line for line in out.stderr.splitlines() if "ERROR" in line]
+            assert out.returncode == 2 and len(errors) == 1 and message in errors[0], out.stderr[-2000:]
+        else:  # the same check on another key: what the stage's first step (load_params) raises, in this process
+            with pytest.raises(ParamsError) as err:
+                load_params(repo_copy.root / "params.yaml")
+            assert message in str(err.value) and "\n" not in str(err.value)
         assert (repo_copy.root / "metrics/tasks.json").read_bytes() == before
 
 
@@ -386,7 +408,7 @@ def test_force_rerun_reproduces_every_output(pipeline_repo, forced_rerun):
     timings = "metrics/timings/train_mlp.json"
     assert (repo.root / timings).read_bytes() != (pipeline_repo.root / timings).read_bytes()  # ... and was timed again,
     assert (repo.root / "dvc.lock").read_bytes() == (pipeline_repo.root / "dvc.lock").read_bytes()  # yet every output hash is the same
-    assert "up to date" in repo.run(["dvc", "status"]).stdout
+    assert _status(repo.root) == {}  # up to date
 
 
 CHAMPION_CHECK = """

@@ -87,7 +87,7 @@ def test_a_changed_source_is_detected_and_rewritten(repo):
         assert "| `mlp` | 20 | 100% | 71.2 |" in after and "+5.2 steps [+2.0, +8.4] vs `oracle` (over episodes only" in after
         assert after[:after.index(begin)] == before[name][:before[name].index(begin)]  # nothing outside the block changes
         assert after[after.index(end):] == before[name][before[name].index(end):]
-    assert subprocess.run(check, capture_output=True, text=True).returncode == 0
+    assert readme.main(["--check", "--root", str(repo)]) == 0  # what the command above runs (sys.exit(main())), in this process
 
 
 def test_latency_line_only_with_the_benchmark_json(repo):

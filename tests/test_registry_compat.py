@@ -55,17 +55,18 @@ LOAD = textwrap.dedent(
     """
 )
 
-TODAY = textwrap.dedent(
-    """
-    import sys
+
+
+def today(checkpoint: Path) -> str:
+    """What today's package predicts from the checkpoint itself (in this process: the same code a fresh one would import),
+    printed as LOAD prints it."""
     import pandas as pd
+
     from nodempc.models.training import load_checkpoint
     from nodempc.tracking.registry import predict_frame
 
     frame = pd.DataFrame({"th1": [0.05, -0.1], "th2": [0.0, 0.08], "dth1": [0.02, 0.0], "dth2": [-0.03, 0.1], "action": [0, 2]})
-    print(predict_frame(load_checkpoint(sys.argv[1])[0], frame).to_numpy().tolist())
-    """
-)
+    return str(predict_frame(load_checkpoint(checkpoint)[0], frame).to_numpy().tolist())
 
 
 @pytest.mark.slow
@@ -88,7 +89,7 @@ def test_a_model_registered_by_the_flat_package_loads_and_predicts_as_its_checkp
         assert done.returncode == 0, done.stderr[-3000:]
         return done.stdout.strip()
 
-    expected = run(TODAY, str(checkpoint))
+    expected = today(checkpoint)
     shimmed, shim = run(LOAD, "", "today-first").splitlines()
     assert shimmed == expected and shim.endswith("src/nodempc/registry.py']") and "/artifacts/code/" not in shim  # through today's shim
     stored, copy = run(LOAD, "", "fresh").splitlines()
