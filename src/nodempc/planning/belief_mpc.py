@@ -1,9 +1,10 @@
 """Receding-horizon control from observations: each plan starts from the model's belief, the cost reads predicted angles.
 
-``BeliefMPC`` is ``MPCController``'s loop for a model that takes an observation history
-(``nodempc.models.belief``): it keeps each episode's history of observations (NaN rows where dropped) and actions,
-filters the last ``model.context`` steps into a belief before every plan, and scores the optimiser's (E, M, H) action
-sequences by the observations the model predicts from that belief. The optimiser is the same ``CEM``.
+``BeliefMPC`` is ``MPCController`` for a model that takes an observation history (``nodempc.models.belief``): the
+same receding-horizon step (``MPCController._plan``: warm start, kept plans, per-episode generators), with an objective
+of its own. It keeps each episode's history of observations (NaN rows where dropped) and actions, filters the last
+``model.context`` steps into a belief before every plan, and scores the optimiser's (E, M, H) action sequences by the
+observations the model predicts from that belief.
 
 The cost knows the angles only (``angle_shaping_cost``, ``knows: shaping``): the ``shaping`` cost of the model-based loop
 (``planning.knowledge``), the tip's height from the predicted angles and its speed from successive predicted tip positions. The same cost plans the
@@ -12,15 +13,15 @@ The cost knows the angles only (``angle_shaping_cost``, ``knows: shaping``): the
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 
 from nodempc.models.belief import BeliefModel
 from nodempc.planning.knowledge import shaping_cost
+from nodempc.planning.mpc import MPCController
 from nodempc.planning.optimizers import CEM, ICEM, RandomShooting
-from nodempc.plants import acrobot
 
 KNOWS = "shaping"
 SPEED_SCALE = 40.0  # [m/s^2] the shaping weight the model-based loop chose on the tuning episodes (benchmarks/loop_tuning.py)
@@ -37,7 +38,7 @@ def angle_shaping_cost(pred: torch.Tensor, current: torch.Tensor, speed_scale: f
     return shaping_cost(speed_scale=speed_scale)(states)
 
 
-class BeliefMPC:
+class BeliefMPC(MPCController):
     """Plan from each episode's belief over ``horizon`` steps with a sampling optimiser; execute the first action; replan.
 
     Args:
@@ -51,31 +52,24 @@ class BeliefMPC:
 
     def __init__(self, model: BeliefModel, optimizer: CEM | ICEM | RandomShooting, horizon: int, warm_start: bool = True,
                  keep_best: bool = True, seed: int = 0, speed_scale: float = SPEED_SCALE) -> None:
-        self.model, self.optimizer, self.horizon, self.speed_scale = model.eval(), optimizer, horizon, speed_scale
-        self.warm_start, self.keep_best = warm_start, keep_best
-        self.reset([seed])
+        self.model, self.speed_scale = model.eval(), speed_scale
+        super().__init__(model, self._unused_cost, optimizer, horizon, warm_start, keep_best, seed=seed)
 
-    def _uniform(self, n: int, steps: int) -> torch.Tensor:
-        return torch.full((n, steps, acrobot.N_ACTIONS), 1.0 / acrobot.N_ACTIONS, dtype=torch.float64)
+    @staticmethod
+    def _unused_cost(*_: torch.Tensor) -> torch.Tensor:
+        raise TypeError("BeliefMPC scores predicted observations with angle_shaping_cost, not a state cost")
 
     def reset(self, seeds: Sequence[int]) -> None:
-        n = len(seeds)
-        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
-        self.probs = self._uniform(n, self.horizon)
-        self.best = torch.zeros(n, self.horizon, dtype=torch.int64)
-        self._planned = np.zeros(n, dtype=bool)
-        self._obs: list[list[np.ndarray]] = [[] for _ in range(n)]
-        self._actions: list[list[int]] = [[] for _ in range(n)]
+        super().reset(seeds)
+        self._obs: list[list[np.ndarray]] = [[] for _ in seeds]
+        self._actions: list[list[int]] = [[] for _ in seeds]
 
     def observe(self, observations: np.ndarray, actions: np.ndarray, idx: Sequence[int] | None = None) -> None:
         """Record the executed (n,) actions of episodes ``idx`` (their observations were recorded by ``act``)."""
         for i, a in zip(self._rows(idx, len(actions)), actions, strict=True):
             self._actions[i].append(int(a))
 
-    def _rows(self, idx: Sequence[int] | None, n: int) -> np.ndarray:
-        return np.arange(n) if idx is None else np.asarray(idx, dtype=np.int64)
-
-    def _history(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _window(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The last ``context`` steps of each episode: obs (n, L, D), mask (n, L), actions (n, L - 1); episodes planned
         together are in lockstep, so their histories have the same length."""
         c = self.model.context
@@ -92,27 +86,18 @@ class BeliefMPC:
     def act(self, observations: np.ndarray, idx: Sequence[int] | None = None) -> np.ndarray:
         """Plan from (n, D) observations (NaN rows: dropped) of episodes ``idx`` (default: all); return their (n,) first actions."""
         rows = self._rows(idx, len(observations))
+        return self._plan(rows, self._objective(observations, rows))
+
+    def _objective(self, observations: np.ndarray, rows: np.ndarray) -> Callable[[torch.Tensor], torch.Tensor]:
         for i, o in zip(rows, np.asarray(observations, dtype=np.float64), strict=True):
             self._obs[i].append(o)
-        obs, mask, acts = self._history(rows)
+        obs, mask, acts = self._window(rows)
         belief = self.model.filter(obs, mask, acts)  # (n, Z)
         current = self.model.reconstruct(belief)  # (n, D)
 
         def objective(seqs: torch.Tensor) -> torch.Tensor:
             n, m, h = seqs.shape
-            b = belief.repeat_interleave(m, 0)
-            pred = self.model.predict(b, seqs.reshape(n * m, h))
+            pred = self.model.predict(belief.repeat_interleave(m, 0), seqs.reshape(n * m, h))
             return angle_shaping_cost(pred.float(), current.float().repeat_interleave(m, 0), self.speed_scale).to(torch.float64).reshape(n, m)
 
-        r = torch.as_tensor(rows)
-        probs = self.probs[r]
-        probs = torch.cat([probs[:, 1:], self._uniform(len(rows), 1)], 1) if self.warm_start else self._uniform(len(rows), self.horizon)
-        candidates = None
-        if self.keep_best and self._planned[rows].all():
-            kept = self.best[r][:, None]
-            candidates = torch.cat([kept[..., 1:], kept[..., -1:]], -1)
-        result = self.optimizer.optimize(objective, probs, [self.generators[i] for i in rows], candidates)
-        self.probs[r] = result.probs
-        self.best[r] = result.best
-        self._planned[rows] = True
-        return self.best[r, 0].numpy()
+        return objective

@@ -10,7 +10,7 @@ best plan and history, so what it does never depends on which episodes share its
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 import numpy as np
@@ -264,7 +264,10 @@ class MPCController:
         if hasattr(self.dynamics, "sync"):
             self.dynamics.sync()  # a model trained since the last plan plans with its new weights
         rows = self._rows(idx, len(states))
-        r = torch.as_tensor(rows, device=self.device)
+        return self._plan(rows, self._objective(states, rows))
+
+    def _objective(self, states: np.ndarray, rows: np.ndarray) -> Callable[[torch.Tensor], torch.Tensor]:
+        """The (n, M, H) action sequences -> (n, M) costs of planning episodes ``rows`` from their (n, 4) ``states``."""
         x0 = torch.as_tensor(np.asarray(states), dtype=self.dynamics.dtype, device=self.device)  # (n, 4)
         hidden = self._hidden(rows)
 
@@ -287,6 +290,12 @@ class MPCController:
             spread = per_member.std(0) if len(members) > 1 else torch.zeros_like(per_member[0])
             return per_member.mean(0) + self.dynamics.disagreement * spread
 
+        return objective
+
+    def _plan(self, rows: np.ndarray, objective: Callable[[torch.Tensor], torch.Tensor]) -> np.ndarray:
+        """One receding-horizon step of episodes ``rows``: the warm-started distribution and the kept plans (shifted)
+        into the optimiser, each episode's best plan kept; returns the (n,) first actions."""
+        r = torch.as_tensor(rows, device=self.device)
         probs = self.probs[r]
         probs = torch.cat([probs[:, 1:], self._uniform(len(rows), 1)], 1) if self.warm_start else self._uniform(len(rows), self.horizon)
         candidates = None
