@@ -19,6 +19,7 @@ stages:
       - src/nodempc/models/mlp.py
       - src/nodempc/models/node.py
       - src/nodempc/models/training.py
+      - src/nodempc/observation
       - src/nodempc/plants
       - src/nodempc/tracking/__init__.py
       - src/nodempc/tracking/runs.py
@@ -44,12 +45,14 @@ stages:
       - src/nodempc/models/mlp.py
       - src/nodempc/models/node.py
       - src/nodempc/models/training.py
+      - src/nodempc/observation
       - src/nodempc/plants
       - src/nodempc/tracking/__init__.py
       - src/nodempc/tracking/runs.py
       - src/nodempc/tracking/timings.py
       - data/validated
     params:
+      - observe
       - seed
       - collect
     outs:
@@ -75,6 +78,7 @@ stages:
       - src/nodempc/models/mlp.py
       - src/nodempc/models/node.py
       - src/nodempc/models/training.py
+      - src/nodempc/observation
       - src/nodempc/plants
       - src/nodempc/tracking/__init__.py
       - src/nodempc/tracking/runs.py
@@ -103,6 +107,12 @@ stages:
         - src/nodempc/config.py
         - src/nodempc/io.py
         - src/nodempc/kernels.py
+        - src/nodempc/models/belief.py
+        - src/nodempc/models/belief_fit.py
+        - src/nodempc/models/belief_training.py
+        - src/nodempc/models/estimator.py
+        - src/nodempc/models/latent_ode.py
+        - src/nodempc/observation
         - src/nodempc/seeding.py
         - src/nodempc/data
         - src/nodempc/models/__init__.py
@@ -121,6 +131,7 @@ stages:
         - data/split/test.parquet
       params:
         - seed
+        - observe
         - train.common
         - train.${item}
       outs:
@@ -159,6 +170,7 @@ stages:
       - src/nodempc/models/node.py
       - src/nodempc/models/training.py
       - src/nodempc/models/value.py
+      - src/nodempc/observation
       - src/nodempc/plants
       - src/nodempc/tracking/__init__.py
       - src/nodempc/tracking/runs.py
@@ -166,6 +178,7 @@ stages:
       - data/split/train.parquet
       - data/split/test.parquet
     params:
+      - observe
       - seed
       - value
     outs:
@@ -193,7 +206,15 @@ stages:
       - src/nodempc/__init__.py
       - src/nodempc/cli.py
       - src/nodempc/config.py
+      - src/nodempc/evaluation/belief_horizon.py
       - src/nodempc/io.py
+      - src/nodempc/models/belief.py
+      - src/nodempc/models/belief_fit.py
+      - src/nodempc/models/belief_training.py
+      - src/nodempc/models/estimator.py
+      - src/nodempc/models/latent_ode.py
+      - src/nodempc/observation
+      - src/nodempc/seeding.py
       - src/nodempc/stats.py
       - src/nodempc/data
       - src/nodempc/evaluation/__init__.py
@@ -218,6 +239,7 @@ stages:
       - src/nodempc/tracking/timings.py
       - data/models
     params:
+      - observe
       - stats
       - seed
       - models
@@ -247,6 +269,7 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
+      - src/nodempc/observation
       - src/nodempc/stats.py
       - src/nodempc/data
       - src/nodempc/evaluation/__init__.py
@@ -301,6 +324,13 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
+      - src/nodempc/models/belief.py
+      - src/nodempc/models/belief_fit.py
+      - src/nodempc/models/belief_training.py
+      - src/nodempc/models/estimator.py
+      - src/nodempc/models/latent_ode.py
+      - src/nodempc/observation
+      - src/nodempc/planning/belief_mpc.py
       - src/nodempc/seeding.py
       - src/nodempc/stats.py
       - src/nodempc/data
@@ -327,6 +357,7 @@ stages:
       - data/models
       - data/value
     params:
+      - observe
       - stats
       - seed
       - models
@@ -357,6 +388,7 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
+      - src/nodempc/observation
       - src/nodempc/seeding.py
       - src/nodempc/stats.py
       - src/nodempc/data
@@ -411,6 +443,7 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
+      - src/nodempc/observation
       - src/nodempc/seeding.py
       - src/nodempc/stats.py
       - src/nodempc/data
@@ -528,6 +561,7 @@ stages:
       - horizon
       - mpc
       - tasks
+      - observe
     outs:
       - report/README.md:
           cache: false

@@ -71,6 +71,25 @@ train:
                              # observed (state, action) pairs before the current state, then predicts from it
     optimizer:
     lr:
+  latent_ode:                # partial observation only (observe): ODE-RNN encoder, dz/dt = f(z, a), decoder (docs/hidden-state.md)
+    latent: 32
+    hidden: 64               # the encoder's hidden state
+    field:                   # both vector fields' hidden layers
+    - 128
+    - 128
+    decoder:
+    - 128
+    activation: silu
+    substeps: 1              # RK4 sub-steps per 0.2 s step
+    optimizer:
+    lr:
+  mlp_stack:                 # partial observation only: the MLP on the last observe.context.mlp_stack observations and actions
+    hidden:
+    - 256
+    - 256
+    activation: silu
+    optimizer:
+    lr:
 
 value:                       # stage value: the learned steps-to-go V for cost `value` (src/nodempc/models/value.py)
   successors: data           # data: fitted Q iteration on the training split's own transitions: no model, no physics;
@@ -211,5 +230,26 @@ stats:                       # how controllers and architectures are compared (d
   alpha: 0.05                # family-wise error of the verdicts: Holm over one metrics file's comparisons under one cost
   equivalence_margin: 0.02   # "equivalent" only by two one-sided tests within +/- this fraction of the reference's mean
   bootstrap: 2000            # resamples of the hierarchical bootstrap (model seeds, then episodes within each)
+observe:                     # what the models and controllers are shown of the plant (src/nodempc/observation/, docs/hidden-state.md)
+  kind: state                # state: the full state, the pipeline as always | angles: cos/sin of both angles, no velocities
+  noise:                     # [rad, rad, rad/s, rad/s] Gaussian sensor noise, one std per state channel
+  - 0.0
+  - 0.0
+  - 0.0
+  - 0.0
+  drop: 0.0                  # probability that a step after the reset goes unobserved (irregular gaps)
+  seed: 7                    # base seed of the draws: the same noise and gaps for every controller and model seed (paired)
+                             # Anything but the exact full state is partial observation: models gru, latent_ode, mlp_stack
+                             # (observation histories), controllers estimator (the true dynamics with a least-squares state
+                             # estimate), random and those models, mpc.cost.kind shaping, and stages value, horizon_dt, rates
+                             # and tasks off (presets/studies.yaml, entry hidden, sets them all)
+  context:                   # [steps] the history each model filters before a prediction or a plan
+    gru: 16
+    latent_ode: 16
+    mlp_stack: 4
+    estimator: 8
+  horizon: 15                # [steps] predicted after each training history (the planner's horizon)
+  batch_size: 32             # training windows per step
+  speed_scale: 40.0          # [m/s^2] the shaping cost's weight of tip speed against height
 report:
   title: 'nodempc: learned-dynamics MPC on Acrobot-v1'

@@ -9,6 +9,21 @@ irregular:
     horizon.dts: [0.025, 0.05, 0.1, 0.2, 0.4, 0.5]
     mpc.rates: [0.2, 0.1]
     tasks.model_seeds: 1   # the study reports horizon_dt and rates; its task suite runs the seed-0 models only
+hidden:
+  doc: "The pipeline under partial observation: the angles alone with 30% of the steps dropped; the observation-history models (GRU, latent ODE, MLP on a stack) trained on the observations the collect stage wrote, the true dynamics with a least-squares estimate as the reference, every controller planning from predicted angles (shaping); the full-state stages switched off"
+  set:
+    observe.kind: angles
+    observe.drop: 0.3
+    models: [gru, latent_ode, mlp_stack]
+    mpc.controllers: [estimator, gru, latent_ode, mlp_stack, random]
+    mpc.cost.kind: shaping
+    mpc.extra_costs: []
+    mpc.rates: []
+    horizon.dts: []
+    horizon.sets: [reset, energy_bounded]
+    tasks.suite: []
+    train.common.seeds: 3
+    train.common.iterations: 6000
 observe:
   doc: "Hidden state: angles only, noisy and missing observations. GRU (dt input), latent ODE (ODE-RNN encoder) and an MLP on a stack of observations, trained once per observation kind (3 seeds), against the true dynamics with a least-squares estimate; prediction at 0/30/60% dropped x 0/0.02/0.05 rad noise, MPC under state, angles, drop 0.3 and 0.6, noise 0.02"
   module: nodempc.studies.observe   # not a DVC experiment: `python -m nodempc.studies.observe run` (make observe)

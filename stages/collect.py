@@ -1,4 +1,4 @@
-"""Stage collect: random-action transitions of Acrobot-v1 to Parquet."""
+"""Stage collect: random-action transitions of Acrobot-v1 to Parquet (with what ``observe`` shows of each step, under partial observation)."""
 
 import _env  # noqa: F401
 
@@ -11,7 +11,7 @@ from collections import Counter
 from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
-from nodempc.data import collect, write_table
+from nodempc.data import collect, with_observations, write_table
 from nodempc.io import write_json
 from nodempc.tracking import timings
 
@@ -21,10 +21,12 @@ log = logging.getLogger("nodempc.collect")
 def main(params: Params, args: argparse.Namespace) -> None:
     p = params.collect
     with tracking.stage_run("collect", params.model_dump()) as run:
-        run.log_params(flatten({"seed": params.seed, "collect": p.model_dump()}))
+        run.log_params(flatten({"seed": params.seed, "collect": p.model_dump(), "observe": params.observe.model_dump()}))
         tic = time.perf_counter()
         table = collect(p.samples, p.episode_length, p.start, p.mixture, p.max_energy, params.seed, progress=True,
                         timing=p.timing, dt_range=tuple(p.dt_range))
+        if params.observe.partial:  # the true state stays beside the observations, for evaluation only
+            table = with_observations(table, params.observe.model())
         seconds = time.perf_counter() - tic
         write_table(table, args.out)
         run.log_datasets({args.out: "written"})
@@ -33,6 +35,8 @@ def main(params: Params, args: argparse.Namespace) -> None:
         metrics.update({f"rows_{k}": v for k, v in sorted(starts.items())})
         dts = table["dt"].to_numpy()
         metrics.update(timing=p.timing, dt_min=float(dts.min()), dt_max=float(dts.max()), dt_mean=float(dts.mean()))
+        if params.observe.partial:
+            metrics.update(observe=params.observe.model().name, observed_fraction=float(table["observed"].to_numpy().mean()))
         write_json(args.metrics, metrics)
         timings.record("collect", {"seconds": seconds})
         run.log_metrics({f"collect/{k}": v for k, v in {**metrics, "seconds": seconds}.items() if not isinstance(v, str)})

@@ -1,4 +1,5 @@
-"""Stage horizon: open-loop prediction of every model over the horizon from held-out starts."""
+"""Stage horizon: open-loop prediction of every model over the horizon from held-out starts (under partial observation,
+of the observations from a history window: ``main_history``)."""
 
 import _env  # noqa: F401
 
@@ -13,8 +14,11 @@ from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
 from nodempc.data import sample_starts
+from nodempc.evaluation import belief_horizon
 from nodempc.evaluation import horizon as evaluation
 from nodempc.io import write_json
+from nodempc.models.belief_fit import load_history_models
+from nodempc.models.belief_training import REFERENCE
 from nodempc.models.training import load_trained
 from nodempc.planning import make_controller
 from nodempc.planning.episodes import closed_loop_true
@@ -40,7 +44,50 @@ def eval_sets(params: Params, history: int) -> list[evaluation.EvalSet]:
     return sets
 
 
+def main_history(params: Params, args: argparse.Namespace) -> None:
+    """Partial observation: each model filters the observed history window before a start, then predicts the observations
+    under the true actions; scored on the true angles (evaluation only): the mean over both links of the wrapped error."""
+    h, om = params.horizon, params.observe.model()
+    models = load_history_models(args.models, params.models, om.dim, params.observe.context_of(REFERENCE))
+    context = max(m.context for seeds in models.values() for m in seeds)
+    focus = "latent_ode" if "latent_ode" in models else params.models[0]
+    with tracking.stage_run("horizon", params.model_dump()) as run:
+        run.log_params(flatten({"seed": params.seed, "models": params.models, "horizon": h.model_dump(exclude={"dts", "seconds"}),
+                                "stats": params.stats.model_dump(), "observe": params.observe.model_dump(),
+                                "collect": {"max_energy": params.collect.max_energy}}))
+        results: dict[str, dict] = {m: {} for m in models}
+        curves: dict[str, dict[str, np.ndarray]] = {}
+        horizons: dict[str, dict[str, np.ndarray]] = {}
+        for i, name in enumerate(h.sets):
+            es = evaluation.random_action_set(name, name, h.starts, h.steps, params.seed + 1_000_003 + i, params.collect.max_energy, context - 1)
+            episodes, observed = belief_horizon.observed_set(es, om, i)
+            starts = [(j, context - 1) for j in range(len(episodes))]
+            curves[name], horizons[name] = {}, {}
+            for m, seeds in models.items():
+                errs = [belief_horizon.angle_errors(model, episodes, observed, starts, context, h.steps) for model in seeds]
+                per_seed = [belief_horizon.horizon_summary(e, h.threshold, model.dt, h.report_steps) for e, model in zip(errs, seeds, strict=True)]
+                results[m][name] = evaluation.aggregate_seeds(per_seed)
+                curves[name][m] = np.stack([np.median(e, 0) for e in errs])
+                horizons[name][m] = np.stack([evaluation.valid_horizon(e, h.threshold) for e in errs])
+                log.info("%s on %s (%d starts, %s): valid horizon %.1f steps", m, name, len(starts), om.name, results[m][name]["valid_horizon_steps"])
+        learned = {s: {m: v for m, v in by.items() if m != REFERENCE} for s, by in horizons.items()}
+        if len(params.models) > 1:
+            for set_name, by_other in evaluation.compare_models(learned, focus, margin_fraction=params.stats.equivalence_margin,
+                                                                alpha=params.stats.alpha, resamples=params.stats.bootstrap, seed=params.seed).items():
+                results[focus][set_name]["paired_vs"] = {m: {"mean_diff_steps": c.pop("mean_diff"), **c} for m, c in by_other.items()}
+        write_json(args.metrics, {"observe": om.name, "models": results})
+        plotting.error_vs_step(curves, h.threshold, Path(args.figures) / "error.png")
+        for m, by_set in results.items():
+            for set_name, metrics in by_set.items():
+                run.log_metrics({f"horizon/{m}/{set_name}/{k}": v for k, v in metrics.items() if isinstance(v, int | float)})
+        run.log_artifact(args.metrics)
+        run.log_artifact(Path(args.figures) / "error.png", "figures")
+        log.info("read %s; wrote %s and figures in %s", args.models, args.metrics, args.figures)
+
+
 def main(params: Params, args: argparse.Namespace) -> None:
+    if params.observe.partial:
+        return main_history(params, args)
     h = params.horizon
     models, _ = load_trained(args.models, params.models)
     with tracking.stage_run("horizon", params.model_dump()) as run:

@@ -47,6 +47,12 @@ def pre_starts(params: Params, history: int) -> dict[str, tuple[np.ndarray, np.n
 
 def main(params: Params, args: argparse.Namespace) -> None:
     h = params.horizon
+    if not h.dts:  # switched off (as under partial observation): nothing to predict at
+        write_json(args.metrics, {})
+        Path(args.figures).mkdir(parents=True, exist_ok=True)
+        (Path(args.figures) / "OFF").write_text("stage horizon_dt is off: horizon.dts is []\n")
+        log.info("horizon.dts is []: stage horizon_dt is off; wrote {} to %s", args.metrics)
+        return
     models, _ = load_trained(args.models, params.models)
     history = max(model.context for seeds in models.values() for model in seeds)
     results: dict[str, dict[str, dict[str, dict]]] = {m: {} for m in [*models, PLANT]}

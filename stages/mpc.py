@@ -1,4 +1,5 @@
-"""Stage mpc: closed-loop swing-up on Gymnasium's Acrobot-v1 with every controller, every model seed, paired episodes."""
+"""Stage mpc: closed-loop swing-up on Gymnasium's Acrobot-v1 with every controller, every model seed, paired episodes (under
+partial observation, every controller handed observations only: ``main_history``)."""
 
 import _env  # noqa: F401
 
@@ -16,9 +17,13 @@ from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
 from nodempc.io import write_json
+from nodempc.models.belief_fit import load_history_models
+from nodempc.models.belief_training import REFERENCE
 from nodempc.models.training import load_trained
 from nodempc.models.value import VALUE_FILE, ValueFunction
-from nodempc.planning import controller_variants, make_controller, paired_reference
+from nodempc.observation import Observed
+from nodempc.planning import RandomController, controller_variants, make_controller, make_optimizer, paired_reference
+from nodempc.planning.belief_mpc import KNOWS, BeliefMPC
 from nodempc.planning.episodes import compare_entries, latency, render_gif, run_episodes, summarize, summarize_seeds
 from nodempc.planning.knowledge import knows
 from nodempc.plants import acrobot
@@ -30,7 +35,59 @@ log = logging.getLogger("nodempc.mpc")
 GIF_MAX_FRAMES = 150
 
 
+def main_history(params: Params, args: argparse.Namespace) -> None:
+    """Partial observation: every controller is handed what ``observe`` shows (the same draws for each, per episode seed),
+    plans from its model's belief with the shaping cost of predicted angles (``knows: shaping``); the reference is the
+    ``estimator`` (the true dynamics with a least-squares state estimate)."""
+    p, om = params.mpc, params.observe.model()
+    torch.set_num_threads(p.threads)
+    models = load_history_models(args.models, params.models, om.dim, params.observe.context_of(REFERENCE))
+    seeds = list(range(p.seed, p.seed + p.episodes))
+    summary, tips, times = {}, {}, {}
+    with tracking.stage_run("mpc", params.model_dump()) as run:
+        run.log_params(flatten({"models": params.models, "mpc": p.model_dump(), "stats": params.stats.model_dump(),
+                                "observe": params.observe.model_dump()}))
+        for name in p.controllers:
+            tic = time.perf_counter()
+            if name == "random":
+                by_seed = [run_episodes(Observed(RandomController(p.seed), om), seeds, p.max_steps, p.start)]
+            else:
+                by_seed = [run_episodes(Observed(BeliefMPC(m, make_optimizer(p.planner), p.planner.horizon, p.planner.warm_start, p.planner.keep_best,
+                                                           seed=p.seed, speed_scale=params.observe.speed_scale), om), seeds, p.max_steps, p.start)
+                           for m in models[name]]
+            seconds = time.perf_counter() - tic
+            learned = name in params.models
+            s = summary[name] = summarize_seeds(by_seed, [params.seed + k for k in range(len(by_seed))]) if learned else summarize(by_seed[0])
+            s["knows"] = "nothing" if name == "random" else KNOWS
+            s["observe"] = om.name
+            episodes = [e for eps in by_seed for e in eps]
+            tips[name] = [acrobot.tip_height(e.states) for e in episodes]
+            times[name] = {**latency(episodes), "seconds": seconds, "episodes_per_minute": 60 * len(episodes) / seconds}
+            log.info("%s (%s): success %.0f%% of %d, mean steps %.1f, %.0f episodes/min", name, om.name, 100 * s["success_rate"], s["episodes"],
+                     s["mean_steps"], times[name]["episodes_per_minute"])
+            run.log_metrics({f"mpc/{name}/{k}": v for k, v in {**s, **times[name]}.items() if isinstance(v, int | float)})
+            if p.gif and learned and name == params.models[0]:
+                best = next((e for e in by_seed[0] if e.terminated), by_seed[0][0])
+                gif = Path(args.figures) / f"{name}.gif"
+                render_gif(best.states, gif, every=max(1, -(-len(best.states) // GIF_MAX_FRAMES)))
+                run.log_artifact(gif, "figures")
+        if REFERENCE in summary:
+            focus = "latent_ode" if "latent_ode" in summary else params.models[0]
+            compare_entries(summary, list(summary), REFERENCE, params.models, focus, margin_fraction=params.stats.equivalence_margin,
+                            alpha=params.stats.alpha, resamples=params.stats.bootstrap, seed=params.seed)
+        write_json(args.metrics, summary)
+        timings.record("mpc", {f"{n}/{k}": v for n, t in times.items() for k, v in t.items()})
+        plotting.tip_heights(tips, Path(args.figures) / "tip_height.png")
+        plotting.mpc_summary(summary, Path(args.figures) / "summary.png")
+        run.log_artifact(args.metrics)
+        for fig in ("tip_height.png", "summary.png"):
+            run.log_artifact(Path(args.figures) / fig, "figures")
+        log.info("read %s; wrote %s and figures in %s", args.models, args.metrics, args.figures)
+
+
 def main(params: Params, args: argparse.Namespace) -> None:
+    if params.observe.partial:
+        return main_history(params, args)
     p = params.mpc
     device = resolve_device(p.device)
     torch.set_num_threads(p.threads)

@@ -38,7 +38,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
     p = params.mpc
     device = resolve_device(p.device)
     torch.set_num_threads(p.threads)
-    learned = [c for c in p.controllers if c in params.models]
+    learned = [c for c in p.controllers if c in params.models] if p.rates else []  # []: the stage is off, no model read
     models, _ = load_trained(args.models, learned, device)
     seeds = list(range(p.seed, p.seed + p.episodes))  # paired: the same episode seeds at every rate
     controllers = ["oracle", *models]

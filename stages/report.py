@@ -17,6 +17,7 @@ from nodempc.config import Params
 from nodempc.io import write_text
 from nodempc.report import continuous as report_continuous
 from nodempc.report import datasize as report_data
+from nodempc.report import hidden as report_hidden
 from nodempc.report import loop as report_loop
 from nodempc.report import observe as report_observe
 from nodempc.report import plotting
@@ -40,6 +41,15 @@ def main(params: Params, args: argparse.Namespace) -> None:
     with tracking.stage_run("report", params.model_dump()) as run:
         plotting.loss_curves(curves, vals, out.parent / "figures" / "learning_curves.png")
         horizon, mpc = read_metrics(metrics / "horizon.json"), read_metrics(metrics / "mpc.json")
+        loop_fig = "figures/mbrl.png"
+        mbrl, dqn = read_metrics(args.mbrl), read_metrics(args.dqn)  # committed results of runs outside the pipeline
+        report_loop.figure(report_loop.curves(mbrl, dqn), out.parent / loop_fig)
+        if params.observe.partial:  # the run's own report: the full-state sections and studies belong to the default's
+            write_text(out, report_hidden.render(params.model_dump(), train, horizon, mpc, os.path.relpath(metrics / "figures", out.parent)))
+            for path in (out, out.parent / "figures" / "learning_curves.png", out.parent / loop_fig):
+                run.log_artifact(path, None if path == out else "figures")
+            log.info("read %s; wrote %s (partial observation)", metrics, out)
+            return
         steps = yaml.safe_load(Path(args.presets_spec).read_text())
         runs = read_presets(args.presets, steps)  # exported preset experiments, in ablation order
         section = []
@@ -52,9 +62,6 @@ def main(params: Params, args: argparse.Namespace) -> None:
             params.model_dump(), read_metrics(metrics / "horizon_dt.json"), read_metrics(metrics / "rates.json"), figures,
             study, os.path.relpath(Path(args.presets) / "irregular", out.parent))
         datasize = Path(args.presets) / "datasize.json"
-        mbrl, dqn = read_metrics(args.mbrl), read_metrics(args.dqn)  # committed results of runs outside the pipeline
-        loop_fig = "figures/mbrl.png"
-        report_loop.figure(report_loop.curves(mbrl, dqn), out.parent / loop_fig)
         data = report_data.section(read_metrics(datasize) if datasize.is_file() else None, dqn,
                                    os.path.relpath(args.presets, out.parent), mbrl, loop_fig, params.stats.model_dump())
         suite = report_tasks.section(params.model_dump(), read_metrics(metrics / "tasks.json"), figures, dqn)

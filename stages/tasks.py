@@ -46,6 +46,12 @@ def sha256(path: Path) -> str:
 
 def main(params: Params, args: argparse.Namespace) -> None:
     p, mpc = params.tasks, params.mpc
+    if not p.suite:  # switched off (as under partial observation)
+        write_json(args.metrics, {})
+        Path(args.figures).mkdir(parents=True, exist_ok=True)
+        (Path(args.figures) / "OFF").write_text("stage tasks is off: tasks.suite is []\n")
+        log.info("tasks.suite is []: stage tasks is off; wrote {} to %s", args.metrics)
+        return
     device = resolve_device(mpc.device)
     torch.set_num_threads(mpc.threads)
     learned = [c for c in p.controllers if c in params.models]

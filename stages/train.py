@@ -1,4 +1,5 @@
-"""Stage train@<model>: train one transition model with several seeds on the split data."""
+"""Stage train@<model>: train one transition model with several seeds on the split data (under partial observation,
+an observation-history model on the observations: ``train_history``)."""
 
 import _env  # noqa: F401
 
@@ -18,8 +19,10 @@ from pathlib import Path
 from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, ParamsError, flatten
-from nodempc.data import read_table
+from nodempc.data import observation_dim, observed_trajectories, read_table
 from nodempc.io import write_csv, write_json
+from nodempc.models.belief_fit import fit_seeds as fit_history_seeds
+from nodempc.models.belief_training import BeliefTrainConfig, save_belief
 from nodempc.models.fit import CodecConfig, curve_table, fit_seeds, summarize, timing
 from nodempc.models.training import TrainConfig
 from nodempc.seeding import resolve_device
@@ -32,6 +35,8 @@ def main(params: Params, args: argparse.Namespace) -> None:
     name, common = args.model, params.train.common
     if name not in params.models:
         raise ParamsError(f"train: model {name!r} is not in models {list(params.models)}")
+    if params.observe.partial:
+        return train_history(params, args)
     model_params = getattr(params.train, name)
     arch = model_params.model_dump(exclude={"optimizer", "lr"})
     overrides = {k: getattr(model_params, k) for k in ("optimizer", "lr") if getattr(model_params, k) is not None}
@@ -80,6 +85,70 @@ def main(params: Params, args: argparse.Namespace) -> None:
         registry.log_and_register(run.run_id, name, [Path(args.out) / r.path.name for r in results], [r.seed for r in results],
                                   [r.result.best_val_loss for r in results], tags)
         log.info("read %s, %s; wrote %s and %s", args.train, args.test, args.out, args.metrics)
+
+
+def history_arch(params: Params, name: str) -> dict:
+    """An observation-history model's constructor arguments from params: its section of ``train`` and ``observe.context``."""
+    section = getattr(params.train, name).model_dump(exclude={"optimizer", "lr"})
+    if name == "gru":
+        section = {k: section[k] for k in ("hidden_size", "head", "activation")}  # the window is observe.context.gru's
+    return {**section, "context": params.observe.context_of(name)}
+
+
+def train_history(params: Params, args: argparse.Namespace) -> None:
+    """Partial observation: train an observation-history model (gru, latent_ode, mlp_stack) per seed on the training
+    split's observations (no state column is read), its checkpoint picked on held-out training episodes."""
+    name, common, obs = args.model, params.train.common, params.observe
+    table = read_table(args.train)
+    dim = observation_dim(table)
+    if dim != obs.model().dim:
+        raise ParamsError(f"observe: {args.train} holds {dim or 'no'}-channel observations, observe.kind {obs.kind!r} has {obs.model().dim}; "
+                          "rerun collect (dvc repro)")
+    episodes = observed_trajectories(table)
+    model_params = getattr(params.train, name)
+    arch = history_arch(params, name)
+    cfg = BeliefTrainConfig(iterations=common.iterations, batch=obs.batch_size, lr=model_params.lr or common.lr, grad_clip=common.grad_clip or 1e9,
+                            horizon=obs.horizon, copies=1, val_fraction=common.val_fraction, eval_every=min(common.eval_every, common.iterations))
+    seeds = [params.seed + k for k in range(common.seeds)]
+    tmp_dir = Path(args.out).with_name(f".{Path(args.out).name}.tmp")
+    shutil.rmtree(tmp_dir, ignore_errors=True)
+    tmp_dir.mkdir(parents=True)
+    with tracking.stage_run("train", params.model_dump(), run_name=f"train@{name}", tags={"nodempc.model": name}) as run:
+        run.log_params(flatten({"model": name, "seed": params.seed, "train": {"common": common.model_dump(), name: arch},
+                                "observe": obs.model_dump(), "effective": asdict(cfg)}))
+        run.log_datasets({args.train: "training"})
+        jobs = [(name, dim, arch, episodes, common.val_fraction, cfg, s) for s in seeds]
+        try:
+            results = fit_history_seeds(jobs, common.workers)
+            for k, r in enumerate(results):
+                meta = {"best_iteration": r.best_iteration, "best_val_loss": r.best_val_loss, "seed": seeds[k], "observe": obs.model().name}
+                save_belief(tmp_dir / f"seed{k}.pt", name, obs.kind, r.model, arch, meta)
+        except BaseException:
+            shutil.rmtree(tmp_dir, ignore_errors=True)  # never leave half a model folder behind
+            raise
+        shutil.rmtree(args.out, ignore_errors=True)
+        tmp_dir.rename(args.out)
+        for k, r in enumerate(results):
+            for it, loss in r.curve:
+                run.log_metrics({f"seed{k}/train/loss": loss}, step=it)
+            for it, loss in r.val_curve:
+                run.log_metrics({f"seed{k}/train/val_loss": loss}, step=it)
+        val = [r.best_val_loss for r in results]
+        metrics = {"observe": obs.model().name, "best_val_loss": float(sum(val) / len(val)), "best_val_loss_per_seed": val,
+                   "best_iteration_per_seed": [r.best_iteration for r in results], "iterations": cfg.iterations,
+                   "parameters": sum(p.numel() for p in results[0].model.parameters())}
+        write_json(args.metrics, metrics)
+        val_path = Path(args.curve).with_name(f"{name}_val.csv")
+        write_csv(args.curve, *curve_table([r.curve for r in results], "loss"))
+        write_csv(val_path, *curve_table([r.val_curve for r in results], "val_loss"))
+        timings.record(f"train@{name}", {"train_seconds": sum(r.seconds for r in results), "train_seconds_per_seed": [r.seconds for r in results]})
+        run.log_metrics({"train/best_val_loss": metrics["best_val_loss"]})
+        for path in (args.metrics, args.curve, val_path):
+            run.log_artifact(path)
+        for k in range(len(results)):
+            run.log_artifact(Path(args.out) / f"seed{k}.pt", "model")
+        # (not registered: the registry's pyfunc models take states; these take observation histories)
+        log.info("read %s; wrote %s and %s", args.train, args.out, args.metrics)
 
 
 if __name__ == "__main__":

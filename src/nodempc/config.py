@@ -14,6 +14,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from nodempc.models.node import ADAPTIVE_METHODS, FIXED_STEP_METHODS
+from nodempc.observation import KINDS as OBSERVATION_KINDS
+from nodempc.observation import ObservationModel
 from nodempc.plants.acrobot import DT, UPRIGHT_ENERGY
 
 PosInt = Annotated[int, Field(gt=0)]
@@ -22,7 +24,9 @@ NonNegFloat = Annotated[float, Field(ge=0)]
 Fraction = Annotated[float, Field(gt=0, lt=1)]
 Activation = Literal["relu", "elu", "tanh", "silu"]
 Device = Literal["auto", "cpu", "cuda"]
-ModelName = Literal["gru", "mlp", "node"]
+STATE_MODELS = ("gru", "mlp", "node")  # transition models of the full state
+HISTORY_MODELS = ("gru", "latent_ode", "mlp_stack")  # observation-history models (nodempc.models.belief), under partial observation
+ModelName = Literal["gru", "mlp", "node", "latent_ode", "mlp_stack"]
 StartKind = Literal["reset", "energy_bounded", "box"]
 OdeMethod = Literal[FIXED_STEP_METHODS + ADAPTIVE_METHODS]  # type: ignore[valid-type]
 EvalSet = Literal["reset", "energy_bounded", "swing_up"]
@@ -136,11 +140,31 @@ class GRUParams(_ModelParams):
     window: PosInt = 8  # [steps] length of the training windows
 
 
+class LatentODEParams(_ModelParams):
+    """The latent ODE of partial observation (nodempc.models.latent_ode): an ODE-RNN encoder, dz/dt = f(z, a), a decoder."""
+
+    latent: PosInt = 32
+    hidden: PosInt = 64  # the encoder's h
+    field: list[PosInt] = [128, 128]  # both vector fields' hidden layers
+    decoder: list[PosInt] = [128]
+    activation: Activation = "silu"
+    substeps: PosInt = 1  # RK4 sub-steps per 0.2 s step
+
+
+class MLPStackParams(_ModelParams):
+    """The MLP on a stack of the last observe.context.mlp_stack observations and actions (nodempc.models.belief.MLPStack)."""
+
+    hidden: list[PosInt] = [256, 256]
+    activation: Activation = "silu"
+
+
 class TrainParams(_Strict):
     common: CommonTrainParams = CommonTrainParams()
     mlp: MLPParams = MLPParams()
     node: NODEParams = NODEParams()
-    gru: GRUParams = GRUParams()
+    gru: GRUParams = GRUParams()  # under partial observation: the GRU over the observation history (hidden_size, head, activation)
+    latent_ode: LatentODEParams = LatentODEParams()  # partial observation only
+    mlp_stack: MLPStackParams = MLPStackParams()  # partial observation only
 
 
 class ValueParams(_Strict):
@@ -172,15 +196,15 @@ class HorizonParams(_Strict):
     left_box: Literal["error", "report"] = "error"
     # Continuous time (stage horizon_dt): every model that can answer at each step dt [s] predicts over the
     # same span of ``seconds``; each must be a whole number of steps.
-    dts: list[PosFloat] = [0.05, 0.1, 0.2, 0.4]
+    dts: list[PosFloat] = [0.05, 0.1, 0.2, 0.4]  # [] switches stage horizon_dt off (it writes {})
     seconds: PosFloat = 20.0
 
     @model_validator(mode="after")
     def _steps_cover_report(self) -> HorizonParams:
         if not self.sets:
             raise ValueError("horizon.sets: must name at least one set")
-        if not self.dts or len(set(self.dts)) != len(self.dts):
-            raise ValueError(f"horizon.dts: must name at least one step, each once, got {self.dts}")
+        if len(set(self.dts)) != len(self.dts):
+            raise ValueError(f"horizon.dts: each step once, got {self.dts}")
         for dt in self.dts:
             if not whole_steps(self.seconds, dt):
                 raise ValueError(f"horizon.dts: horizon.seconds = {self.seconds:g} s is not a whole number of {dt:g} s steps")
@@ -205,7 +229,8 @@ class PlannerParams(_Strict):
     stick: Annotated[float, Field(ge=0, lt=1)] = 0.0  # icem: probability that a draw repeats the previous step's action
 
 
-CostKind = Literal["height", "energy", "hybrid", "tip_energy", "time", "report", "value"]
+CostKind = Literal["height", "energy", "hybrid", "tip_energy", "time", "report", "value", "shaping"]
+STATE_COSTS = ("height", "energy", "hybrid", "tip_energy", "time", "report", "value")  # costs of a predicted full state
 
 
 class CostParams(_Strict):
@@ -215,7 +240,7 @@ class CostParams(_Strict):
 
 
 class MPCParams(_Strict):
-    controllers: list[Literal["oracle", "oracle_report", "random", "gru", "mlp", "node"]] = [
+    controllers: list[Literal["oracle", "oracle_report", "random", "estimator", "gru", "mlp", "node", "latent_ode", "mlp_stack"]] = [
         "oracle", "gru", "mlp", "node", "oracle_report", "random"
     ]
     episodes: PosInt = 20
@@ -357,7 +382,7 @@ class RestTask(_TaskParams):
 class TasksParams(_Strict):
     """Stage tasks: the trained models (no retraining) and the oracle on other goals, on Acrobot-v1's episodes mpc.seed + i."""
 
-    suite: list[TaskName] = ["swing_up", "tip_height", "reach", "stay_up", "low_effort", "rest"]
+    suite: list[TaskName] = ["swing_up", "tip_height", "reach", "stay_up", "low_effort", "rest"]  # [] switches stage tasks off ({})
     controllers: list[Literal["oracle", "random", "gru", "mlp", "node"]] = ["oracle", "gru", "mlp", "node", "random"]
     model_seeds: PosInt | None = None  # the first n seeds of each architecture (None: every trained seed, as stage mpc)
     episodes: PosInt = 20
@@ -371,6 +396,8 @@ class TasksParams(_Strict):
 
     @model_validator(mode="after")
     def _lists(self) -> TasksParams:
+        if not self.suite:  # the stage is off
+            return self
         for key in ("suite", "controllers"):
             values = getattr(self, key)
             if not values or len(set(values)) != len(values):
@@ -388,6 +415,45 @@ class StatsParams(_Strict):
     bootstrap: PosInt = 2000  # resamples of the hierarchical bootstrap (model seeds, then episodes within each)
 
 
+ContextModel = Literal["gru", "latent_ode", "mlp_stack", "estimator"]
+
+
+class ObserveParams(_Strict):
+    """What every model and controller is shown of the plant (``nodempc.observation``; docs/hidden-state.md).
+
+    The full state (``kind: state``, no noise, nothing dropped) is the pipeline as it always was. Anything else is
+    partial observation: collect writes the observations beside the true state (kept for evaluation only), the models
+    are observation-history models trained on the observations, and every controller is handed observations only.
+    """
+
+    kind: Literal[OBSERVATION_KINDS] = "state"  # type: ignore[valid-type]
+    noise: list[NonNegFloat] = [0.0, 0.0, 0.0, 0.0]  # [rad, rad, rad/s, rad/s] Gaussian sensor noise, one std per state channel
+    drop: Annotated[float, Field(ge=0, lt=1)] = 0.0  # probability that a step after the reset goes unobserved
+    seed: int = 7  # base seed of the draws: the same noise and gaps for every controller and model seed (paired)
+    # [steps] the history each model filters before a prediction or a plan
+    context: dict[ContextModel, PosInt] = {"gru": 16, "latent_ode": 16, "mlp_stack": 4, "estimator": 8}
+    horizon: PosInt = 15  # [steps] predicted after each training history (the planner's horizon)
+    batch_size: PosInt = 32  # training windows per step
+    speed_scale: PosFloat = 40.0  # [m/s^2] the shaping cost's weight of tip speed against height (mpc.cost.kind: shaping)
+
+    @model_validator(mode="after")
+    def _four_stds(self) -> ObserveParams:
+        if len(self.noise) != 4:
+            raise ValueError(f"observe.noise: four stds (th1, th2, dth1, dth2), got {self.noise}")
+        return self
+
+    @property
+    def partial(self) -> bool:
+        """Whether the models see less than the exact full state."""
+        return self.kind != "state" or self.drop > 0 or any(s > 0 for s in self.noise)
+
+    def model(self) -> ObservationModel:
+        return ObservationModel(self.kind, tuple(self.noise), self.drop, self.seed)  # type: ignore[arg-type]
+
+    def context_of(self, name: str) -> int:
+        return self.context.get(name, 1)
+
+
 class ReportParams(_Strict):
     title: str = "nodempc: learned-dynamics MPC on Acrobot-v1"
 
@@ -403,6 +469,7 @@ class Params(_Strict):
     mpc: MPCParams = MPCParams()
     tasks: TasksParams = TasksParams()
     stats: StatsParams = StatsParams()
+    observe: ObserveParams = ObserveParams()
     report: ReportParams = ReportParams()
 
     @model_validator(mode="after")
@@ -411,8 +478,10 @@ class Params(_Strict):
             raise ValueError("models: must name at least one model")
         if len(set(self.models)) != len(self.models):
             raise ValueError("models: names must be unique")
-        for key, controllers in (("mpc.controllers", self.mpc.controllers), ("tasks.controllers", self.tasks.controllers)):
-            missing = [c for c in controllers if c not in ("oracle", "oracle_report", "random") and c not in self.models]
+        _observation_checks(self)
+        checked = [("mpc.controllers", self.mpc.controllers)] + ([("tasks.controllers", self.tasks.controllers)] if self.tasks.suite else [])
+        for key, controllers in checked:
+            missing = [c for c in controllers if c not in ("oracle", "oracle_report", "random", "estimator") and c not in self.models]
             if missing:
                 raise ValueError(f"{key}: {missing} are not trained; add them to models {list(self.models)}")
         evaluation = range(self.mpc.seed, self.mpc.seed + self.tasks.episodes)
@@ -424,6 +493,43 @@ class Params(_Strict):
             raise ValueError(f"tasks.model_seeds: {self.tasks.model_seeds} is more than the {self.train.common.seeds} trained "
                              "(train.common.seeds)")
         return self
+
+
+def _observation_checks(p: Params) -> None:
+    """What cannot run under ``observe`` is an error naming its key, never a silent fallback to the true state."""
+    if not p.observe.partial:
+        for key, names in (("models", p.models), ("mpc.controllers", p.mpc.controllers)):
+            hidden = [n for n in names if n in ("latent_ode", "mlp_stack", "estimator")]
+            if hidden:
+                raise ValueError(f"{key}: {hidden} model an observation history: they run under partial observation "
+                                 "(observe.kind: angles, observe.drop or observe.noise)")
+        if p.mpc.cost.kind == "shaping" or "shaping" in p.mpc.extra_costs:
+            raise ValueError("mpc.cost.kind: 'shaping' plans from predicted observations, under partial observation (observe)")
+        return
+    why = f"under partial observation (observe: {p.observe.model().name})"
+    for name in p.models:
+        if name == "node":
+            raise ValueError(f"models: 'node' integrates the full state (its mechanical prior, train.node.mechanical_prior, needs the "
+                             f"velocities); {why} use latent_ode")
+        if name == "mlp":
+            raise ValueError(f"models: 'mlp' reads the full state; {why} use mlp_stack, the MLP on a stack of observations")
+    for name in p.mpc.controllers:
+        if name in ("oracle", "oracle_report"):
+            raise ValueError(f"mpc.controllers: {name!r} plans from the true state; {why} the reference is 'estimator' (the true "
+                             "dynamics with a least-squares state estimate)")
+    if p.mpc.cost.kind != "shaping":
+        raise ValueError(f"mpc.cost.kind: {p.mpc.cost.kind!r} reads the full state; {why} use 'shaping' (tip height and speed "
+                         "from predicted angles)")
+    if p.mpc.extra_costs:
+        raise ValueError(f"mpc.extra_costs: {list(p.mpc.extra_costs)} read the full state; {why} list none ([])")
+    for key, value in (("mpc.rates", p.mpc.rates), ("horizon.dts", p.horizon.dts), ("tasks.suite", p.tasks.suite)):
+        if value:
+            stage = {"mpc.rates": "rates", "horizon.dts": "horizon_dt", "tasks.suite": "tasks"}[key]
+            raise ValueError(f"{key}: stage {stage} plans or predicts from the full state at fixed steps; {why} switch it off ({key}: [])")
+    if "swing_up" in p.horizon.sets:
+        raise ValueError(f"horizon.sets: 'swing_up' starts come from the true dynamics' swing-ups; {why} use reset and energy_bounded")
+    if p.collect.timing != "fixed":
+        raise ValueError(f"collect.timing: the observation-history models step at Acrobot-v1's 0.2 s; {why} use fixed")
 
 
 def _format(err: ValidationError, source: str) -> str:

@@ -8,13 +8,16 @@ from nodempc.data.table import (
     START_KINDS,
     STATE_COLUMNS,
     DataError,
+    observation_dim,
+    observed_trajectories,
     read_table,
     split_by_episode,
     to_windows,
+    with_observations,
     write_table,
 )
 
 __all__ = [
-    "NEXT_COLUMNS", "SCHEMA", "START_KINDS", "STATE_COLUMNS", "DataError", "collect", "episodes_per_start", "read_table", "rollout_true",
-    "sample_starts", "split_by_episode", "to_windows", "write_table",
+    "NEXT_COLUMNS", "SCHEMA", "START_KINDS", "STATE_COLUMNS", "DataError", "collect", "episodes_per_start", "observation_dim",
+    "observed_trajectories", "read_table", "rollout_true", "sample_starts", "split_by_episode", "to_windows", "with_observations", "write_table",
 ]

@@ -9,6 +9,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from nodempc.io import atomic_path
+from nodempc.observation import DIMS, ObservationModel
 from nodempc.plants import acrobot
 
 STATE_COLUMNS = ("th1", "th2", "dth1", "dth2")
@@ -27,13 +28,77 @@ SCHEMA = pa.schema(
 )
 
 
+
+
+def observation_columns(dim: int) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The names of a transition's observation channels at its start and its end: (obs_0.., next_obs_0..)."""
+    return tuple(f"obs_{k}" for k in range(dim)), tuple(f"next_obs_{k}" for k in range(dim))
+
+
+def observation_schema(dim: int) -> pa.Schema:
+    """``SCHEMA`` with the observations of partial observation (``observe``): each channel NaN where the step was not
+    observed, and the masks ``observed`` / ``next_observed``. The true state stays beside them, for evaluation only."""
+    now, nxt = observation_columns(dim)
+    return pa.schema([*SCHEMA, *[pa.field(c, pa.float64(), nullable=False) for c in now], pa.field("observed", pa.bool_(), nullable=False),
+                      *[pa.field(c, pa.float64(), nullable=False) for c in nxt], pa.field("next_observed", pa.bool_(), nullable=False)])
+
+
+SCHEMAS = {None: SCHEMA, **{d: observation_schema(d) for d in sorted(set(DIMS.values()))}}  # by observation dim (None: none)
+
+
+def observation_dim(table: pa.Table | pa.Schema) -> int | None:
+    """The observation dim of a table written under partial observation; None for the full state's table."""
+    names = set(table.schema.names if isinstance(table, pa.Table) else table.names)
+    dims = [d for d in SCHEMAS if d is not None and "observed" in names and f"obs_{d - 1}" in names and f"obs_{d}" not in names]
+    return dims[0] if dims else None
+
+
+def with_observations(table: pa.Table, model: ObservationModel) -> pa.Table:
+    """The transitions with what ``model`` shows of each step beside the true state: every episode's states observed
+    with the episode's own draws (``model.rng(episode)``), its reset always observed."""
+    ep, t = table["episode"].to_numpy(), table["t"].to_numpy()
+    s = np.stack([table[c].to_numpy() for c in STATE_COLUMNS], -1)
+    s_next = np.stack([table[c].to_numpy() for c in NEXT_COLUMNS], -1)
+    obs = np.full((table.num_rows, model.dim), np.nan)
+    obs_next, seen, seen_next = obs.copy(), np.zeros(table.num_rows, bool), np.zeros(table.num_rows, bool)
+    for e in np.unique(ep):
+        rows = np.flatnonzero(ep == e)
+        rows = rows[np.argsort(t[rows])]
+        o, m = model.observe(np.concatenate([s[rows], s_next[rows[-1:]]]), model.rng(int(e)))
+        obs[rows], seen[rows], obs_next[rows], seen_next[rows] = o[:-1], m[:-1], o[1:], m[1:]
+    now, nxt = observation_columns(model.dim)
+    cols = {**{c: table[c] for c in SCHEMA.names}, **{c: pa.array(obs[:, k]) for k, c in enumerate(now)}, "observed": pa.array(seen),
+            **{c: pa.array(obs_next[:, k]) for k, c in enumerate(nxt)}, "next_observed": pa.array(seen_next)}
+    return pa.Table.from_pydict(cols, schema=observation_schema(model.dim))
+
+
+def observed_trajectories(table: pa.Table) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Each episode as a model under partial observation sees it: (T + 1, D) observations (NaN rows where dropped),
+    their (T + 1,) mask and the (T,) actions, in episode order. It reads no state column."""
+    dim = observation_dim(table)
+    if dim is None:
+        raise DataError("the transitions hold no observations: collect them under partial observation (params.yaml observe)")
+    now, nxt = observation_columns(dim)
+    ep, t = table["episode"].to_numpy(), table["t"].to_numpy()
+    o = np.stack([table[c].to_numpy() for c in now], -1)
+    o_next = np.stack([table[c].to_numpy() for c in nxt], -1)
+    m, m_next = table["observed"].to_numpy(), table["next_observed"].to_numpy()
+    a = table["action"].to_numpy().astype(np.int64)
+    out = []
+    for e in np.unique(ep):
+        rows = np.flatnonzero(ep == e)
+        rows = rows[np.argsort(t[rows])]
+        out.append((np.concatenate([o[rows], o_next[rows[-1:]]]), np.concatenate([m[rows], m_next[rows[-1:]]]), a[rows]))
+    return out
+
+
 class DataError(ValueError):
     """A data file is missing, unreadable, of the wrong schema or holds invalid values."""
 
 
 def write_table(table: pa.Table, path: str | Path) -> None:
     """Write a transitions table to Parquet atomically (byte-identical for identical tables)."""
-    if not table.schema.equals(SCHEMA):
+    if not table.schema.equals(SCHEMAS[observation_dim(table)]):
         raise DataError(f"{path}: refusing to write a table whose schema differs from nodempc's")
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")
@@ -56,7 +121,18 @@ def read_table(path: str | Path) -> pa.Table:
         got = table.schema.field(field.name).type
         if got != field.type:
             raise DataError(f"{path}: column {field.name!r} has type {got}, expected {field.type}")
-    table = table.select(SCHEMA.names)
+    dim = observation_dim(table)
+    schema = SCHEMAS[dim]
+    for field in schema:
+        if field.name not in SCHEMA.names and table.schema.field(field.name).type != field.type:
+            raise DataError(f"{path}: column {field.name!r} has type {table.schema.field(field.name).type}, expected {field.type}")
+    table = table.select(schema.names)
+    if dim is not None:
+        for mask, cols in (("observed", observation_columns(dim)[0]), ("next_observed", observation_columns(dim)[1])):
+            seen = table[mask].to_numpy()
+            values = np.stack([table[c].to_numpy() for c in cols], -1)
+            if not (np.isfinite(values[seen]).all() and np.isnan(values[~seen]).all()):
+                raise DataError(f"{path}: observation columns {cols[0]}..{cols[-1]} must be finite where {mask!r} and NaN elsewhere")
     if table.num_rows == 0:
         raise DataError(f"{path}: holds no rows")
     for c in (*STATE_COLUMNS, *NEXT_COLUMNS):

@@ -15,7 +15,7 @@ import numpy as np
 import pyarrow as pa
 import torch
 
-from nodempc.evaluation.horizon import valid_horizon
+from nodempc.evaluation.horizon import EvalSet, valid_horizon
 from nodempc.models.belief import BeliefModel
 from nodempc.observation import ObservationModel, angles
 from nodempc.plants import acrobot
@@ -86,3 +86,18 @@ def belief_trace(model: BeliefModel, actions: np.ndarray, obs: np.ndarray, mask:
         th_next.append(angles(model.predict(belief, torch.as_tensor(actions[None, t : t + 1])).double().numpy())[0, 0])
     th_a, next_a = np.array(th), np.array(th_next)
     return {"angles": th_a, "velocities": acrobot.wrap_angle(next_a - th_a) / model.dt}
+
+
+def observed_set(eval_set: EvalSet, observation: ObservationModel, set_index: int) -> tuple[list[tuple[np.ndarray, np.ndarray]],
+                                                                                            list[tuple[np.ndarray, np.ndarray]]]:
+    """An evaluation set as ``angle_errors`` reads it: each start's whole true trajectory (history, then the horizon) and
+    its observations, drawn per start (``observation.rng``, seeded by the set and the start) with no step forced observed:
+    a history window begins mid-episode. The start is step ``history`` of each."""
+    if eval_set.history_states is None:
+        raise ValueError(f"{eval_set.name}: an observation-history model needs a history before each start")
+    n = len(eval_set.states)
+    episodes = [(np.concatenate([eval_set.history_states[j], eval_set.states[j]]), np.concatenate([eval_set.history_actions[j], eval_set.actions[j]]))
+                for j in range(n)]
+    observed = [observation.observe(states, observation.rng(1_000_000 * (set_index + 1) + j), first_observed=False)
+                for j, (states, _) in enumerate(episodes)]
+    return episodes, observed

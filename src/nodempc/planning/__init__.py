@@ -10,7 +10,7 @@ from nodempc.config import CostParams, PlannerParams, steps_in
 from nodempc.models import TransitionModel
 from nodempc.planning.costs import COSTS, CostFn, Value, make_cost
 from nodempc.planning.mpc import EnsembleDynamics, ModelDynamics, MPCController, RandomController, TrueDynamics
-from nodempc.planning.optimizers import CEM, ICEM, RandomShooting
+from nodempc.planning.optimizers import CEM, ICEM, RandomShooting, make_optimizer
 from nodempc.plants import acrobot
 
 # The report's MPC (its Algorithm 1 as its code ran it): random shooting, 4 candidates x 5 iterations over
@@ -83,13 +83,7 @@ def make_controller(
         dynamics = ModelDynamics(model.to(device), fused=fused, dt=dt)
     else:
         raise ValueError(f"controller {kind!r} needs a trained model")
-    if planner.method == "cem":
-        opt = CEM(planner.samples, planner.iterations, planner.elite_fraction, planner.smoothing, planner.prob_floor)
-    elif planner.method == "icem":
-        opt = ICEM(planner.samples, planner.iterations, planner.elite_fraction, planner.smoothing, planner.prob_floor,
-                   planner.population_decay, planner.keep_elites, planner.stick)
-    else:
-        opt = RandomShooting(planner.samples, planner.iterations)
+    opt = make_optimizer(planner)
     context = model.context if isinstance(model, TransitionModel) else 0
     if callable(cost) and step != acrobot.DT:
         raise ValueError(f"a cost function counts Acrobot-v1's {acrobot.DT} s steps; at dt = {step:g} s pass its CostParams")
@@ -104,5 +98,5 @@ def make_controller(
 __all__ = [
     "CEM", "COSTS", "ICEM", "REPORT_COST", "REPORT_PLANNER", "EnsembleDynamics", "MPCController", "ModelDynamics", "RandomController",
     "RandomShooting",
-    "TrueDynamics", "controller_variants", "make_controller", "make_cost", "paired_reference",
+    "TrueDynamics", "controller_variants", "make_controller", "make_cost", "make_optimizer", "paired_reference",
 ]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -183,3 +184,13 @@ class RandomShooting:
         uniform = torch.full_like(probs, 1.0 / probs.shape[-1])
         seqs = with_candidates(sample_batch(uniform, self.samples * self.iterations, generators), candidates)  # (E, M x it, H)
         return _keep_better(None, seqs, objective(seqs), uniform)
+
+
+def make_optimizer(planner: Any) -> CEM | ICEM | RandomShooting:
+    """The optimiser of params.yaml's ``mpc.planner`` (``config.PlannerParams``)."""
+    if planner.method == "cem":
+        return CEM(planner.samples, planner.iterations, planner.elite_fraction, planner.smoothing, planner.prob_floor)
+    if planner.method == "icem":
+        return ICEM(planner.samples, planner.iterations, planner.elite_fraction, planner.smoothing, planner.prob_floor,
+                    planner.population_decay, planner.keep_elites, planner.stick)
+    return RandomShooting(planner.samples, planner.iterations)

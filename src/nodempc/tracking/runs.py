@@ -32,6 +32,8 @@ import mlflow  # noqa: E402
 from mlflow.entities import Metric, RunStatus  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
 
+from nodempc.observation import ObservationModel
+
 log = logging.getLogger(__name__)
 
 EXPERIMENT = "nodempc"
@@ -319,6 +321,9 @@ def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, t
     common = {PIPELINE_TAG: key, "nodempc.git_commit": git_commit(), "nodempc.git_dirty": str(git_dirty())}
     if os.environ.get("DVC_EXP_NAME"):
         common["nodempc.dvc_experiment"] = os.environ["DVC_EXP_NAME"]
+    if isinstance(params.get("observe"), dict):  # what the models saw: runs of different observations never mix
+        o = params["observe"]
+        common["nodempc.observe"] = ObservationModel(o["kind"], tuple(o["noise"]), o["drop"], o["seed"]).name
     reap_orphans(client, experiment_id)
     parent = _retry(_parent_run, client, experiment_id, key, common)
     run_tags = {**common, STAGE_TAG: stage, "mlflow.parentRunId": parent, "nodempc.host": socket.gethostname(),

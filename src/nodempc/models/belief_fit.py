@@ -1,0 +1,85 @@
+"""The pipeline's training of observation-history models under partial observation (stage train, ``observe``).
+
+The observe study (``nodempc.studies.observe``) observes the true states itself, several copies at random drop and noise
+levels; the pipeline trains on the observations the collect stage wrote (``data.observed_trajectories``: no state column
+is read), one condition, the one of params.yaml's ``observe``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from nodempc import kernels
+from nodempc.models.belief import BeliefModel
+from nodempc.models.belief_training import (
+    REFERENCE,
+    BeliefTrainConfig,
+    BeliefTrainResult,
+    Observed,
+    build_belief_model,
+    load_belief,
+    train_belief,
+)
+from nodempc.seeding import seed_everything
+
+
+def from_trajectories(episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Observed:
+    """Episodes as ``data.observed_trajectories`` reads them (obs, mask, actions each), cut to their common length (the
+    pipeline's episodes all have ``collect.episode_length`` steps but the last, which may be shorter)."""
+    length = min(len(a) for _, _, a in episodes)
+    return Observed(np.stack([o[: length + 1] for o, _, _ in episodes]).astype(np.float32), np.stack([m[: length + 1] for _, m, _ in episodes]),
+                    np.stack([a[:length] for _, _, a in episodes]))
+
+
+def split_episodes(episodes: Sequence[Any], val_fraction: float, seed: int) -> tuple[list[Any], list[Any]]:
+    """(train, validation) episodes: a seeded ``val_fraction`` held out to pick the checkpoint (at least one each side)."""
+    n_val = min(len(episodes) - 1, max(1, round(val_fraction * len(episodes))))
+    held = set(np.random.default_rng([seed, 99]).permutation(len(episodes))[:n_val].tolist())
+    return [e for i, e in enumerate(episodes) if i not in held], [e for i, e in enumerate(episodes) if i in held]
+
+
+def init_worker() -> None:
+    """A training process: the pinned kernels, one torch thread (seeds train side by side; the same numbers either way)."""
+    kernels.pin()
+    torch.set_num_threads(1)
+
+
+def fit_seeds(jobs: Sequence[tuple[str, int, dict[str, Any], Sequence[Any], float, BeliefTrainConfig, int]], workers: int) -> list[BeliefTrainResult]:
+    """``fit_belief`` of every job, in ``workers`` spawned processes (one thread each), or here with one thread if 1."""
+    if workers <= 1 or len(jobs) == 1:
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return [fit_belief(j) for j in jobs]
+        finally:
+            torch.set_num_threads(threads)
+    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=multiprocessing.get_context("spawn"), initializer=init_worker) as pool:
+        return list(pool.map(fit_belief, jobs))
+
+
+def fit_belief(args: tuple[str, int, dict[str, Any], Sequence[Any], float, BeliefTrainConfig, int]) -> BeliefTrainResult:
+    """One model seed: (name, obs dim, arch, observed episodes, val_fraction, settings, seed) -> its result (pool-friendly)."""
+    name, obs_dim, arch, episodes, val_fraction, cfg, seed = args
+    train, val = split_episodes(episodes, val_fraction, seed)
+    generator = seed_everything(seed)
+    model = build_belief_model(name, obs_dim, **arch)
+    return train_belief(name, model, from_trajectories(train), from_trajectories(val), cfg, generator)
+
+
+def load_history_models(folder: str | Path, names: Sequence[str], obs_dim: int, estimator_context: int) -> dict[str, list[BeliefModel]]:
+    """Every seed (``<folder>/<name>/seed<k>.pt``, stage train's) of each trained model, then the ``estimator`` reference."""
+    models: dict[str, list[BeliefModel]] = {}
+    for name in names:
+        paths = sorted(Path(folder, name).glob("seed*.pt"), key=lambda p: int(p.stem.removeprefix("seed")))
+        if not paths:
+            raise FileNotFoundError(f"{Path(folder, name)}: no trained seed (run stage train@{name}: dvc repro)")
+        models[name] = [load_belief(p)[0] for p in paths]
+    models[REFERENCE] = [build_belief_model(REFERENCE, obs_dim, context=estimator_context)]
+    return models
