@@ -208,6 +208,7 @@ stages:
       - src/nodempc/config.py
       - src/nodempc/evaluation/belief_horizon.py
       - src/nodempc/io.py
+      - src/nodempc/kernels.py
       - src/nodempc/models/belief.py
       - src/nodempc/models/belief_fit.py
       - src/nodempc/models/belief_training.py
@@ -324,6 +325,7 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
+      - src/nodempc/kernels.py
       - src/nodempc/models/belief.py
       - src/nodempc/models/belief_fit.py
       - src/nodempc/models/belief_training.py
@@ -516,6 +518,7 @@ stages:
       - src/nodempc/report/plotting.py
       - src/nodempc/report/results.py
       - src/nodempc/report/tables.py
+      - src/nodempc/report/hidden.py
       - src/nodempc/report/observe.py
       - src/nodempc/studies/observe.py
       - src/nodempc/report/tasks.py

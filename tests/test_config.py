@@ -58,7 +58,7 @@ BAD = [
     (_set("train.common.lr", -1.0), "train.common.lr: Input should be greater than 0"),
     (_set("split.test_fraction", 1.0), "split.test_fraction: Input should be less than 1"),
     (_set("split.test_fraction", 0.0), "split.test_fraction: Input should be greater than 0"),
-    (_set("models", ["gru", "transformer"]), "models.1: Input should be 'gru', 'mlp' or 'node'"),
+    (_set("models", ["gru", "transformer"]), "models.1: Input should be 'gru', 'mlp', 'node', 'latent_ode' or 'mlp_stack'"),
     (_set("models", []), "models: must name at least one model"),
     (_set("train.node.method", "rk5"), "train.node.method: Input should be"),
     (_set("mpc.cost.kind", "reward"), "mpc.cost.kind: Input should be"),

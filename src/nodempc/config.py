@@ -530,6 +530,20 @@ def _observation_checks(p: Params) -> None:
         raise ValueError(f"horizon.sets: 'swing_up' starts come from the true dynamics' swing-ups; {why} use reset and energy_bounded")
     if p.collect.timing != "fixed":
         raise ValueError(f"collect.timing: the observation-history models step at Acrobot-v1's 0.2 s; {why} use fixed")
+    # The observation-history models train with Adam on a cosine schedule on the CPU (models/belief_training.py): a setting
+    # they would ignore is refused rather than dropped.
+    c = p.train.common
+    for key, value, default in (("optimizer", c.optimizer, "adam"), ("lr_schedule", c.lr_schedule, "cosine"), ("weight_decay", c.weight_decay, 0.0),
+                                ("rollout_steps", c.rollout_steps, 1)):
+        if value != default:
+            raise ValueError(f"train.common.{key}: the observation-history models train with Adam, a cosine schedule, no weight decay "
+                             f"and their own multi-step loss (observe.horizon); {why} leave it {default!r}")
+    for name in p.models:
+        if getattr(p.train, name).optimizer is not None:
+            raise ValueError(f"train.{name}.optimizer: {why} the observation-history models train with Adam; leave it empty")
+    for key, device in (("train.common.device", c.device), ("mpc.device", p.mpc.device)):
+        if device == "cuda":
+            raise ValueError(f"{key}: the observation-history models train and plan on the CPU; {why} use cpu or auto")
 
 
 def _format(err: ValidationError, source: str) -> str:

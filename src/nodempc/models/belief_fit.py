@@ -27,6 +27,7 @@ from nodempc.models.belief_training import (
     load_belief,
     train_belief,
 )
+from nodempc.models.training import seed_files
 from nodempc.seeding import seed_everything
 
 
@@ -77,9 +78,6 @@ def load_history_models(folder: str | Path, names: Sequence[str], obs_dim: int, 
     """Every seed (``<folder>/<name>/seed<k>.pt``, stage train's) of each trained model, then the ``estimator`` reference."""
     models: dict[str, list[BeliefModel]] = {}
     for name in names:
-        paths = sorted(Path(folder, name).glob("seed*.pt"), key=lambda p: int(p.stem.removeprefix("seed")))
-        if not paths:
-            raise FileNotFoundError(f"{Path(folder, name)}: no trained seed (run stage train@{name}: dvc repro)")
-        models[name] = [load_belief(p)[0] for p in paths]
+        models[name] = [load_belief(p)[0] for p in seed_files(folder, name)]
     models[REFERENCE] = [build_belief_model(REFERENCE, obs_dim, context=estimator_context)]
     return models
