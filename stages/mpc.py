@@ -52,8 +52,10 @@ def main_history(params: Params, args: argparse.Namespace) -> None:
             if name == "random":
                 by_seed = [run_episodes(Observed(RandomController(p.seed), om), seeds, p.max_steps, p.start)]
             else:
-                by_seed = [run_episodes(Observed(BeliefMPC(m, make_optimizer(p.planner), p.planner.horizon, p.planner.warm_start, p.planner.keep_best,
-                                                           seed=p.seed, speed_scale=params.observe.speed_scale), om), seeds, p.max_steps, p.start)
+                plan = p.planner
+                by_seed = [run_episodes(Observed(BeliefMPC(m, make_optimizer(plan), plan.horizon, plan.warm_start, plan.keep_best, seed=p.seed,
+                                                           speed_scale=params.observe.speed_scale, stale_best=plan.stale_best), om),
+                                        seeds, p.max_steps, p.start)
                            for m in models[name]]
             seconds = time.perf_counter() - tic
             learned = name in params.models

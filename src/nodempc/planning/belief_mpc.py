@@ -45,15 +45,15 @@ class BeliefMPC(MPCController):
         model: an observation-history model (or the ``Estimator`` reference), in eval mode.
         optimizer: ``CEM``, ``ICEM`` or ``RandomShooting``.
         horizon: planning horizon [steps].
-        warm_start, keep_best: as ``MPCController``'s.
+        warm_start, keep_best, stale_best: as ``MPCController``'s.
         seed: the sampling seed of the one episode it starts with; ``reset(seeds)`` starts a batch.
         speed_scale: the shaping cost's weight of tip speed against height.
     """
 
     def __init__(self, model: BeliefModel, optimizer: CEM | ICEM | RandomShooting, horizon: int, warm_start: bool = True,
-                 keep_best: bool = True, seed: int = 0, speed_scale: float = SPEED_SCALE) -> None:
+                 keep_best: bool = True, seed: int = 0, speed_scale: float = SPEED_SCALE, stale_best: bool = False) -> None:
         self.model, self.speed_scale = model.eval(), speed_scale
-        super().__init__(model, self._unused_cost, optimizer, horizon, warm_start, keep_best, seed=seed)
+        super().__init__(model, self._unused_cost, optimizer, horizon, warm_start, keep_best, stale_best=stale_best, seed=seed)
 
     @staticmethod
     def _unused_cost(*_: torch.Tensor) -> torch.Tensor:
