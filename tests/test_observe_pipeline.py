@@ -23,20 +23,10 @@ from nodempc.data.table import NEXT_COLUMNS, SCHEMA, STATE_COLUMNS
 from nodempc.models.belief_fit import fit_belief
 from nodempc.models.belief_training import BeliefTrainConfig
 from nodempc.observation import ObservationModel
+from nodempc.studies.presets import apply
 
 DEFAULTS = yaml.safe_load((ROOT / "params.yaml").read_text())
 HIDDEN = yaml.safe_load((ROOT / "presets/studies.yaml").read_text())["hidden"]["set"]
-
-
-def _set(params: dict, dotted: dict) -> dict:
-    out = copy.deepcopy(params)
-    for key, value in dotted.items():
-        *head, last = key.split(".")
-        d = out
-        for h in head:
-            d = d[h]
-        d[last] = value
-    return out
 
 
 def test_what_reads_the_state_is_refused_under_partial_observation_naming_its_key():
@@ -46,18 +36,18 @@ def test_what_reads_the_state_is_refused_under_partial_observation_naming_its_ke
     fixed = dict(observe)
     for key in needed:
         with pytest.raises(ParamsError, match=key.replace(".", r"\.")):
-            parse_params(_set(DEFAULTS, fixed))
+            parse_params(apply(DEFAULTS, fixed))
         fixed[key] = HIDDEN[key]
-    p = parse_params(_set(DEFAULTS, HIDDEN))
+    p = parse_params(apply(DEFAULTS, HIDDEN))
     assert p.observe.partial and p.observe.model().name == "angles-drop0.3"
     with pytest.raises(ParamsError, match="models: 'node' integrates the full state .*mechanical_prior"):
-        parse_params(_set(DEFAULTS, {**HIDDEN, "models": ["gru", "node"]}))
+        parse_params(apply(DEFAULTS, {**HIDDEN, "models": ["gru", "node"]}))
     with pytest.raises(ParamsError, match=r"models: \['latent_ode'\] model an observation history"):  # and the reverse
-        parse_params(_set(DEFAULTS, {"models": ["gru", "latent_ode"]}))
+        parse_params(apply(DEFAULTS, {"models": ["gru", "latent_ode"]}))
     with pytest.raises(ParamsError, match="observe.noise: four stds"):
-        parse_params(_set(DEFAULTS, {"observe.noise": [0.0, 0.02]}))
+        parse_params(apply(DEFAULTS, {"observe.noise": [0.0, 0.02]}))
     with pytest.raises(ParamsError, match="observe.drop"):
-        parse_params(_set(DEFAULTS, {**HIDDEN, "observe.drop": 1.0}))
+        parse_params(apply(DEFAULTS, {**HIDDEN, "observe.drop": 1.0}))
     assert not parse_params(DEFAULTS).observe.partial  # the default is the full state: today's pipeline
 
 
@@ -120,7 +110,7 @@ def _stage(name: str):
 def test_every_stage_runs_on_the_observations_and_the_report_says_so(tmp_path, monkeypatch):
     """The hidden preset on tiny params, each stage's ``main`` in this process on dvc.yaml's paths (the DVC wiring itself is
     tests/test_pipeline.py's)."""
-    raw = _set(tiny_params(copy.deepcopy(DEFAULTS)), {**HIDDEN, "train.common.seeds": 2, "train.common.iterations": 40,
+    raw = apply(tiny_params(copy.deepcopy(DEFAULTS)), {**HIDDEN, "train.common.seeds": 2, "train.common.iterations": 40,
                                                       "train.latent_ode.field": [16], "train.latent_ode.latent": 8,
                                                       "train.latent_ode.hidden": 16, "train.mlp_stack.hidden": [16]})
     raw["mpc"].update(episodes=2, max_steps=20)
