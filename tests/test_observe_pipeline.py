@@ -110,10 +110,14 @@ def _stage(name: str):
 def test_every_stage_runs_on_the_observations_and_the_report_says_so(tmp_path, monkeypatch):
     """The hidden preset on tiny params, each stage's ``main`` in this process on dvc.yaml's paths (the DVC wiring itself is
     tests/test_pipeline.py's)."""
-    raw = apply(tiny_params(copy.deepcopy(DEFAULTS)), {**HIDDEN, "train.common.seeds": 2, "train.common.iterations": 40,
+    raw = apply(tiny_params(copy.deepcopy(DEFAULTS)), {**HIDDEN, "train.common.seeds": 2, "train.common.iterations": 20,
                                                       "train.latent_ode.field": [16], "train.latent_ode.latent": 8,
-                                                      "train.latent_ode.hidden": 16, "train.mlp_stack.hidden": [16]})
-    raw["mpc"].update(episodes=2, max_steps=20)
+                                                      "train.latent_ode.hidden": 16, "train.mlp_stack.hidden": [16],
+                                                      "observe.context": {"gru": 6, "latent_ode": 6, "mlp_stack": 3, "estimator": 4},
+                                                      "observe.horizon": 5})
+    raw["mpc"].update(episodes=2, max_steps=12)
+    raw["mpc"]["planner"].update(horizon=4, samples=16, iterations=2)
+    raw["horizon"].update(steps=10, starts=6, report_steps=[1, 10])
     params = parse_params(raw)
     monkeypatch.chdir(tmp_path)
     (tmp_path / "presets").mkdir()
