@@ -136,7 +136,7 @@ def test_energetic_starts_lie_in_their_energy_range_and_replay_by_seed():
 
 @pytest.mark.parametrize(("over", "key"), [
     ({"suite": ["swing_up", "fly"]}, "tasks.suite.1"),
-    ({"suite": []}, "tasks.suite"),
+    ({"controllers": ["oracle", "node", "oracle"]}, "tasks.controllers"),  # each once ([] suite: the stage is off, tests/test_observe_pipeline.py)
     ({"suite": ["rest", "rest"]}, "tasks.suite"),
     ({"tip_height": {"height": 2.0}}, "tasks.tip_height.height"),
     ({"tip_height": {"height": -2.5}}, "tasks.tip_height.height"),
