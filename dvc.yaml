@@ -52,7 +52,10 @@ stages:
       - src/nodempc/tracking/timings.py
       - data/validated
     params:
-      - observe
+      - observe.kind
+      - observe.noise
+      - observe.drop
+      - observe.seed
       - seed
       - collect
     outs:
@@ -131,7 +134,13 @@ stages:
         - data/split/test.parquet
       params:
         - seed
-        - observe
+        - observe.kind
+        - observe.noise
+        - observe.drop
+        - observe.seed
+        - observe.context
+        - observe.horizon
+        - observe.batch_size
         - train.common
         - train.${item}
       outs:
@@ -178,7 +187,9 @@ stages:
       - data/split/train.parquet
       - data/split/test.parquet
     params:
-      - observe
+      - observe.kind
+      - observe.noise
+      - observe.drop
       - seed
       - value
     outs:
@@ -240,7 +251,11 @@ stages:
       - src/nodempc/tracking/timings.py
       - data/models
     params:
-      - observe
+      - observe.kind
+      - observe.noise
+      - observe.drop
+      - observe.seed
+      - observe.context
       - stats
       - seed
       - models
@@ -359,7 +374,12 @@ stages:
       - data/models
       - data/value
     params:
-      - observe
+      - observe.kind
+      - observe.noise
+      - observe.drop
+      - observe.seed
+      - observe.context
+      - observe.speed_scale
       - stats
       - seed
       - models

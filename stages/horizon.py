@@ -46,7 +46,8 @@ def eval_sets(params: Params, history: int) -> list[evaluation.EvalSet]:
 
 def main_history(params: Params, args: argparse.Namespace) -> None:
     """Partial observation: each model filters the observed history window before a start, then predicts the observations
-    under the true actions; scored on the true angles (evaluation only): the mean over both links of the wrapped error."""
+    under the true actions; scored on the true angles (evaluation only) by the larger wrapped error of the two links, as
+    the full-state stage scores them (the observe study reports the mean of the two)."""
     h, om = params.horizon, params.observe.model()
     models = load_history_models(args.models, params.models, om.dim, params.observe.context_of(REFERENCE))
     context = max(m.context for seeds in models.values() for m in seeds)
@@ -64,7 +65,7 @@ def main_history(params: Params, args: argparse.Namespace) -> None:
             starts = [(j, context - 1) for j in range(len(episodes))]
             curves[name], horizons[name] = {}, {}
             for m, seeds in models.items():
-                errs = [belief_horizon.angle_errors(model, episodes, observed, starts, context, h.steps) for model in seeds]
+                errs = [belief_horizon.angle_errors(model, episodes, observed, starts, context, h.steps, links="max") for model in seeds]
                 per_seed = [belief_horizon.horizon_summary(e, h.threshold, model.dt, h.report_steps) for e, model in zip(errs, seeds, strict=True)]
                 results[m][name] = evaluation.aggregate_seeds(per_seed)
                 curves[name][m] = np.stack([np.median(e, 0) for e in errs])
@@ -75,7 +76,7 @@ def main_history(params: Params, args: argparse.Namespace) -> None:
             for set_name, by_other in evaluation.compare_models(learned, focus, margin_fraction=params.stats.equivalence_margin,
                                                                 alpha=params.stats.alpha, resamples=params.stats.bootstrap, seed=params.seed).items():
                 results[focus][set_name]["paired_vs"] = {m: {"mean_diff_steps": c.pop("mean_diff"), **c} for m, c in by_other.items()}
-        write_json(args.metrics, {"observe": om.name, "models": results})
+        write_json(args.metrics, {"observe": om.name, "error": "larger wrapped angle error of the two links [rad]", "models": results})
         plotting.error_vs_step(curves, h.threshold, Path(args.figures) / "error.png")
         for m, by_set in results.items():
             for set_name, metrics in by_set.items():

@@ -117,7 +117,7 @@ def train_history(params: Params, args: argparse.Namespace) -> None:
         run.log_params(flatten({"model": name, "seed": params.seed, "train": {"common": common.model_dump(), name: arch},
                                 "observe": obs.model_dump(), "effective": asdict(cfg)}))
         run.log_datasets({args.train: "training"})
-        jobs = [(name, dim, arch, episodes, common.val_fraction, cfg, s) for s in seeds]
+        jobs = [(name, dim, arch, episodes, common.val_fraction, cfg, s, params.seed) for s in seeds]
         try:
             results = fit_history_seeds(jobs, common.workers)
             for k, r in enumerate(results):

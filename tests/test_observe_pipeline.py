@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 import torch
 import yaml
@@ -20,7 +21,7 @@ from conftest import ROOT, tiny_params
 from nodempc.config import ParamsError, parse_params
 from nodempc.data import DataError, collect, observation_dim, observed_trajectories, read_table, with_observations, write_table
 from nodempc.data.table import NEXT_COLUMNS, SCHEMA, STATE_COLUMNS
-from nodempc.models.belief_fit import fit_belief
+from nodempc.models.belief_fit import fit_belief, from_trajectories
 from nodempc.models.belief_training import BeliefTrainConfig
 from nodempc.observation import ObservationModel
 from nodempc.studies.presets import apply
@@ -49,6 +50,16 @@ def test_what_reads_the_state_is_refused_under_partial_observation_naming_its_ke
     with pytest.raises(ParamsError, match="observe.drop"):
         parse_params(apply(DEFAULTS, {**HIDDEN, "observe.drop": 1.0}))
     assert not parse_params(DEFAULTS).observe.partial  # the default is the full state: today's pipeline
+    p = parse_params(apply(DEFAULTS, {**HIDDEN, "observe.context": {"gru": 32}}))  # each context defaults on its own
+    assert (p.observe.context_of("gru"), p.observe.context_of("latent_ode"), p.observe.context_of("estimator")) == (32, 16, 8)
+    for over, key in (({"mpc.controllers": ["gru", "latent_ode", "mlp_stack"]}, "mpc.controllers: .*'estimator'"),
+                      ({"mpc.planner.horizon": 20}, "mpc.planner.horizon: 20 steps is past the 15"),
+                      ({"collect.episode_length": 30}, "collect.episode_length: 30 steps is shorter than a training window of 31"),
+                      ({"train.common.batch_size": 64}, "train.common.batch_size: .*observe.batch_size"),
+                      ({"train.gru.window": 4}, "train.gru.window"),
+                      ({"mpc.cost.height_weight": 2.0}, "mpc.cost.height_weight")):
+        with pytest.raises(ParamsError, match=key):
+            parse_params(apply(DEFAULTS, {**HIDDEN, **over}))
 
 
 def _same(a: pa.Table, b: pa.Table) -> bool:
@@ -82,13 +93,18 @@ def test_the_data_keep_the_state_beside_the_observations_and_training_reads_none
     assert all(all(np.array_equal(x, y, equal_nan=True) for x, y in zip(a, b, strict=True))
                for a, b in zip(episodes, observed_trajectories(blind), strict=True))
     cfg = BeliefTrainConfig(iterations=20, batch=8, horizon=5, eval_every=10)
-    models = [fit_belief(("gru", 4, {"context": 4, "hidden_size": 8, "head": [8]}, observed_trajectories(t), 0.2, cfg, 3)).model
+    models = [fit_belief(("gru", 4, {"context": 4, "hidden_size": 8, "head": [8]}, observed_trajectories(t), 0.2, cfg, 3, 0)).model
               for t in (back, blind)]
     assert all(torch.equal(a, b) for a, b in zip(models[0].state_dict().values(), models[1].state_dict().values(), strict=True))
-    # A corrupt observation (a value where the step was not observed) is an error naming the file.
+    # A shorter last episode is left out of training, not a cut of the others.
+    short = back.filter(pa.array(~((back["episode"].to_numpy() == 19) & (back["t"].to_numpy() >= 10))))
+    stacked = from_trajectories(observed_trajectories(short))
+    assert stacked.obs.shape == (19, 31, 4)
+    # Some observation columns without the rest, or a corrupt one (a value where the step was not observed): errors naming the file.
+    pq.write_table(table.drop_columns(["next_observed"]), tmp_path / "part.parquet")
+    with pytest.raises(DataError, match=r"part\.parquet: observation columns .* are not a whole set"):
+        read_table(tmp_path / "part.parquet")
     bad = table.set_column(table.schema.get_field_index("obs_0"), "obs_0", pa.array(np.zeros(table.num_rows)))
-    import pyarrow.parquet as pq
-
     pq.write_table(bad, tmp_path / "bad.parquet")
     with pytest.raises(DataError, match=r"bad\.parquet: observation columns obs_0\.\.obs_3"):
         read_table(tmp_path / "bad.parquet")
@@ -114,7 +130,8 @@ def test_every_stage_runs_on_the_observations_and_the_report_says_so(tmp_path, m
                                                       "train.latent_ode.field": [16], "train.latent_ode.latent": 8,
                                                       "train.latent_ode.hidden": 16, "train.mlp_stack.hidden": [16],
                                                       "observe.context": {"gru": 6, "latent_ode": 6, "mlp_stack": 3, "estimator": 4},
-                                                      "observe.horizon": 5})
+                                                      "observe.horizon": 5,
+                                                      "train.common.batch_size": 256, "train.gru.window": 8})  # tiny_params' are the full state's
     raw["mpc"].update(episodes=2, max_steps=12)
     raw["mpc"]["planner"].update(horizon=4, samples=16, iterations=2)
     raw["horizon"].update(steps=10, starts=6, report_steps=[1, 10])

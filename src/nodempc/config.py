@@ -24,8 +24,6 @@ NonNegFloat = Annotated[float, Field(ge=0)]
 Fraction = Annotated[float, Field(gt=0, lt=1)]
 Activation = Literal["relu", "elu", "tanh", "silu"]
 Device = Literal["auto", "cpu", "cuda"]
-STATE_MODELS = ("gru", "mlp", "node")  # transition models of the full state
-HISTORY_MODELS = ("gru", "latent_ode", "mlp_stack")  # observation-history models (nodempc.models.belief), under partial observation
 ModelName = Literal["gru", "mlp", "node", "latent_ode", "mlp_stack"]
 StartKind = Literal["reset", "energy_bounded", "box"]
 OdeMethod = Literal[FIXED_STEP_METHODS + ADAPTIVE_METHODS]  # type: ignore[valid-type]
@@ -230,7 +228,6 @@ class PlannerParams(_Strict):
 
 
 CostKind = Literal["height", "energy", "hybrid", "tip_energy", "time", "report", "value", "shaping"]
-STATE_COSTS = ("height", "energy", "hybrid", "tip_energy", "time", "report", "value")  # costs of a predicted full state
 
 
 class CostParams(_Strict):
@@ -415,7 +412,13 @@ class StatsParams(_Strict):
     bootstrap: PosInt = 2000  # resamples of the hierarchical bootstrap (model seeds, then episodes within each)
 
 
-ContextModel = Literal["gru", "latent_ode", "mlp_stack", "estimator"]
+class ContextParams(_Strict):
+    """[steps] The history each observation-history model filters before a prediction or a plan (each key defaults on its own)."""
+
+    gru: PosInt = 16
+    latent_ode: PosInt = 16
+    mlp_stack: PosInt = 4
+    estimator: PosInt = 8  # the least-squares window of the reference
 
 
 class ObserveParams(_Strict):
@@ -429,10 +432,9 @@ class ObserveParams(_Strict):
     kind: Literal[OBSERVATION_KINDS] = "state"  # type: ignore[valid-type]
     noise: list[NonNegFloat] = [0.0, 0.0, 0.0, 0.0]  # [rad, rad, rad/s, rad/s] Gaussian sensor noise, one std per state channel
     drop: Annotated[float, Field(ge=0, lt=1)] = 0.0  # probability that a step after the reset goes unobserved
-    seed: int = 7  # base seed of the draws: the same noise and gaps for every controller and model seed (paired)
-    # [steps] the history each model filters before a prediction or a plan
-    context: dict[ContextModel, PosInt] = {"gru": 16, "latent_ode": 16, "mlp_stack": 4, "estimator": 8}
-    horizon: PosInt = 15  # [steps] predicted after each training history (the planner's horizon)
+    seed: Annotated[int, Field(ge=0)] = 7  # base seed of the draws: the same noise and gaps for every controller and model seed (paired)
+    context: ContextParams = ContextParams()
+    horizon: PosInt = 15  # [steps] predicted after each training history: at least mpc.planner.horizon
     batch_size: PosInt = 32  # training windows per step
     speed_scale: PosFloat = 40.0  # [m/s^2] the shaping cost's weight of tip speed against height (mpc.cost.kind: shaping)
 
@@ -451,7 +453,7 @@ class ObserveParams(_Strict):
         return ObservationModel(self.kind, tuple(self.noise), self.drop, self.seed)  # type: ignore[arg-type]
 
     def context_of(self, name: str) -> int:
-        return self.context.get(name, 1)
+        return getattr(self.context, name)
 
 
 class ReportParams(_Strict):
@@ -530,6 +532,27 @@ def _observation_checks(p: Params) -> None:
         raise ValueError(f"horizon.sets: 'swing_up' starts come from the true dynamics' swing-ups; {why} use reset and energy_bounded")
     if p.collect.timing != "fixed":
         raise ValueError(f"collect.timing: the observation-history models step at Acrobot-v1's 0.2 s; {why} use fixed")
+    if "estimator" not in p.mpc.controllers:
+        raise ValueError(f"mpc.controllers: {why} every learned controller is compared with 'estimator', the paired reference; list it")
+    if p.mpc.planner.horizon > p.observe.horizon:
+        raise ValueError(f"mpc.planner.horizon: {p.mpc.planner.horizon} steps is past the {p.observe.horizon} the models are trained to "
+                         f"predict (observe.horizon); {why} raise observe.horizon or shorten the plan")
+    window = max(p.observe.context_of(n) for n in (*p.models, "estimator")) + p.observe.horizon
+    if p.collect.episode_length < window:
+        raise ValueError(f"collect.episode_length: {p.collect.episode_length} steps is shorter than a training window of {window} "
+                         f"(the longest observe.context plus observe.horizon); {why} collect longer episodes")
+    defaults = CommonTrainParams()
+    for key, target in (("batch_size", "observe.batch_size"), ("features", "observations"), ("target", "observations"),
+                        ("action_input", "one-hot actions"), ("wrap_outputs", "observations")):
+        if getattr(p.train.common, key) != getattr(defaults, key):
+            raise ValueError(f"train.common.{key}: a setting of the full-state models; {why} the observation-history models read "
+                             f"{target}: leave it {getattr(defaults, key)!r}")
+    if "gru" in p.models and p.train.gru.window != GRUParams().window:
+        raise ValueError(f"train.gru.window: {why} the GRU's history is observe.context.gru; leave it {GRUParams().window}")
+    costs = CostParams()
+    for key in ("height_weight", "energy_weight"):
+        if getattr(p.mpc.cost, key) != getattr(costs, key):
+            raise ValueError(f"mpc.cost.{key}: the shaping cost weighs tip speed by observe.speed_scale; {why} leave it {getattr(costs, key)!r}")
     # The observation-history models train with Adam on a cosine schedule on the CPU (models/belief_training.py): a setting
     # they would ignore is refused rather than dropped.
     c = p.train.common

@@ -29,7 +29,6 @@ SCHEMA = pa.schema(
 
 
 
-
 def observation_columns(dim: int) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """The names of a transition's observation channels at its start and its end: (obs_0.., next_obs_0..)."""
     return tuple(f"obs_{k}" for k in range(dim)), tuple(f"next_obs_{k}" for k in range(dim))
@@ -47,10 +46,17 @@ SCHEMAS = {None: SCHEMA, **{d: observation_schema(d) for d in sorted(set(DIMS.va
 
 
 def observation_dim(table: pa.Table | pa.Schema) -> int | None:
-    """The observation dim of a table written under partial observation; None for the full state's table."""
+    """The observation dim of a table written under partial observation; None for the full state's table.
+
+    Raises ``DataError`` for some observation columns without the rest."""
     names = set(table.schema.names if isinstance(table, pa.Table) else table.names)
-    dims = [d for d in SCHEMAS if d is not None and "observed" in names and f"obs_{d - 1}" in names and f"obs_{d}" not in names]
-    return dims[0] if dims else None
+    extra = {n for n in names if n.startswith(("obs_", "next_obs_")) or n in ("observed", "next_observed")}
+    if not extra:
+        return None
+    dims = [d for d in SCHEMAS if d is not None and extra == set(SCHEMAS[d].names) - set(SCHEMA.names)]
+    if not dims:
+        raise DataError(f"observation columns {sorted(extra)} are not a whole set (obs_0.., observed, next_obs_0.., next_observed)")
+    return dims[0]
 
 
 def with_observations(table: pa.Table, model: ObservationModel) -> pa.Table:
@@ -117,6 +123,10 @@ def read_table(path: str | Path) -> pa.Table:
     missing = [f.name for f in SCHEMA if f.name not in names]
     if missing:
         raise DataError(f"{path}: missing columns {missing}")
+    try:
+        observation_dim(table)
+    except DataError as err:
+        raise DataError(f"{path}: {err}") from None
     for field in SCHEMA:
         got = table.schema.field(field.name).type
         if got != field.type:

@@ -39,10 +39,14 @@ def observed_test(episodes: Sequence[tuple[np.ndarray, np.ndarray]], observation
 
 @torch.no_grad()
 def angle_errors(model: BeliefModel, episodes: Sequence[tuple[np.ndarray, np.ndarray]], observed: Sequence[tuple[np.ndarray, np.ndarray]],
-                 starts: Sequence[tuple[int, int]], context: int, steps: int, chunk: int = 2048) -> np.ndarray:
+                 starts: Sequence[tuple[int, int]], context: int, steps: int, chunk: int = 2048, links: str = "mean") -> np.ndarray:
     """(N, steps + 1) angle errors [rad] of ``model`` from each start: column 0 the reconstruction, k the k-th prediction.
 
-    Every model reads the same ``context`` steps (the longest context among the compared models), cut to its own."""
+    Every model reads the same ``context`` steps (the longest context among the compared models), cut to its own.
+    ``links``: the ``mean`` wrapped error of the two links (the observe study's), or the ``max`` (the full-state horizon
+    stage's ``evaluation.horizon.angle_error``, so that ``horizon.threshold`` means the same in the pipeline's stage)."""
+    if links not in ("mean", "max"):
+        raise ValueError(f"links: 'mean' or 'max', got {links!r}")
     c = min(context, model.context)
     out = []
     for i in range(0, len(starts), chunk):
@@ -55,7 +59,7 @@ def angle_errors(model: BeliefModel, episodes: Sequence[tuple[np.ndarray, np.nda
         belief = model.filter(torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(mask), torch.as_tensor(hist))
         pred = torch.cat([model.reconstruct(belief)[:, None], model.predict(belief, torch.as_tensor(future))], 1).double().numpy()
         diff = np.abs(acrobot.wrap_angle(angles(pred) - truth))  # (n, steps + 1, 2)
-        out.append(np.nan_to_num(diff.mean(-1), nan=np.pi))
+        out.append(np.nan_to_num(diff.mean(-1) if links == "mean" else diff.max(-1), nan=np.pi))
     return np.concatenate(out)
 
 
@@ -93,8 +97,6 @@ def observed_set(eval_set: EvalSet, observation: ObservationModel, set_index: in
     """An evaluation set as ``angle_errors`` reads it: each start's whole true trajectory (history, then the horizon) and
     its observations, drawn per start (``observation.rng``, seeded by the set and the start) with no step forced observed:
     a history window begins mid-episode. The start is step ``history`` of each."""
-    if eval_set.history_states is None:
-        raise ValueError(f"{eval_set.name}: an observation-history model needs a history before each start")
     n = len(eval_set.states)
     episodes = [(np.concatenate([eval_set.history_states[j], eval_set.states[j]]), np.concatenate([eval_set.history_actions[j], eval_set.actions[j]]))
                 for j in range(n)]

@@ -32,11 +32,11 @@ from nodempc.seeding import seed_everything
 
 
 def from_trajectories(episodes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Observed:
-    """Episodes as ``data.observed_trajectories`` reads them (obs, mask, actions each), cut to their common length (the
-    pipeline's episodes all have ``collect.episode_length`` steps but the last, which may be shorter)."""
-    length = min(len(a) for _, _, a in episodes)
-    return Observed(np.stack([o[: length + 1] for o, _, _ in episodes]).astype(np.float32), np.stack([m[: length + 1] for _, m, _ in episodes]),
-                    np.stack([a[:length] for _, _, a in episodes]))
+    """Episodes as ``data.observed_trajectories`` reads them (obs, mask, actions each), stacked: those of the full length
+    (``collect.episode_length``; a shorter last episode of the collection is left out, never a cut of the others)."""
+    length = max(len(a) for _, _, a in episodes)
+    full = [e for e in episodes if len(e[2]) == length]
+    return Observed(np.stack([o for o, _, _ in full]).astype(np.float32), np.stack([m for _, m, _ in full]), np.stack([a for _, _, a in full]))
 
 
 def split_episodes(episodes: Sequence[Any], val_fraction: float, seed: int) -> tuple[list[Any], list[Any]]:
@@ -52,7 +52,10 @@ def init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def fit_seeds(jobs: Sequence[tuple[str, int, dict[str, Any], Sequence[Any], float, BeliefTrainConfig, int]], workers: int) -> list[BeliefTrainResult]:
+Job = tuple[str, int, dict[str, Any], Sequence[Any], float, BeliefTrainConfig, int, int]  # fit_belief's arguments
+
+
+def fit_seeds(jobs: Sequence[Job], workers: int) -> list[BeliefTrainResult]:
     """``fit_belief`` of every job, in ``workers`` spawned processes (one thread each), or here with one thread if 1."""
     if workers <= 1 or len(jobs) == 1:
         threads = torch.get_num_threads()
@@ -65,10 +68,12 @@ def fit_seeds(jobs: Sequence[tuple[str, int, dict[str, Any], Sequence[Any], floa
         return list(pool.map(fit_belief, jobs))
 
 
-def fit_belief(args: tuple[str, int, dict[str, Any], Sequence[Any], float, BeliefTrainConfig, int]) -> BeliefTrainResult:
-    """One model seed: (name, obs dim, arch, observed episodes, val_fraction, settings, seed) -> its result (pool-friendly)."""
-    name, obs_dim, arch, episodes, val_fraction, cfg, seed = args
-    train, val = split_episodes(episodes, val_fraction, seed)
+def fit_belief(args: Job) -> BeliefTrainResult:
+    """One model seed: (name, obs dim, arch, observed episodes, val_fraction, settings, seed, split seed) -> its result
+    (pool-friendly). The split seed holds out the same validation episodes for every model seed, as the full-state
+    models' training does: the seeds differ in their initial weights and batches only."""
+    name, obs_dim, arch, episodes, val_fraction, cfg, seed, split_seed = args
+    train, val = split_episodes(episodes, val_fraction, split_seed)
     generator = seed_everything(seed)
     model = build_belief_model(name, obs_dim, **arch)
     return train_belief(name, model, from_trajectories(train), from_trajectories(val), cfg, generator)

@@ -46,7 +46,9 @@ class Estimator(BeliefModel):
         """(B, 4) the current state from the last observed angles, finite-difference velocities, flowed to the present."""
         b, length = mask.shape
         steps = torch.arange(length, device=mask.device).expand(b, -1)
-        last = torch.where(mask, steps, -1).max(1).values  # (B,) the last observed step (step 0 always is)
+        # (B,) the last observed step; in a window with none (possible mid-episode, not from a reset) the filled zeros give
+        # the angles 0: the guess is hanging, and only the prior shapes the estimate
+        last = torch.where(mask, steps, -1).max(1).values
         before = torch.where(mask & (steps < last[:, None]), steps, -1).max(1).values  # (B,) the one before it, or -1
         rows = torch.arange(b, device=mask.device)
         th = torch.atan2(obs[rows, last][:, [1, 3]], obs[rows, last][:, [0, 2]])  # (B, 2)

@@ -39,7 +39,7 @@ def render(params: Mapping[str, Any], train: Mapping[str, Any], horizon: Mapping
              "![learning curves](figures/learning_curves.png)", "",
              "## Open-loop prediction from a history window", "",
              f"Fresh random-action starts of each set, {h['starts']} per set; each model filters the observed window before the "
-             f"start, then predicts {h['steps']} steps under the true actions. Valid horizon: until the mean angle error of both "
+             f"start, then predicts {h['steps']} steps under the true actions. Valid horizon: until the larger angle error of the two "
              f"links passes {h['threshold']:g} rad (median over starts; mean ± sd over model seeds; \"at the cap\": starts still "
              "valid at the last step).", ""]
     sets = list(h["sets"])
