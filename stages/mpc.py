@@ -7,6 +7,7 @@ import _env  # noqa: F401
 import argparse
 import logging
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -30,9 +31,28 @@ from nodempc.plants import acrobot
 from nodempc.report import plotting
 from nodempc.seeding import resolve_device
 from nodempc.tracking import timings
+from nodempc.tracking.runs import StageRun
 
 log = logging.getLogger("nodempc.mpc")
 GIF_MAX_FRAMES = 150
+
+
+def log_gif(run: StageRun, episodes: list, path: Path) -> None:
+    """The first swing-up among ``episodes`` (else the first episode) as a GIF of at most ``GIF_MAX_FRAMES`` frames."""
+    best = next((e for e in episodes if e.terminated), episodes[0])
+    render_gif(best.states, path, every=max(1, -(-len(best.states) // GIF_MAX_FRAMES)))
+    run.log_artifact(path, "figures")
+
+
+def write_outputs(run: StageRun, args: argparse.Namespace, summary: dict, times: dict, tips: dict, figures: Sequence[str] = ()) -> None:
+    """The summary, the timings, the tip-height and summary figures (and ``figures`` already drawn), each to the run too."""
+    write_json(args.metrics, summary)
+    timings.record("mpc", {f"{n}/{k}": v for n, t in times.items() for k, v in t.items()})
+    plotting.tip_heights(tips, Path(args.figures) / "tip_height.png")
+    plotting.mpc_summary(summary, Path(args.figures) / "summary.png")
+    run.log_artifact(args.metrics)
+    for fig in ("tip_height.png", "summary.png", *figures):
+        run.log_artifact(Path(args.figures) / fig, "figures")
 
 
 def main_history(params: Params, args: argparse.Namespace) -> None:
@@ -69,21 +89,12 @@ def main_history(params: Params, args: argparse.Namespace) -> None:
                      s["mean_steps"], times[name]["episodes_per_minute"])
             run.log_metrics({f"mpc/{name}/{k}": v for k, v in {**s, **times[name]}.items() if isinstance(v, int | float)})
             if p.gif and learned and name == params.models[0]:
-                best = next((e for e in by_seed[0] if e.terminated), by_seed[0][0])
-                gif = Path(args.figures) / f"{name}.gif"
-                render_gif(best.states, gif, every=max(1, -(-len(best.states) // GIF_MAX_FRAMES)))
-                run.log_artifact(gif, "figures")
+                log_gif(run, by_seed[0], Path(args.figures) / f"{name}.gif")
         if REFERENCE in summary:
             focus = "latent_ode" if "latent_ode" in summary else params.models[0]
             compare_entries(summary, list(summary), REFERENCE, params.models, focus, margin_fraction=params.stats.equivalence_margin,
-                            alpha=params.stats.alpha, resamples=params.stats.bootstrap, seed=params.seed)
-        write_json(args.metrics, summary)
-        timings.record("mpc", {f"{n}/{k}": v for n, t in times.items() for k, v in t.items()})
-        plotting.tip_heights(tips, Path(args.figures) / "tip_height.png")
-        plotting.mpc_summary(summary, Path(args.figures) / "summary.png")
-        run.log_artifact(args.metrics)
-        for fig in ("tip_height.png", "summary.png"):
-            run.log_artifact(Path(args.figures) / fig, "figures")
+                            alpha=params.stats.alpha, resamples=params.stats.bootstrap, seed=params.seed, key=f"paired_vs_{REFERENCE}")
+        write_outputs(run, args, summary, times, tips)
         log.info("read %s; wrote %s and figures in %s", args.models, args.metrics, args.figures)
 
 
@@ -119,10 +130,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
             for i, e in enumerate(episodes):
                 run.log_metrics({f"mpc/{mkey}/episode_steps": e.steps, f"mpc/{mkey}/episode_return": e.ret}, step=i)
             if p.gif and key == name:
-                best = next((e for e in by_seed[0] if e.terminated), by_seed[0][0])
-                gif = Path(args.figures) / f"{key}.gif"
-                render_gif(best.states, gif, every=max(1, -(-len(best.states) // GIF_MAX_FRAMES)))
-                run.log_artifact(gif, "figures")
+                log_gif(run, by_seed[0], Path(args.figures) / f"{key}.gif")
         for reference in dict.fromkeys(paired_reference(k) for k in summary):  # one family per cost: the oracle under it
             keys = [k for k in summary if paired_reference(k) == reference]
             compare_entries(summary, keys, reference, params.models, "node", margin_fraction=params.stats.equivalence_margin,
@@ -133,17 +141,11 @@ def main(params: Params, args: argparse.Namespace) -> None:
                         log.info("%s vs %s: %+.2f steps, seed level [%s] (n = %s): %s", k, other, c["seed_level"]["mean_diff"],
                                  ", ".join(f"{v:+.2f}" for v in c["seed_level"]["ci95"] or []), c["seed_level"]["n"], c["verdict"])
                         run.log_metrics({f"mpc/{k.replace('@', ':')}/vs_{other}/seed_mean_diff_steps": c["seed_level"]["mean_diff"]})
-        write_json(args.metrics, summary)
-        timings.record("mpc", {f"{n}/{k}": v for n, t in times.items() for k, v in t.items()})
-        plotting.tip_heights(tips, Path(args.figures) / "tip_height.png")
-        plotting.mpc_summary(summary, Path(args.figures) / "summary.png")
-        figs = ["tip_height.png", "summary.png"]
+        figs = []
         if to_go:
             plotting.value_vs_steps_to_go(to_go, Path(args.figures) / "value.png")
             figs.append("value.png")
-        run.log_artifact(args.metrics)
-        for fig in figs:
-            run.log_artifact(Path(args.figures) / fig, "figures")
+        write_outputs(run, args, summary, times, tips, figs)
         log.info("read %s; wrote %s and figures in %s", args.models, args.metrics, args.figures)
 
 

@@ -13,6 +13,7 @@ import argparse
 import logging
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
@@ -27,6 +28,7 @@ from nodempc.models.fit import CodecConfig, curve_table, fit_seeds, summarize, t
 from nodempc.models.training import TrainConfig
 from nodempc.seeding import resolve_device
 from nodempc.tracking import registry, timings
+from nodempc.tracking.runs import StageRun
 
 log = logging.getLogger("nodempc.train")
 
@@ -47,32 +49,15 @@ def main(params: Params, args: argparse.Namespace) -> None:
     cfg = TrainConfig(**{**{k: v for k, v in common.model_dump().items() if k in cfg_keys}, **overrides})
     codec = CodecConfig(common.features, common.target, common.action_input, common.wrap_outputs)
     seeds = [params.seed + k for k in range(common.seeds)]
-    tmp_dir = Path(args.out).with_name(f".{Path(args.out).name}.tmp")
-    shutil.rmtree(tmp_dir, ignore_errors=True)
     with tracking.stage_run("train", params.model_dump(), run_name=f"train@{name}", tags={"nodempc.model": name}) as run:
         run.log_params(flatten({"model": name, "seed": params.seed, "train": {"common": common.model_dump(), name: arch}, "effective": asdict(cfg)}))
         run.set_tags({"nodempc.device": str(device)})
         run.log_datasets({args.train: "training", args.test: "evaluation"})
-        try:
-            results = fit_seeds(
-                name, arch, codec, cfg, train_table, test_table, common.val_fraction, seeds, tmp_dir, device, gru_window, common.workers
-            )
-        except BaseException:
-            shutil.rmtree(tmp_dir, ignore_errors=True)  # never leave half a model folder behind
-            raise
-        # Publish the model folder only once every seed has trained (the old one stays until then).
-        shutil.rmtree(args.out, ignore_errors=True)
-        tmp_dir.rename(args.out)
-        for k, r in enumerate(results):  # the curves, step by step, in batches (one sqlite call per 1000 points)
-            for it, loss in r.result.curve:
-                run.log_metrics({f"seed{k}/train/loss": loss}, step=it)
-            for it, loss in r.result.val_curve:
-                run.log_metrics({f"seed{k}/train/val_loss": loss}, step=it)
+        results = publish(args.out, lambda tmp_dir: fit_seeds(name, arch, codec, cfg, train_table, test_table, common.val_fraction, seeds,
+                                                              tmp_dir, device, gru_window, common.workers))
         metrics = summarize(results, cfg, device)
         write_json(args.metrics, metrics)
-        val_path = Path(args.curve).with_name(f"{name}_val.csv")
-        write_csv(args.curve, *curve_table([r.result.curve for r in results], "loss"))
-        write_csv(val_path, *curve_table([r.result.val_curve for r in results], "val_loss"))
+        val_path = log_curves(run, args, name, [r.result.curve for r in results], [r.result.val_curve for r in results])
         seconds = timing(results)
         timings.record(f"train@{name}", seconds)
         run.log_metrics({f"train/{k}": v for k, v in {**metrics, **seconds}.items() if isinstance(v, int | float)})
@@ -85,6 +70,36 @@ def main(params: Params, args: argparse.Namespace) -> None:
         registry.log_and_register(run.run_id, name, [Path(args.out) / r.path.name for r in results], [r.seed for r in results],
                                   [r.result.best_val_loss for r in results], tags)
         log.info("read %s, %s; wrote %s and %s", args.train, args.test, args.out, args.metrics)
+
+
+def publish(out: str, fit: Callable[[Path], list]) -> list:
+    """``fit`` writes every seed's model into a temporary folder beside ``out``; the folder replaces ``out`` only once
+    every seed has trained (the old one stays until then), and is removed if training fails: never half a model folder."""
+    tmp_dir = Path(out).with_name(f".{Path(out).name}.tmp")
+    shutil.rmtree(tmp_dir, ignore_errors=True)
+    tmp_dir.mkdir(parents=True)
+    try:
+        results = fit(tmp_dir)
+    except BaseException:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+        raise
+    shutil.rmtree(out, ignore_errors=True)
+    tmp_dir.rename(out)
+    return results
+
+
+def log_curves(run: StageRun, args: argparse.Namespace, name: str, curves: list, val_curves: list) -> Path:
+    """Every seed's training and validation curves, step by step, to the run (batched: one sqlite call per 1000 points)
+    and to ``args.curve`` and its ``<model>_val.csv`` sibling; returns the latter's path."""
+    for k, (curve, val_curve) in enumerate(zip(curves, val_curves, strict=True)):
+        for it, loss in curve:
+            run.log_metrics({f"seed{k}/train/loss": loss}, step=it)
+        for it, loss in val_curve:
+            run.log_metrics({f"seed{k}/train/val_loss": loss}, step=it)
+    val_path = Path(args.curve).with_name(f"{name}_val.csv")
+    write_csv(args.curve, *curve_table(curves, "loss"))
+    write_csv(val_path, *curve_table(val_curves, "val_loss"))
+    return val_path
 
 
 def history_arch(params: Params, name: str) -> dict:
@@ -110,37 +125,25 @@ def train_history(params: Params, args: argparse.Namespace) -> None:
     cfg = BeliefTrainConfig(iterations=common.iterations, batch=obs.batch_size, lr=model_params.lr or common.lr, grad_clip=common.grad_clip or 1e9,
                             horizon=obs.horizon, copies=1, val_fraction=common.val_fraction, eval_every=min(common.eval_every, common.iterations))
     seeds = [params.seed + k for k in range(common.seeds)]
-    tmp_dir = Path(args.out).with_name(f".{Path(args.out).name}.tmp")
-    shutil.rmtree(tmp_dir, ignore_errors=True)
-    tmp_dir.mkdir(parents=True)
+
+    def fit(tmp_dir: Path) -> list:
+        results = fit_history_seeds([(name, dim, arch, episodes, common.val_fraction, cfg, s, params.seed) for s in seeds], common.workers)
+        for k, r in enumerate(results):
+            meta = {"best_iteration": r.best_iteration, "best_val_loss": r.best_val_loss, "seed": seeds[k], "observe": obs.model().name}
+            save_belief(tmp_dir / f"seed{k}.pt", name, obs.kind, r.model, arch, meta)
+        return results
+
     with tracking.stage_run("train", params.model_dump(), run_name=f"train@{name}", tags={"nodempc.model": name}) as run:
         run.log_params(flatten({"model": name, "seed": params.seed, "train": {"common": common.model_dump(), name: arch},
                                 "observe": obs.model_dump(), "effective": asdict(cfg)}))
         run.log_datasets({args.train: "training"})
-        jobs = [(name, dim, arch, episodes, common.val_fraction, cfg, s, params.seed) for s in seeds]
-        try:
-            results = fit_history_seeds(jobs, common.workers)
-            for k, r in enumerate(results):
-                meta = {"best_iteration": r.best_iteration, "best_val_loss": r.best_val_loss, "seed": seeds[k], "observe": obs.model().name}
-                save_belief(tmp_dir / f"seed{k}.pt", name, obs.kind, r.model, arch, meta)
-        except BaseException:
-            shutil.rmtree(tmp_dir, ignore_errors=True)  # never leave half a model folder behind
-            raise
-        shutil.rmtree(args.out, ignore_errors=True)
-        tmp_dir.rename(args.out)
-        for k, r in enumerate(results):
-            for it, loss in r.curve:
-                run.log_metrics({f"seed{k}/train/loss": loss}, step=it)
-            for it, loss in r.val_curve:
-                run.log_metrics({f"seed{k}/train/val_loss": loss}, step=it)
+        results = publish(args.out, fit)
         val = [r.best_val_loss for r in results]
         metrics = {"observe": obs.model().name, "best_val_loss": float(sum(val) / len(val)), "best_val_loss_per_seed": val,
                    "best_iteration_per_seed": [r.best_iteration for r in results], "iterations": cfg.iterations,
                    "parameters": sum(p.numel() for p in results[0].model.parameters())}
         write_json(args.metrics, metrics)
-        val_path = Path(args.curve).with_name(f"{name}_val.csv")
-        write_csv(args.curve, *curve_table([r.curve for r in results], "loss"))
-        write_csv(val_path, *curve_table([r.val_curve for r in results], "val_loss"))
+        val_path = log_curves(run, args, name, [r.curve for r in results], [r.val_curve for r in results])
         timings.record(f"train@{name}", {"train_seconds": sum(r.seconds for r in results), "train_seconds_per_seed": [r.seconds for r in results]})
         run.log_metrics({"train/best_val_loss": metrics["best_val_loss"]})
         for path in (args.metrics, args.curve, val_path):

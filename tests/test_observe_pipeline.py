@@ -156,7 +156,7 @@ def test_every_stage_runs_on_the_observations_and_the_report_says_so(tmp_path, m
     _stage("mpc").main(params, ns(models="data/models", value="data/value", metrics=f"{m_}/mpc.json", figures=f"{f_}/mpc"))
     mpc = json.loads(Path(m_, "mpc.json").read_text())
     assert list(mpc) == params.mpc.controllers and mpc["latent_ode"]["model_seeds"] == 2
-    assert mpc["gru"]["knows"] == "shaping" and mpc["gru"]["paired_vs_oracle"]["seed_level"]["n"] == 2  # against the estimator
+    assert mpc["gru"]["knows"] == "shaping" and mpc["gru"]["paired_vs_estimator"]["seed_level"]["n"] == 2
     for stage in ("horizon_dt", "tasks"):
         _stage(stage).main(params, ns(models="data/models", train=split["train"], metrics=f"{m_}/{stage}.json", figures=f"{f_}/{stage}"))
         assert json.loads(Path(m_, f"{stage}.json").read_text()) == {}

@@ -192,9 +192,11 @@ def summarize_seeds(by_seed: Sequence[list[Episode]], seeds: Sequence[int] | Non
 
 
 def compare_entries(summary: dict[str, dict[str, Any]], keys: Sequence[str], reference: str, models: Sequence[str], focus: str, *,
-                    figure: str = "steps", margin_fraction: float, alpha: float, resamples: int, seed: int) -> None:
-    """Add ``paired_vs_oracle`` to each learned entry of ``keys`` and ``paired_vs`` ({other model: ...}) to the ``focus``
-    model's, as one family (``stats.compare``: seed-level tests, Holm's correction, TOST within the margin).
+                    figure: str = "steps", margin_fraction: float, alpha: float, resamples: int, seed: int,
+                    key: str = "paired_vs_oracle") -> None:
+    """Add ``key`` (the comparison with the reference) to each learned entry of ``keys`` and ``paired_vs`` ({other
+    model: ...}) to the ``focus`` model's, as one family (``stats.compare``: seed-level tests, Holm's correction, TOST
+    within the margin).
 
     ``keys`` are one cost's runs (``<controller>[@<cost>]``), ``reference`` the oracle's among them; ``models``
     the architectures (keys whose name before ``@`` is one are learned and compared over their model seeds).
@@ -209,7 +211,7 @@ def compare_entries(summary: dict[str, dict[str, Any]], keys: Sequence[str], ref
                            seed=seed, seeded=set(learned))
     for k in learned:
         c = result[k]["vs_reference"]
-        summary[k]["paired_vs_oracle"] = {"mean_diff_steps": c.pop("mean_diff"), **c}
+        summary[k][key] = {"mean_diff_steps": c.pop("mean_diff"), **c}
         for other, d in result[k].get("vs", {}).items():
             summary[k].setdefault("paired_vs", {})[name[other]] = {"mean_diff_steps": d.pop("mean_diff"), **d}
 

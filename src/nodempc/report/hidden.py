@@ -15,7 +15,7 @@ def _label(name: str) -> str:
 
 
 def _vs_reference(d: Mapping[str, Any]) -> str:
-    c = d.get("paired_vs_oracle")  # episodes.compare_entries' key for the comparison with the reference (here the estimator)
+    c = d.get("paired_vs_estimator")  # the comparison with the reference (stages/mpc.py main_history)
     if not c:
         return "-"
     lo, hi = c["seed_level"]["ci95"] or (float("nan"), float("nan"))
