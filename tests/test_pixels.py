@@ -1,0 +1,105 @@
+"""Pixels: Acrobot-v1's own frames, their file, the autoencoder and the latent space (tiny 16x16 frames)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from nodempc.data.table import DataError
+from nodempc.pixels import frames as F
+from nodempc.pixels.autoencoder import AutoencoderConfig, ConvAutoencoder, to_input, train_autoencoder
+from nodempc.pixels.latent import AngleProbe, HeadConfig, LatentCodec, TerminationHead, sequence_model, train_probe, train_termination
+from nodempc.plants import acrobot
+
+
+def _episodes(n: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    s = np.empty((n, steps + 1, 4))
+    s[:, 0] = rng.uniform(-1, 1, (n, 4)) * np.array([np.pi, np.pi, 4, 8])
+    a = rng.integers(0, 3, (n, steps))
+    for t in range(steps):
+        s[:, t + 1] = acrobot.step(s[:, t], a[:, t])
+    return s, a
+
+
+@pytest.fixture(scope="module")
+def tiny() -> F.FrameEpisodes:
+    s, a = _episodes(6, 20, 0)
+    return F.frame_episodes(s, a, range(6), 16)
+
+
+def test_frames_are_the_env_drawing_of_the_angles_alone(tiny):
+    fr = tiny.frames
+    assert fr.shape == (6, 21, 16, 16) and fr.dtype == np.uint8
+    assert fr.max() > 80 and (fr == 0).mean() > 0.5  # the links bright on an empty background
+    s = tiny.states[0, :3].copy()
+    moved = s.copy()
+    moved[:, 2:] += 3.0  # other velocities, the same angles: the same picture
+    assert np.array_equal(F.render_states(s, 16), F.render_states(moved, 16))
+    other = s.copy()
+    other[:, 0] += 1.0
+    assert not np.array_equal(F.render_states(s, 16), F.render_states(other, 16))
+    assert np.array_equal(tiny.terminated, acrobot.is_terminal(tiny.states))
+
+
+def test_frames_file_round_trips_byte_identically_and_workers_change_nothing(tiny, tmp_path):
+    a, b = tmp_path / "a.parquet", tmp_path / "b.parquet"
+    F.write_frames(tiny, a)
+    again = F.frame_episodes(tiny.states, tiny.actions, tiny.episodes, 16, workers=2)  # spawned workers, fixed chunks
+    F.write_frames(again, b)
+    assert a.read_bytes() == b.read_bytes()
+    back = F.read_frames(a)
+    for name in ("frames", "states", "actions", "terminated", "episodes"):
+        assert np.array_equal(getattr(back, name), getattr(tiny, name)), name
+
+
+def test_bad_frame_files_are_errors_naming_the_file_and_the_problem(tiny, tmp_path):
+    good = tmp_path / "frames.parquet"
+    F.write_frames(tiny, good)
+    with pytest.raises(DataError, match="not found"):
+        F.read_frames(tmp_path / "none.parquet")
+    cut = tmp_path / "cut.parquet"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(DataError, match=r"cut\.parquet: not a readable Parquet"):
+        F.read_frames(cut)
+    table = pq.read_table(good)
+    short = tmp_path / "short.parquet"
+    pq.write_table(table.slice(0, table.num_rows - 3), short)  # the last episode lost its last steps
+    with pytest.raises(DataError, match="different lengths"):
+        F.read_frames(short)
+    wrong = tmp_path / "wrong.parquet"
+    pq.write_table(table.replace_schema_metadata({b"nodempc.frame_size": b"32"}), wrong)  # 16x16 bytes said to be 32x32
+    with pytest.raises(DataError, match=r"column 'frame' has type fixed_size_binary\[256\]"):
+        F.read_frames(wrong)
+    with pytest.raises(ValueError, match="frame size 20"):
+        F.render_states(tiny.states[0, :1], 20)
+
+
+def test_autoencoder_learns_the_frames_and_its_latents_carry_the_angles():
+    s, a = _episodes(40, 20, 1)
+    data = F.frame_episodes(s, a, range(40), 16)
+    flat, angles = data.frames.reshape(-1, 16, 16), data.states[..., :2].reshape(-1, 2)
+    gen = torch.Generator().manual_seed(0)
+    torch.manual_seed(0)
+    ae = ConvAutoencoder(16, latent=8, channels=(8, 16))
+    base = float(((to_input(flat[700:]) - to_input(flat[:700]).mean(0)) ** 2).mean())  # the mean frame's error
+    result = train_autoencoder(ae, flat[:700], flat[700:], AutoencoderConfig(iterations=600, batch=32, lr=3e-3, eval_every=200), gen)
+    assert result.best_val_loss < 0.6 * base
+    codec = LatentCodec.fit(ae, flat[:700])
+    z = codec.encode_frames(data.frames)
+    assert z.shape == (40, 21, 8) and abs(float(z.reshape(-1, 8)[:700].mean())) < 1e-4
+    assert codec.decode(torch.as_tensor(z[:2, :3])).shape == (2, 3, 16, 16)
+    probe = AngleProbe(8, (32,))
+    train_probe(probe, z.reshape(-1, 8)[:700], angles[:700], HeadConfig(iterations=300, batch=64), gen)
+    with torch.no_grad():
+        err = np.abs(acrobot.wrap_angle(probe.angles(torch.as_tensor(z.reshape(-1, 8)[700:])).numpy() - angles[700:]))
+    assert np.median(err) < 0.5  # far better than chance (pi / 2), from 16x16 frames after a few seconds
+    head = TerminationHead(8, (16,))
+    fig = train_termination(head, z.reshape(-1, 8), data.terminated.ravel(), HeadConfig(iterations=50, batch=64), gen)
+    assert 0 < fig["positive_fraction"] < 1
+    with pytest.raises(ValueError, match="no frame of the training data is terminated"):
+        train_termination(head, z.reshape(-1, 8), np.zeros(z.shape[0] * z.shape[1], bool), HeadConfig(iterations=1), gen)
+    seq = sequence_model("latent_ode", 8, context=4, latent=8, hidden=16, field=(16,), decoder=(16,))
+    assert torch.equal(seq.scale, torch.ones(8))
