@@ -6,6 +6,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
+import yaml
 
 from nodempc.data.table import DataError
 from nodempc.pixels import frames as F
@@ -103,3 +104,59 @@ def test_autoencoder_learns_the_frames_and_its_latents_carry_the_angles():
         train_termination(head, z.reshape(-1, 8), np.zeros(z.shape[0] * z.shape[1], bool), HeadConfig(iterations=1), gen)
     seq = sequence_model("latent_ode", 8, context=4, latent=8, hidden=16, field=(16,), decoder=(16,))
     assert torch.equal(seq.scale, torch.ones(8))
+
+
+def test_latent_value_data_pairs_consecutive_frames_and_drops_steps_past_the_line():
+    from nodempc.pixels.control import latent_transitions
+
+    z = np.arange(2 * 5 * 3, dtype=np.float32).reshape(2, 5, 3)  # (E, T + 1, d)
+    actions = np.array([[0, 1, 2, 0], [2, 2, 1, 0]])
+    term = np.zeros((2, 5), bool)
+    term[1, 2] = True  # episode 1 is above the line at step 2: no transition starts there
+    tr = latent_transitions(z, actions, term)
+    assert tr.states.shape == (2 * 3 - 1, 6) and tr.mask.sum(1).eq(1).all()
+    first = tr.states[0]
+    assert torch.equal(first, torch.as_tensor(np.concatenate([z[0, 0], z[0, 1]])))  # the state at t = 1: (z_0, z_1)
+    assert torch.equal(tr.successors[0, actions[0, 1]], torch.as_tensor(np.concatenate([z[0, 1], z[0, 2]])))
+
+
+def test_control_from_frames_hands_the_planner_encoded_frames_only_and_times_the_render_apart():
+    from nodempc.models.value import QNetwork, ValueFunction
+    from nodempc.pixels.control import FrameObserved, PixelMPC, planner_ms, privileged, steps_to_go
+    from nodempc.planning.episodes import run_episodes
+    from nodempc.planning.optimizers import CEM
+
+    torch.manual_seed(0)
+    ae = ConvAutoencoder(16, latent=4, channels=(8, 16))
+    codec = LatentCodec(ae, torch.zeros(4), torch.ones(4))
+    model = sequence_model("gru", 4, context=3, hidden_size=8, head=(8,))
+    head, probe = TerminationHead(4, (8,)), AngleProbe(4, (8,))
+    value = ValueFunction(QNetwork("raw", 8, hidden=(8,)))
+    seen = []
+
+    class Spy(PixelMPC):
+        def act(self, observations, idx=None):
+            seen.append(np.asarray(observations))
+            return super().act(observations, idx)
+
+    for cost in (steps_to_go(head, value), privileged(probe, 40.0)):
+        mpc = Spy(model, cost, CEM(8, 1, 0.25, 0.5, 0.02), 3)
+        ctl = FrameObserved(mpc, codec)
+        eps = run_episodes(ctl, [0, 1], max_steps=4)
+        assert [e.steps for e in eps] == [4, 4] and len(ctl.frames[0]) == 4 and ctl.frames[0][0].shape == (16, 16)
+        assert len(mpc.beliefs[1]) == 4 and mpc.beliefs[1][0].shape == (4,)
+        ms = planner_ms(eps, ctl.render_seconds)
+        assert ms["render_ms_per_call"] > 0 and 0 < ms["ms_per_action"] < 1000 * max(max(e.seconds_per_action) for e in eps)
+    assert all(o.shape[-1] == 4 for o in seen)  # latents of frames: no state, angle or velocity reaches the planner
+
+
+def test_study_settings_are_checked_by_name(tmp_path):
+    from nodempc.studies.pixels import load_config
+
+    bad = tmp_path / "studies.yaml"
+    for spec, match in (({"sizes": 48}, "unknown keys"), ({"size": 50}, r"pixels\.study\.size"), ({"models": ["node"]}, "unknown model"),
+                        ({"channels": [8, 16, 32, 64, 128]}, r"pixels\.study\.channels"), ({"episodes": 0}, r"pixels\.study\.episodes")):
+        bad.write_text(yaml.safe_dump({"pixels": {"study": spec}}))
+        with pytest.raises(SystemExit, match=match):
+            load_config(bad)
+    assert load_config(tmp_path / "none.yaml").size == 48
