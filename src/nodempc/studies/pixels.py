@@ -129,6 +129,10 @@ def check(cfg: StudyConfig, where: str) -> None:
             raise SystemExit(f"{where}.{key}: must be >= 1, got {getattr(cfg, key)}")
 
 
+def say(msg: str) -> None:
+    print(f"{time.strftime('%H:%M:%S')} pixels: {msg}", flush=True)
+
+
 def digest(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -342,14 +346,20 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
     tic = time.perf_counter()
     paths, frames_digest, seconds["render"] = render_frames(cfg, data, jobs)
     train, test = F.read_frames(paths["train"]), F.read_frames(paths["test"])
+    say(f"frames: {train.frames.shape[0] * train.frames.shape[1]} training, {test.frames.shape[0] * test.frames.shape[1]} held out "
+        f"({cfg.size}x{cfg.size}); {seconds['render']:.0f} s rendering")
     t = time.perf_counter()
     codec, ae_meta = fit_autoencoder(cfg, train, frames_digest)
     seconds["autoencoder"] = time.perf_counter() - t  # ~0 where cached (its own training time: autoencoder.train_seconds)
+    say(f"autoencoder: held-out loss {ae_meta['best_val_loss']:.5f} ({seconds['autoencoder']:.0f} s)")
     z, z_test = codec.encode_frames(train.frames), codec.encode_frames(test.frames)
     up = digest([frames_digest, ae_meta["path"]])
     t = time.perf_counter()
     head, probe, value, heads_meta = fit_heads(cfg, codec, z, train, z_test, test, up)
     seconds["heads_and_value"] = time.perf_counter() - t
+    say(f"heads: probe median angle error {heads_meta['probe_angle_error_rad']['median']:.3f} rad, termination recall "
+        f"{heads_meta['termination_test']['recall']}, V's held-out TD error {heads_meta['value_td_error']:.2f} steps "
+        f"({seconds['heads_and_value']:.0f} s)")
     latents = CACHE / "latents" / f"z-{up}.npz"
     latents.parent.mkdir(parents=True, exist_ok=True)
     np.savez(latents, z=z, actions=train.actions)
@@ -362,6 +372,7 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
     with pool(jobs) as workers:
         trained = list(workers.map(train_sequence, [(cfg, m, s, up, str(latents)) for m in cfg.models for s in range(cfg.seeds)]))
         seconds["sequence_models"] = time.perf_counter() - t
+        say(f"sequence models: {len(trained)} trained or cached ({seconds['sequence_models']:.0f} s)")
         t = time.perf_counter()
         context = max(int(a.get("context", 1)) for a in cfg.arch.values())
         preds = {}
@@ -377,6 +388,7 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
         controls = list(workers.map(_control_one, [(cfg, m, s, c, files[(m, s)], str(heads_file), mpc["planner"], episode_seeds)
                                                    for c in cfg.costs for m in cfg.models for s in range(cfg.seeds)]))
         seconds["control"] = time.perf_counter() - t
+        say(f"control: {len(controls)} runs of {cfg.episodes} episodes ({seconds['control']:.0f} s)")
     seconds["total"] = time.perf_counter() - tic
     summary = summarize_study(cfg, params, trained, preds, controls)
     summary.update({"frames": {"size": cfg.size, "train": int(train.frames.shape[0] * train.frames.shape[1]),
@@ -385,8 +397,37 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
     summary["provenance"] = provenance.record(ENTRY, {"study": asdict(cfg), "planner": params["mpc"]["planner"], "stats": params["stats"],
                                                       "threshold": params["horizon"]["threshold"], "frames": frames_digest})
     write_json(out, summary)
-    _figures(codec, test, z_test, trained, controls, out.parent, cfg)
+    figures = _figures(codec, test, z_test, trained, controls, out.parent, cfg)
+    log_run(params, cfg, summary, ae_meta, trained, [out, *figures], [Path(ae_meta["path"]), heads_file, value_path])
     return summary
+
+
+def log_run(params: dict[str, Any], cfg: StudyConfig, summary: dict[str, Any], ae_meta: dict[str, Any], trained: Sequence[dict[str, Any]],
+            files: Sequence[Path], models: Sequence[Path]) -> None:
+    """The study in MLflow: one run (tag ``nodempc.study: pixels``, under the pipeline execution of these params) with the
+    settings, every controller's figures, the summary and figures as artifacts, and child runs for the autoencoder and
+    each sequence model seed with their validation curves and checkpoints."""
+    from nodempc import tracking
+
+    with tracking.stage_run("pixels", params, run_name="pixels study", tags={"nodempc.study": "pixels"}) as run:
+        run.log_params({f"pixels.{k}": v for k, v in asdict(cfg).items()})
+        for key, e in summary.items():
+            if isinstance(e, dict) and "success_rate" in e:
+                run.log_metrics({f"pixels/{key.replace('@', ':')}/{k}": e[k] for k in ("success_rate", "mean_steps", "ms_per_action")})
+        for m, e in summary["prediction"].items():
+            run.log_metrics({f"pixels/{m}/valid_horizon_s": e["valid_horizon_s"]})
+        for f in files:
+            run.log_artifact(f)
+        for f in models:
+            run.log_artifact(f, "models")
+        with run.child("autoencoder", {"nodempc.model": "autoencoder"}) as child:
+            for it, loss in ae_meta.get("val_curve", []):
+                child.log_metrics({"pixels/ae_val_loss": loss}, step=it)
+        for r in trained:
+            with run.child(f"{r['model']} seed {r['seed']}", {"nodempc.model": r["model"], "nodempc.seed": str(r["seed"])}) as child:
+                for it, loss in r.get("val_curve", []):
+                    child.log_metrics({"pixels/val_loss": loss}, step=it)
+                child.log_artifact(r["path"], "model")
 
 
 def summarize_study(cfg: StudyConfig, params: dict[str, Any], trained: Sequence[dict[str, Any]], preds: dict[tuple[str, int], dict[str, Any]],
@@ -440,7 +481,7 @@ def targets(entries: dict[str, Any], cfg: StudyConfig) -> dict[str, Any]:
 
 
 def _figures(codec: LatentCodec, test: F.FrameEpisodes, z_test: np.ndarray, trained: Sequence[dict[str, Any]],
-             controls: Sequence[dict[str, Any]], folder: Path, cfg: StudyConfig) -> None:
+             controls: Sequence[dict[str, Any]], folder: Path, cfg: StudyConfig) -> list[Path]:
     from nodempc.report.pixels import prediction_strip, swing_up_gif
 
     ep = int(np.argmax(np.ptp(acrobot.tip_height(test.states), axis=1)))
@@ -458,10 +499,13 @@ def _figures(codec: LatentCodec, test: F.FrameEpisodes, z_test: np.ndarray, trai
             rows[m] = codec.decode(pred[0])
     truth = test.frames[ep, context : context + 20]
     recon = codec.decode(torch.as_tensor(z_test[ep, context : context + 20]))
-    prediction_strip(truth, recon, rows, folder / "pixels-prediction.png")
+    figures = [folder / "pixels-prediction.png"]
+    prediction_strip(truth, recon, rows, figures[0])
     run = next((r for r in controls if "frames" in r and r["cost"] == "steps_to_go"), None)
     if run is not None:
-        swing_up_gif(run["frames"], run["belief_frames"], folder / "pixels-swing-up.gif")
+        figures.append(folder / "pixels-swing-up.gif")
+        swing_up_gif(run["frames"], run["belief_frames"], figures[-1])
+    return figures
 
 
 def main(argv: Sequence[str] | None = None) -> None:
