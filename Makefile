@@ -7,7 +7,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := 1
 
-.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl status planners server push pull observe
+.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl status planners server push pull observe pixels
 
 venv: $(STAMP)
 
@@ -130,3 +130,8 @@ clean-venv:
 observe: venv
 	$(RUN) python -m nodempc.studies.observe run --jobs 2
 	$(RUN) dvc repro report
+
+# The pixels study (presets/studies.yaml, entry pixels): frames of the split rendered by Acrobot-v1, an autoencoder, sequence
+# models in its latent space and MPC from frames, into presets/results/pixels.json (about an hour on 2 cores).
+pixels: venv
+	$(RUN) python -m nodempc.studies.pixels run --jobs 2

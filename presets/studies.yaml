@@ -30,3 +30,9 @@ observe:
   study:                            # overrides of nodempc.studies.observe.StudyConfig
     seeds: 3
     iterations: 6000
+pixels:
+  doc: "From pixels: Acrobot-v1's own frames (48x48 grayscale), a conv autoencoder, the latent ODE, GRU and frame-stack MLP over its latents (3 seeds), prediction decoded through an angle probe, and MPC from frames with the steps to go of a termination head and a latent V (reward and termination only) beside a privileged probe-angle variant"
+  module: nodempc.studies.pixels    # not a DVC experiment: `python -m nodempc.studies.pixels run` (make pixels)
+  study:                            # overrides of nodempc.studies.pixels.StudyConfig
+    size: 48
+    seeds: 3

@@ -209,17 +209,15 @@ def fit_autoencoder(cfg: StudyConfig, train: F.FrameEpisodes, frames_digest: str
 
 
 def fit_heads(cfg: StudyConfig, codec: LatentCodec, z: np.ndarray, train: F.FrameEpisodes, z_test: np.ndarray, test: F.FrameEpisodes,
-              key: str) -> tuple[TerminationHead, AngleProbe, ValueFunction, dict[str, Any]]:
-    """Phase 3 (cached): the termination head, the probe and V on the training latents; their figures on the test frames."""
-    key = _key(cfg, "heads", key, "head_iterations", "value_iterations")
-    path = CACHE / "heads" / f"heads-{key}.pt"
+              key: str) -> tuple[TerminationHead, AngleProbe, dict[str, Any]]:
+    """Phase 3 (cached): the termination head and the probe on the training latents; their figures on the test frames."""
+    path = CACHE / "heads" / f"heads-{_key(cfg, 'heads', key, 'head_iterations')}.pt"
     d = codec.dim
     head, probe = TerminationHead(d), AngleProbe(d)
     if path.is_file():
         blob = torch.load(path, map_location="cpu", weights_only=True)
         head.load_state_dict(blob["head"])
         probe.load_state_dict(blob["probe"])
-        value = ValueFunction.load(path.with_suffix(".value.pt"))
         meta = blob["meta"]
     else:
         gen = seed_everything(0)
@@ -227,13 +225,8 @@ def fit_heads(cfg: StudyConfig, codec: LatentCodec, z: np.ndarray, train: F.Fram
         hc = HeadConfig(iterations=cfg.head_iterations)
         term = train_termination(head, z.reshape(-1, d), train.terminated.ravel(), hc, gen)
         train_probe(probe, z.reshape(-1, d), train.states[..., :2].reshape(-1, 2), hc, gen)
-        head_seconds = time.perf_counter() - tic
-        vr = fit_latent_value(z, train.actions, train.terminated, head, value_config(iterations=cfg.value_iterations),
-                              val=(z_test, test.actions, test.terminated))
-        value = vr.value
-        meta = {"termination": term, "head_seconds": head_seconds, "value_seconds": vr.seconds, "value_td_error": vr.val_curve[-1][1]}
+        meta = {"termination": term, "head_seconds": time.perf_counter() - tic}
         path.parent.mkdir(parents=True, exist_ok=True)
-        value.save(path.with_suffix(".value.pt"))
         torch.save({"head": head.state_dict(), "probe": probe.state_dict(), "meta": meta}, path)
     head.eval(), probe.eval()
     with torch.no_grad():
@@ -244,7 +237,26 @@ def fit_heads(cfg: StudyConfig, codec: LatentCodec, z: np.ndarray, train: F.Fram
     figures = {"probe_angle_error_rad": {"median": float(np.median(err.mean(-1))), "p90": float(np.percentile(err.mean(-1), 90))},
                "termination_test": {"positives": int(truth.sum()), "recall": float(p[truth].mean()) if truth.any() else None,
                                     "false_positive_rate": float(p[~truth].mean())}}
-    return head, probe, value, {**meta, **figures}
+    return head, probe, {**meta, **figures}
+
+
+def fit_value_job(args: tuple[StudyConfig, str, str, str]) -> dict[str, Any]:
+    """Phase 3's V, in a worker beside the sequence models (cached at ``path``): fitted Q iteration on the training
+    latents' transitions (``latents``), the termination head of ``heads`` judging the successors; the held-out TD error
+    on the test latents."""
+    cfg, latents, heads, path = args
+    if Path(path).is_file():
+        return {"cached": True, **ValueFunction.load(path).meta}
+    blob = np.load(latents)
+    state = torch.load(heads, map_location="cpu", weights_only=True)
+    head = TerminationHead(blob["z"].shape[-1])
+    head.load_state_dict(state["head"])
+    vr = fit_latent_value(blob["z"], blob["actions"], blob["terminated"], head.eval(), value_config(iterations=cfg.value_iterations),
+                          val=(blob["z_test"], blob["actions_test"], blob["terminated_test"]))
+    meta = {"value_seconds": vr.seconds, "value_td_error": vr.val_curve[-1][1], "td_curve": vr.val_curve}
+    vr.value.meta = meta
+    vr.value.save(path)
+    return {"cached": False, **meta}
 
 
 def _init_worker() -> None:
@@ -355,24 +367,27 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
     z, z_test = codec.encode_frames(train.frames), codec.encode_frames(test.frames)
     up = digest([frames_digest, ae_meta["path"]])
     t = time.perf_counter()
-    head, probe, value, heads_meta = fit_heads(cfg, codec, z, train, z_test, test, up)
-    seconds["heads_and_value"] = time.perf_counter() - t
+    head, probe, heads_meta = fit_heads(cfg, codec, z, train, z_test, test, up)
+    seconds["heads"] = time.perf_counter() - t
     say(f"heads: probe median angle error {heads_meta['probe_angle_error_rad']['median']:.3f} rad, termination recall "
-        f"{heads_meta['termination_test']['recall']}, V's held-out TD error {heads_meta['value_td_error']:.2f} steps "
-        f"({seconds['heads_and_value']:.0f} s)")
+        f"{heads_meta['termination_test']['recall']} on the held-out frames ({seconds['heads']:.0f} s)")
     latents = CACHE / "latents" / f"z-{up}.npz"
     latents.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(latents, z=z, actions=train.actions)
+    np.savez(latents, z=z, actions=train.actions, terminated=train.terminated, z_test=z_test, actions_test=test.actions,
+             terminated_test=test.terminated)
     heads_file = CACHE / "heads" / f"control-{up}.pt"
-    value_path = CACHE / "heads" / f"value-{up}.pt"
-    value.save(value_path)
+    value_path = CACHE / "heads" / f"value-{_key(cfg, 'heads', up, 'head_iterations', 'value_iterations')}.pt"
     torch.save({"ae_arch": codec.autoencoder.arch, "ae": codec.autoencoder.state_dict(), "mean": codec.mean, "std": codec.std,
                 "head": head.state_dict(), "probe": probe.state_dict(), "value_path": str(value_path)}, heads_file)
     t = time.perf_counter()
     with pool(jobs) as workers:
+        value_job = workers.submit(fit_value_job, (cfg, str(latents), str(heads_file), str(value_path)))
         trained = list(workers.map(train_sequence, [(cfg, m, s, up, str(latents)) for m in cfg.models for s in range(cfg.seeds)]))
-        seconds["sequence_models"] = time.perf_counter() - t
-        say(f"sequence models: {len(trained)} trained or cached ({seconds['sequence_models']:.0f} s)")
+        value_meta = value_job.result()
+        heads_meta.update({k: v for k, v in value_meta.items() if k != "td_curve"})
+        say(f"V: held-out TD error {value_meta['value_td_error']:.2f} steps")
+        seconds["sequence_models_and_value"] = time.perf_counter() - t
+        say(f"sequence models and V: {len(trained)} models trained or cached ({seconds['sequence_models_and_value']:.0f} s)")
         t = time.perf_counter()
         context = max(int(a.get("context", 1)) for a in cfg.arch.values())
         preds = {}
