@@ -24,7 +24,8 @@ PACKAGE = SRC / "nodempc"
 # models; cli runs the stages; the registry shim only forwards to its new home.
 RANKS = {
     "plants": 0, "observation": 0, "io": 0, "stats": 0, "seeding": 0, "kernels": 0, "provenance": 0, "__init__": 1,
-    "data": 1, "models": 2, "config": 3, "planning": 4, "evaluation": 5, "tracking": 5, "pixels": 5, "report": 6, "studies": 7, "cli": 8, "registry": 9,
+    "data": 1, "models": 2, "config": 3, "planning": 4, "evaluation": 5, "tracking": 5, "pixels": 5, "report": 6, "studies": 7, "cli": 8,
+    "registry": 9,
 }
 
 

@@ -160,3 +160,24 @@ def test_study_settings_are_checked_by_name(tmp_path):
         with pytest.raises(SystemExit, match=match):
             load_config(bad)
     assert load_config(tmp_path / "none.yaml").size == 48
+
+
+def test_the_frames_model_predicts_frames_from_frames_and_names_a_bad_query(tiny):
+    import pandas as pd
+
+    from nodempc.pixels.pyfunc import example, predict_frames
+
+    torch.manual_seed(0)
+    codec = LatentCodec(ConvAutoencoder(16, latent=4, channels=(8, 16)), torch.zeros(4), torch.ones(4))
+    model = sequence_model("latent_ode", 4, context=3, latent=4, hidden=8, field=(8,), decoder=(8,)).eval()
+    hist = tiny.frames[0, :5].reshape(5, -1).tolist()
+    query = pd.DataFrame({"frames": [hist, hist], "actions": [tiny.actions[0, :4].tolist()] * 2, "future_actions": [[0, 1, 2], [2, 2, 2]]})
+    out = predict_frames(codec, model, query)
+    assert len(out) == 2 and len(out["frames"][0]) == 3 and len(out["frames"][0][0]) == 256
+    assert max(max(f) for f in out["frames"][0]) <= 255
+    assert len(predict_frames(codec, model, example(16))) == 1
+    for bad, match in ((query.drop(columns="future_actions"), "missing column"), (query.assign(actions=[[0, 1]] * 2), "need 4 actions"),
+                       (query.assign(future_actions=[[0, 5, 1]] * 2), "actions must be integers"),
+                       (query.assign(frames=[[f[:100] for f in hist]] * 2), "256 values")):
+        with pytest.raises(ValueError, match=match):
+            predict_frames(codec, model, bad)
