@@ -189,3 +189,29 @@ def test_the_report_section_shows_each_condition_and_says_when_its_code_changed(
     assert "95%, 80.0 [75.0, 85.0]" in text and "3.2 s (3.0-3.4)" in text and "angles-drop0.6-noise0.05" in text
     assert "**stale**" in text and "no detectable difference" in text
     assert report_observe.section(None, "x") == []
+
+
+def test_the_registered_history_model_predicts_observations_from_a_history_with_gaps():
+    import pandas as pd
+
+    from nodempc.tracking.pyfuncs import history_example, predict_history
+
+    torch.manual_seed(0)
+    model = build_belief_model("gru", 4, context=4, hidden_size=8, head=(8,)).eval()
+    states, acts = _episodes(1, 8, 0)[0]
+    obs = features(states[:6], "angles")
+    obs[2] = np.nan  # a dropped step
+    query = pd.DataFrame({"observations": [obs.tolist()], "actions": [acts[:5].tolist()], "future_actions": [acts[5:8].tolist()]})
+    out = predict_history(model, query)
+    pred = np.asarray(out["observations"][0])
+    assert pred.shape == (3, 4) and np.isfinite(pred).all()
+    with torch.no_grad():  # the same as filtering the last 4 steps and predicting directly
+        o = torch.as_tensor(obs[-4:], dtype=torch.float32)[None]
+        direct = model.predict(model.filter(o, ~torch.isnan(o).any(-1), torch.as_tensor(acts[2:5])[None]), torch.as_tensor(acts[5:8])[None])
+    assert np.allclose(pred, direct[0].numpy(), atol=1e-6)
+    assert len(predict_history(model, history_example(4))) == 1
+    for bad, match in ((query.drop(columns="actions"), "missing column"), (query.assign(actions=[[0]]), "need 5 actions"),
+                       (query.assign(observations=[[o[:3] for o in obs.tolist()]]), "4 values"),
+                       (query.assign(future_actions=[[3]]), "actions must be integers")):
+        with pytest.raises(ValueError, match=match):
+            predict_history(model, bad)

@@ -263,7 +263,36 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
                                                       "data": {"train": str(train_path), "test": str(test_path), "digest": data_digest}})
     write_json(out, summary)
     _figures(cfg, summary, test_path, data_digest, out.parent)
+    log_run(params, cfg, summary, trained, [out, out.parent / "observe.png", out.parent / "observe-belief.png"])
     return summary
+
+
+def log_run(params: dict[str, Any], cfg: StudyConfig, summary: dict[str, Any], trained: Sequence[dict[str, Any]], files: Sequence[Path]) -> None:
+    """The study in MLflow: one run (tag ``nodempc.study: observe``, under the pipeline execution of these params) with the
+    settings, each condition's control figures, the summary and figures as artifacts, a child run per trained model
+    with its validation curve, and every model registered as a pyfunc that takes observation histories
+    (``nodempc.tracking.pyfuncs``: ``nodempc-observe-<kind>-<model>``, one version per seed)."""
+    from nodempc import tracking
+    from nodempc.tracking.pyfuncs import HISTORY_CODE, Entry, history_example, register
+
+    with tracking.stage_run("observe", params, run_name="observe study", tags={"nodempc.study": "observe"}) as run:
+        run.log_params({f"observe.{k}": v for k, v in asdict(cfg).items()})
+        for c in cfg.control_conditions:
+            for m, e in summary.get(c, {}).items():
+                if "success_rate" in e:
+                    run.log_metrics({f"observe/{c}/{m}/{k}": e[k] for k in ("success_rate", "mean_steps") if e.get(k) is not None})
+        for f in files:
+            if Path(f).is_file():
+                run.log_artifact(f)
+        for r in trained:
+            with run.child(f"{r['kind']}/{r['model']} seed {r['seed']}", {"nodempc.model": r["model"], "nodempc.seed": str(r["seed"]),
+                                                                          "nodempc.observe": r["kind"]}) as child:
+                for it, loss in r.get("val_curve", []):
+                    child.log_metrics({"observe/val_loss": loss}, step=it)
+        register(run.run_id, [Entry(f"nodempc-observe-{r['kind']}-{r['model']}", f"observe-{r['kind']}-{r['model']}-seed{r['seed']}",
+                                    HISTORY_CODE, {"checkpoint": r["path"]}, history_example(DIMS[r["kind"]]),
+                                    {"nodempc.seed": str(r["seed"]), "nodempc.model": r["model"], "nodempc.observe": r["kind"],
+                                     "nodempc.val_loss": f"{r['best_val_loss']:.6g}"}) for r in trained])
 
 
 def summarize_study(cfg: StudyConfig, params: dict[str, Any], trained: Sequence[dict[str, Any]], preds: Sequence[dict[str, Any]],

@@ -449,33 +449,21 @@ def log_run(params: dict[str, Any], cfg: StudyConfig, summary: dict[str, Any], a
 def register(run_id: str, codec: LatentCodec, trained: Sequence[dict[str, Any]]) -> list[str]:
     """Each sequence model seed with the autoencoder as a registered pyfunc model that takes frames
     (``nodempc.pixels.pyfunc``: frames and actions in, predicted frames out), ``nodempc-pixels-<model>``; returns the versions."""
-    import mlflow
-    from mlflow import MlflowClient
-
     from nodempc.pixels.pyfunc import example, save_bundle
-    from nodempc.tracking import store_lock, tracking_uri
-    from nodempc.tracking.registry import PACKAGE, _requirements
+    from nodempc.tracking.pyfuncs import Entry
+    from nodempc.tracking.pyfuncs import register as register_pyfuncs
 
-    uri = tracking_uri()
-    mlflow.set_tracking_uri(uri)
-    mlflow.set_registry_uri(uri)
     code = Path(__file__).resolve().parents[1] / "pixels" / "pyfunc_model.py"
-    versions = []
-    with store_lock(uri), mlflow.start_run(run_id=run_id):
-        client = MlflowClient(uri)
-        for r in trained:
-            bundle = CACHE / "bundles" / f"{Path(r['path']).stem}-{r['model']}.pt"
-            bundle.parent.mkdir(parents=True, exist_ok=True)
-            model = load_sequence(r["path"])
-            save_bundle(bundle, codec, r["model"], torch.load(r["path"], weights_only=True)["arch"], model)
-            info = mlflow.pyfunc.log_model(name=f"pixels-{r['model']}-seed{r['seed']}", python_model=str(code), artifacts={"bundle": str(bundle)},
-                                           input_example=example(codec.autoencoder.size, min(2, model.context)), code_paths=[str(PACKAGE)],
-                                           pip_requirements=_requirements(), registered_model_name=f"nodempc-pixels-{r['model']}",
-                                           await_registration_for=0, tags={"nodempc.seed": str(r["seed"]), "nodempc.model": r["model"]})
-            version = str(info.registered_model_version)
-            client.set_model_version_tag(f"nodempc-pixels-{r['model']}", version, "nodempc.val_loss", f"{r['best_val_loss']:.6g}")
-            versions.append(version)
-    return versions
+    entries = []
+    for r in trained:
+        bundle = CACHE / "bundles" / f"{Path(r['path']).stem}-{r['model']}.pt"
+        bundle.parent.mkdir(parents=True, exist_ok=True)
+        model = load_sequence(r["path"])
+        save_bundle(bundle, codec, r["model"], torch.load(r["path"], weights_only=True)["arch"], model)
+        entries.append(Entry(f"nodempc-pixels-{r['model']}", f"pixels-{r['model']}-seed{r['seed']}", code, {"bundle": str(bundle)},
+                             example(codec.autoencoder.size, min(2, model.context)),
+                             {"nodempc.seed": str(r["seed"]), "nodempc.model": r["model"], "nodempc.val_loss": f"{r['best_val_loss']:.6g}"}))
+    return register_pyfuncs(run_id, entries)
 
 
 def summarize_study(cfg: StudyConfig, params: dict[str, Any], trained: Sequence[dict[str, Any]], preds: dict[tuple[str, int], dict[str, Any]],
