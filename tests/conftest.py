@@ -97,8 +97,12 @@ class Repo:
         return yaml.safe_load((self.root / "params.yaml").read_text())
 
 
-def _env(store: Path) -> dict[str, str]:
+def _env(store: Path, root: Path) -> dict[str, str]:
+    """The environment of a temporary repo's commands: its own MLflow store, and its own copy of the library first on
+    the path (``PYTHONPATH``), so that its stages run the code its ``dvc.lock`` hashes, whatever the project's
+    working tree holds meanwhile."""
     env = {**_BASE_ENV, "PATH": f"{BIN}{os.pathsep}{_BASE_ENV['PATH']}", "MLFLOW_TRACKING_URI": f"sqlite:///{store}",
+           "PYTHONPATH": os.pathsep.join([str(root / "src"), *filter(None, [_BASE_ENV.get("PYTHONPATH")])]),
            "DVC_NO_ANALYTICS": "1", "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
            "GIT_COMMITTER_EMAIL": "t@t"}
     env.pop("DVC_ROOT", None)
@@ -116,7 +120,7 @@ def _new_pipeline_repo(root: Path) -> Repo:
             shutil.copy(src, dst)
     params = tiny_params(yaml.safe_load((root / "params.yaml").read_text()))
     (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    repo = Repo(root, _env(root.parent / "mlflow.db"), f"sqlite:///{root.parent / 'mlflow.db'}")
+    repo = Repo(root, _env(root.parent / "mlflow.db", root), f"sqlite:///{root.parent / 'mlflow.db'}")
     repo.run(["git", "init", "-q"])
     repo.run(["git", "add", "-A"])
     repo.run(["git", "commit", "-qm", "tiny"])
@@ -142,7 +146,7 @@ def copy_repo(repo: Repo, dest: Path, store: Path) -> Repo:
     """
     shutil.copytree(repo.root, dest / "repo", symlinks=True)
     shutil.copy(store, dest / "mlflow.db")  # artifacts go beside the store: dest / "mlartifacts"
-    return Repo(dest / "repo", _env(dest / "mlflow.db"), f"sqlite:///{dest / 'mlflow.db'}")
+    return Repo(dest / "repo", _env(dest / "mlflow.db", dest / "repo"), f"sqlite:///{dest / 'mlflow.db'}")
 
 
 _PIPELINE_FIXTURES = ("pipeline_repo", "forced_rerun")
