@@ -165,7 +165,7 @@ def test_study_settings_are_checked_by_name(tmp_path):
 def test_the_frames_model_predicts_frames_from_frames_and_names_a_bad_query(tiny):
     import pandas as pd
 
-    from nodempc.pixels.pyfunc import example, predict_frames
+    from nodempc.studies.pixels_pyfunc import example, predict_frames
 
     torch.manual_seed(0)
     codec = LatentCodec(ConvAutoencoder(16, latent=4, channels=(8, 16)), torch.zeros(4), torch.ones(4))

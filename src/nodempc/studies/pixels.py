@@ -448,12 +448,12 @@ def log_run(params: dict[str, Any], cfg: StudyConfig, summary: dict[str, Any], a
 
 def register(run_id: str, codec: LatentCodec, trained: Sequence[dict[str, Any]]) -> list[str]:
     """Each sequence model seed with the autoencoder as a registered pyfunc model that takes frames
-    (``nodempc.pixels.pyfunc``: frames and actions in, predicted frames out), ``nodempc-pixels-<model>``; returns the versions."""
-    from nodempc.pixels.pyfunc import example, save_bundle
+    (``nodempc.studies.pixels_pyfunc``: frames and actions in, predicted frames out), ``nodempc-pixels-<model>``; returns the versions."""
+    from nodempc.studies.pixels_pyfunc import example, save_bundle
     from nodempc.tracking.pyfuncs import Entry
     from nodempc.tracking.pyfuncs import register as register_pyfuncs
 
-    code = Path(__file__).resolve().parents[1] / "pixels" / "pyfunc_model.py"
+    code = Path(__file__).resolve().with_name("pixels_model.py")
     entries = []
     for r in trained:
         bundle = CACHE / "bundles" / f"{Path(r['path']).stem}-{r['model']}.pt"

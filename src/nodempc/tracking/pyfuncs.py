@@ -1,5 +1,5 @@
 """Registered models of the studies: the observation-history models behind MLflow's pyfunc interface, and the
-registration of any such pyfunc (the pixels study's frame models use it too: ``nodempc.pixels.pyfunc``).
+registration of any such pyfunc (the pixels study's frame models use it too: ``nodempc.studies.pixels_pyfunc``).
 
 An observation-history model (``nodempc.models.belief``, saved by ``belief_training.save_belief``) answers a DataFrame,
 one row per history:

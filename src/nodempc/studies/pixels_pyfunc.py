@@ -1,4 +1,5 @@
-"""A pixels model behind MLflow's pyfunc interface: frames and actions in, predicted frames out.
+"""The pixels study's registered model: a frames model behind MLflow's pyfunc interface, frames and actions in,
+predicted frames out.
 
 The bundle (one torch file, ``save_bundle``) holds the autoencoder, the latents' standardisation and one sequence
 model. A query is a DataFrame, one row per history:
@@ -23,7 +24,7 @@ import torch
 
 from nodempc.pixels.autoencoder import ConvAutoencoder
 from nodempc.pixels.latent import LatentCodec, sequence_model
-from nodempc.plants import acrobot
+from nodempc.tracking.pyfuncs import predict_history
 
 
 def save_bundle(path: str | Path, codec: LatentCodec, name: str, arch: dict[str, Any], model: torch.nn.Module) -> None:
@@ -46,7 +47,9 @@ def _fail(msg: str) -> None:
 
 
 def predict_frames(codec: LatentCodec, model: Any, query: pd.DataFrame) -> pd.DataFrame:
-    """The predicted frames of every row of ``query`` (module docstring); a clear ``ValueError`` for a wrong query."""
+    """The predicted frames of every row of ``query`` (module docstring); a clear ``ValueError`` for a wrong query. The
+    frames are encoded, then the history and the actions are checked and predicted as an observation-history model's
+    (``tracking.pyfuncs.predict_history``), and the predicted latents decoded."""
     if not isinstance(query, pd.DataFrame):
         _fail(f"expected a pandas DataFrame, got {type(query).__name__}")
     missing = [c for c in ("frames", "actions", "future_actions") if c not in query.columns]
@@ -55,28 +58,17 @@ def predict_frames(codec: LatentCodec, model: Any, query: pd.DataFrame) -> pd.Da
     size = codec.autoencoder.size
     try:
         frames = np.stack([np.asarray([np.asarray(f) for f in row], dtype=np.int64) for row in query["frames"]])  # (B, L, S*S)
-        actions = np.stack([np.asarray(list(a), dtype=np.int64).reshape(-1) for a in query["actions"]])
-        future = np.stack([np.asarray(list(a), dtype=np.int64).reshape(-1) for a in query["future_actions"]])
     except ValueError:
-        _fail("every row needs the same number of frames, of actions and of future actions")
+        _fail("every row needs the same number of frames")
     if frames.ndim != 3 or frames.shape[-1] != size * size:
         _fail(f"each frame must hold {size}x{size} = {size * size} values, got shape {frames.shape[1:]}")
     if frames.min() < 0 or frames.max() > 255:
         _fail("frame values must be uint8 (0..255)")
-    if actions.shape[1] != frames.shape[1] - 1:
-        _fail(f"{frames.shape[1]} frames need {frames.shape[1] - 1} actions between them, got {actions.shape[1]}")
-    if future.shape[1] < 1:
-        _fail("future_actions must hold at least one action")
-    for a in (actions, future):
-        if a.size and (a.min() < 0 or a.max() >= acrobot.N_ACTIONS):
-            _fail(f"actions must be integers in 0..{acrobot.N_ACTIONS - 1} (torque -1, 0, +1)")
     b, length = frames.shape[:2]
-    c = min(length, model.context)
-    z = torch.as_tensor(codec.encode_frames(frames.reshape(b, length, size, size).astype(np.uint8)[:, -c:]))
-    with torch.no_grad():
-        belief = model.filter(z, torch.ones(b, c, dtype=torch.bool), torch.as_tensor(actions[:, actions.shape[1] - (c - 1):] if c > 1
-                                                                                       else actions[:, :0]))
-        pred = codec.decode(model.predict(belief, torch.as_tensor(future)))  # (B, H, S, S) uint8
+    z = codec.encode_frames(frames.reshape(b, length, size, size).astype(np.uint8))
+    latents = predict_history(model, pd.DataFrame({"observations": [row.tolist() for row in z], "actions": list(query["actions"]),
+                                                   "future_actions": list(query["future_actions"])}, index=query.index))
+    pred = codec.decode(torch.as_tensor(np.stack([np.asarray(r) for r in latents["observations"]]), dtype=torch.float32))
     return pd.DataFrame({"frames": [[f.ravel().astype(np.int64).tolist() for f in row] for row in pred]}, index=query.index)
 
 
