@@ -545,6 +545,7 @@ stages:
       - src/nodempc/studies/__init__.py
       - src/nodempc/studies/mbrl.py
       - src/nodempc/tracking/__init__.py
+      - src/nodempc/tracking/pyfuncs.py
       - src/nodempc/tracking/registry.py
       - src/nodempc/tracking/runs.py
       - src/nodempc/tracking/timings.py
