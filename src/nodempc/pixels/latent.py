@@ -122,7 +122,7 @@ def train_termination(head: TerminationHead, z: np.ndarray, terminated: np.ndarr
         loss.backward()
         opt.step()
     head.eval()
-    return {"positive_fraction": pos / len(y), "final_loss": float(loss)}
+    return {"positive_fraction": pos / len(y), "final_loss": float(loss.detach())}
 
 
 def train_probe(probe: AngleProbe, z: np.ndarray, angles: np.ndarray, cfg: HeadConfig, generator: torch.Generator) -> dict:
@@ -139,4 +139,4 @@ def train_probe(probe: AngleProbe, z: np.ndarray, angles: np.ndarray, cfg: HeadC
         loss.backward()
         opt.step()
     probe.eval()
-    return {"final_loss": float(loss)}
+    return {"final_loss": float(loss.detach())}
