@@ -120,6 +120,9 @@ def _new_pipeline_repo(root: Path) -> Repo:
             shutil.copy(src, dst)
     params = tiny_params(yaml.safe_load((root / "params.yaml").read_text()))
     (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    studies = yaml.safe_load((root / "presets/studies.yaml").read_text())
+    studies["pixels"]["study"].update(size=16, train_episodes=2, test_episodes=1)  # the frames stage: tiny frames of 3 episodes
+    (root / "presets/studies.yaml").write_text(yaml.safe_dump(studies, sort_keys=False))
     repo = Repo(root, _env(root.parent / "mlflow.db", root), f"sqlite:///{root.parent / 'mlflow.db'}")
     repo.run(["git", "init", "-q"])
     repo.run(["git", "add", "-A"])

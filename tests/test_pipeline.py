@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -30,7 +31,7 @@ from nodempc.models.training import load_checkpoint
 from nodempc.stats import VERDICTS, wilson_interval
 
 MODELS = ("gru", "mlp", "node")
-STAGES = {"validate", "collect", "split", "train@gru", "train@mlp", "train@node", "value", "horizon", "horizon_dt", "mpc", "rates", "tasks",
+STAGES = {"validate", "collect", "split", "frames", "train@gru", "train@mlp", "train@node", "value", "horizon", "horizon_dt", "mpc", "rates", "tasks",
           "report"}
 LOGGED = STAGES - {"validate"}  # the stages that log an MLflow run
 
@@ -83,6 +84,23 @@ def test_collect_split_and_train_outputs(pipeline_repo):
             assert all(set(r) == {"iteration", column, *[f"{column}_seed{k}" for k in range(len(seeds))]} for r in rows)
             assert all(_within(0, v, math.inf) for r in rows for v in r.values())
             assert all(r[column] == pytest.approx(sum(r[f"{column}_seed{k}"] for k in range(len(seeds))) / len(seeds), rel=1e-4) for r in rows)
+
+
+@pytest.mark.slow
+def test_frames_stage_renders_the_split_episodes_the_studies_file_names(pipeline_repo):
+    from nodempc.data import read_table
+    from nodempc.pixels import frames as F
+
+    root = pipeline_repo.root
+    spec = yaml.safe_load((root / "presets/studies.yaml").read_text())["pixels"]["study"]
+    metrics = _json(root, "metrics/frames.json")
+    for split in ("train", "test"):
+        data = F.read_frames(root / f"data/frames/{split}.parquet")
+        states, actions, ids = F.split_episodes(read_table(root / f"data/split/{split}.parquet"), spec[f"{split}_episodes"])
+        assert data.size == spec["size"] and len(data) == spec[f"{split}_episodes"] == metrics[f"{split}_episodes"]
+        assert np.array_equal(data.states, states) and np.array_equal(data.actions, actions) and np.array_equal(data.episodes, ids)
+        assert metrics[f"{split}_frames"] == data.frames.shape[0] * data.frames.shape[1] and data.frames.max() > 0
+    assert metrics["ms_per_frame"] > 0
 
 
 @pytest.mark.slow
@@ -368,6 +386,12 @@ def test_nothing_to_do_then_only_the_stages_a_param_feeds_rerun(repo_copy):
         else:
             stale = _status(repo_copy.root)
         assert set(stale) == stages | {"validate"}, (section, key)  # validate reads all of params.yaml
+    _write_params(repo_copy, original)
+    studies = repo_copy.root / "presets/studies.yaml"
+    spec = yaml.safe_load(studies.read_text())
+    spec["pixels"]["study"]["train_episodes"] += 1  # the frames stage's params live in the studies' file
+    studies.write_text(yaml.safe_dump(spec, sort_keys=False))
+    assert set(_status(repo_copy.root)) == {"frames"}
 
 
 @pytest.mark.slow
@@ -397,6 +421,16 @@ def test_bad_params_stop_a_stage_and_keep_outputs(repo_copy):
                 load_params(repo_copy.root / "params.yaml")
             assert message in str(err.value) and "\n" not in str(err.value)
         assert (repo_copy.root / "metrics/tasks.json").read_bytes() == before
+    _write_params(repo_copy, original)
+    before = (repo_copy.root / "data/frames/train.parquet").read_bytes()
+    studies = repo_copy.root / "presets/studies.yaml"
+    spec = yaml.safe_load(studies.read_text())
+    spec["pixels"]["study"]["size"] = 20
+    studies.write_text(yaml.safe_dump(spec, sort_keys=False))
+    out = repo_copy.run([sys.executable, "stages/frames.py"], check=False)
+    errors = [line for line in out.stderr.splitlines() if "ERROR" in line]
+    assert out.returncode == 2 and len(errors) == 1 and "pixels.study.size: 20 px" in errors[0], out.stderr[-2000:]
+    assert (repo_copy.root / "data/frames/train.parquet").read_bytes() == before
 
 
 @pytest.mark.slow

@@ -28,13 +28,65 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+import yaml
 
-from nodempc.data.table import STATE_COLUMNS, DataError
+from nodempc.data.table import NEXT_COLUMNS, STATE_COLUMNS, DataError
 from nodempc.io import atomic_path
 from nodempc.plants import acrobot
 
 CHUNK = 256  # states per render task: the split of the work never changes a frame
 SIZES = (16, 32, 48, 64)  # [px] frame sizes nodempc renders (16: tests; 48 or 64: the study)
+STUDIES = Path("presets/studies.yaml")
+SPEC_KEYS = ("size", "train_episodes", "test_episodes")  # what the frames stage renders: pixels.study's keys (its DVC params)
+
+
+@dataclass(frozen=True)
+class FrameSpec:
+    """The frames the ``frames`` stage renders: ``size`` px, of ``train_episodes`` / ``test_episodes`` split episodes."""
+
+    size: int
+    train_episodes: int
+    test_episodes: int
+
+
+def read_spec(path: str | Path = STUDIES) -> FrameSpec:
+    """``presets/studies.yaml``'s ``pixels.study`` size and episode counts; each must be set there (the stage's params)."""
+    path = Path(path)
+    try:
+        spec = ((yaml.safe_load(path.read_text()) or {}).get("pixels") or {}).get("study") or {}
+    except (OSError, yaml.YAMLError) as err:
+        raise DataError(f"{path}: not readable ({err})") from None
+    missing = [k for k in SPEC_KEYS if k not in spec]
+    if missing:
+        raise DataError(f"{path}: pixels.study must set {missing} (the frames stage renders what they say)")
+    bad = [k for k in SPEC_KEYS if not isinstance(spec[k], int) or isinstance(spec[k], bool) or spec[k] < 1]
+    if bad:
+        raise DataError(f"{path}: pixels.study.{bad[0]}: a whole number >= 1, got {spec[bad[0]]!r}")
+    if spec["size"] not in SIZES:
+        raise DataError(f"{path}: pixels.study.size: {spec['size']} px; choose one of {list(SIZES)}")
+    return FrameSpec(**{k: spec[k] for k in SPEC_KEYS})
+
+
+def split_episodes(table: pa.Table, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` full-length episodes of a transitions table, evenly spaced over it: (E, T + 1, 4) states, (E, T) actions, ids.
+
+    Evenly spaced, not the first ``n``: a split's episodes come grouped by start distribution, and only the
+    ``energy_bounded`` starts reach the line (the termination head's positives). An episode cut short (the last one
+    of a collection) is left out.
+    """
+    ep, t = table["episode"].to_numpy(), table["t"].to_numpy()
+    order = np.lexsort((t, ep))
+    ids, first, counts = np.unique(ep[order], return_index=True, return_counts=True)
+    length = int(counts.max())
+    full = np.flatnonzero(counts == length)
+    full = full[np.unique(np.linspace(0, len(full) - 1, min(n, len(full))).round().astype(int))]
+    rows = order[first[full][:, None] + np.arange(length)]  # (E, T) row indices, each episode's steps in order
+    if not np.array_equal(t[rows], np.broadcast_to(t[rows[:, :1]] + np.arange(length), rows.shape)):
+        raise DataError("an episode's steps are not consecutive")
+    s = np.stack([table[c].to_numpy() for c in STATE_COLUMNS], -1)
+    last = np.stack([table[c].to_numpy() for c in NEXT_COLUMNS], -1)[rows[:, -1]]
+    states = np.concatenate([s[rows], last[:, None]], 1)
+    return states, table["action"].to_numpy()[rows].astype(np.int64), ids[full].astype(np.int64)
 
 
 def frame_schema(size: int) -> pa.Schema:
@@ -154,7 +206,7 @@ def read_frames(path: str | Path) -> FrameEpisodes:
     """Read and validate a frames file written by ``write_frames``; raise ``DataError`` naming the file and the problem."""
     path = Path(path)
     if not path.is_file():
-        raise DataError(f"{path}: frames file not found (render it: python -m nodempc.studies.pixels frames)")
+        raise DataError(f"{path}: frames file not found (render it: dvc repro frames)")
     try:
         table = pq.read_table(path)
     except (pa.ArrowException, OSError) as err:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -45,6 +46,17 @@ class LatentCodec(nn.Module):
         """The codec whose standardisation is that of ``frames``' latents (the training frames)."""
         z = torch.as_tensor(autoencoder.encode_frames(frames)).reshape(-1, autoencoder.latent)
         return cls(autoencoder, z.mean(0), z.std(0).clamp_min(1e-6))
+
+    def state(self) -> dict[str, Any]:
+        """What rebuilds this codec (``from_state``): the autoencoder's arch and weights, the latents' mean and std."""
+        return {"ae_arch": self.autoencoder.arch, "ae": self.autoencoder.state_dict(), "mean": self.mean, "std": self.std}
+
+    @classmethod
+    def from_state(cls, blob: dict[str, Any]) -> LatentCodec:
+        """The codec ``state`` saved (any dict holding its keys: a checkpoint may carry more)."""
+        ae = ConvAutoencoder(**blob["ae_arch"])
+        ae.load_state_dict(blob["ae"])
+        return cls(ae, blob["mean"], blob["std"])
 
     @property
     def dim(self) -> int:

@@ -46,11 +46,10 @@ import torch
 import yaml
 
 from nodempc import provenance
-from nodempc.data.table import read_table
 from nodempc.evaluation.belief_horizon import horizon_summary, prediction_starts
 from nodempc.evaluation.horizon import compare_models, valid_horizon
 from nodempc.io import write_json
-from nodempc.models.belief_training import BELIEF_MODELS, BeliefTrainConfig, train_belief, trajectories
+from nodempc.models.belief_training import BELIEF_MODELS, BeliefTrainConfig, train_belief
 from nodempc.models.belief_training import Observed as ObservedData
 from nodempc.models.value import ValueFunction
 from nodempc.pixels import frames as F
@@ -65,6 +64,7 @@ from nodempc.seeding import seed_everything
 ENTRY = "src/nodempc/studies/pixels.py"
 SUMMARY = Path("presets/results/pixels.json")
 CACHE = Path("data/pixels")
+FRAMES = Path("data/frames")  # the frames stage's output (dvc.yaml)
 MODELS = ("latent_ode", "gru", "mlp_stack")
 COSTS = ("steps_to_go", "privileged")
 
@@ -91,7 +91,8 @@ class StudyConfig:
     value_iterations: int = 30000
     predict_steps: int = 60
     predict_every: int = 5
-    episodes: int = 20  # control episodes per model seed and cost (the mpc stage's seeds)
+    episodes: int = 20  # control episodes per model seed of the headline cost (the mpc stage's seeds)
+    privileged_episodes: int = 10  # of the privileged variant, a diagnostic (the first of the same seeds: paired)
     costs: tuple[str, ...] = COSTS
     speed_scale: float = 40.0  # the privileged variant's shaping weight (the hidden-state study's)
 
@@ -109,7 +110,7 @@ def load_config(studies: Path = Path("presets/studies.yaml"), quick: bool = Fals
     check(cfg, f"{studies}: pixels.study")
     if quick:  # a smoke run: minutes; never the reported numbers
         cfg = replace(cfg, train_episodes=min(cfg.train_episodes, 40), test_episodes=min(cfg.test_episodes, 10), ae_iterations=300,
-                      seeds=1, iterations=200, head_iterations=200, value_iterations=500, episodes=2, models=("latent_ode",),
+                      seeds=1, iterations=200, head_iterations=200, value_iterations=500, episodes=2, privileged_episodes=2, models=("latent_ode",),
                       predict_steps=20)
     return cfg
 
@@ -124,7 +125,7 @@ def check(cfg: StudyConfig, where: str) -> None:
     if bad:
         raise SystemExit(f"{where}: unknown model or cost {bad[0]!r}; models {sorted(BELIEF_MODELS)}, costs {list(COSTS)}")
     for key in ("train_episodes", "test_episodes", "latent", "ae_iterations", "seeds", "iterations", "horizon", "head_iterations",
-                "value_iterations", "predict_steps", "predict_every", "episodes"):
+                "value_iterations", "predict_steps", "predict_every", "episodes", "privileged_episodes"):
         if getattr(cfg, key) < 1:
             raise SystemExit(f"{where}.{key}: must be >= 1, got {getattr(cfg, key)}")
 
@@ -141,7 +142,7 @@ def file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
-CODE = {"frames": ["src/nodempc/pixels/frames.py", ENTRY], "autoencoder": ["src/nodempc/pixels/autoencoder.py"],
+CODE = {"autoencoder": ["src/nodempc/pixels/autoencoder.py"],
         "heads": ["src/nodempc/pixels/latent.py", "src/nodempc/pixels/control.py", "src/nodempc/models/value.py"],
         "models": ["src/nodempc/models/belief.py", "src/nodempc/models/latent_ode.py", "src/nodempc/models/belief_training.py",
                    "src/nodempc/models/base.py"]}  # a cached phase is reused only while its code is unchanged
@@ -151,32 +152,26 @@ def _key(cfg: StudyConfig, phase: str, upstream: str, *keys: str) -> str:
     return digest({"up": upstream, "cfg": cfg.digest(*keys), "code": provenance.digest(CODE[phase])})
 
 
-def _episodes(path: Path, n: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """``n`` full-length episodes of a split file, evenly spaced over it: (E, T + 1, 4) states, (E, T) actions, their ids."""
-    table = read_table(path)
-    eps = trajectories(table)
-    ids = np.unique(table["episode"].to_numpy()).tolist()
-    length = max(len(a) for _, a in eps)
-    full = [(s, a, i) for (s, a), i in zip(eps, ids, strict=True) if len(a) == length]
-    full = [full[k] for k in np.unique(np.linspace(0, len(full) - 1, min(n, len(full))).round().astype(int))]  # spread over the
-    # file: its episodes come grouped by start distribution, and only the energy_bounded ones reach the line
-    return np.stack([s for s, _, _ in full]), np.stack([a for _, a, _ in full]), [i for _, _, i in full]
-
-
-def render_frames(cfg: StudyConfig, data: Path, jobs: int) -> tuple[dict[str, Path], str, float]:
-    """Phase 1: the frames of both splits (cached); returns their paths, their digest and the seconds spent rendering."""
-    up = digest([file_digest(data / "train.parquet"), file_digest(data / "test.parquet")])
-    key = _key(cfg, "frames", up, "size", "train_episodes", "test_episodes")
-    paths = {s: CACHE / "frames" / f"{s}-{cfg.size}px-{key}.parquet" for s in ("train", "test")}
-    seconds = 0.0
+def load_frames(cfg: StudyConfig, data: Path, quick: bool = False) -> tuple[F.FrameEpisodes, F.FrameEpisodes, str, dict[str, Any]]:
+    """Phase 1: the frames stage's output (``data/frames``), checked against the study's settings; a quick run takes an
+    evenly spaced subset of its episodes. Returns both splits, their digest and the stage's metrics (its render time)."""
+    got = {}
     for split, n in (("train", cfg.train_episodes), ("test", cfg.test_episodes)):
-        if not paths[split].is_file():
-            states, actions, ids = _episodes(data / f"{split}.parquet", n)
-            tic = time.perf_counter()
-            fe = F.frame_episodes(states, actions, ids, cfg.size, workers=jobs)
-            seconds += time.perf_counter() - tic
-            F.write_frames(fe, paths[split])
-    return paths, digest([file_digest(p) for p in paths.values()]), seconds
+        path = data / f"{split}.parquet"
+        fe = F.read_frames(path)
+        if fe.size != cfg.size or (len(fe) < n if quick else len(fe) != n):
+            raise SystemExit(f"{path}: {len(fe)} episodes of {fe.size} px frames; pixels.study asks for {n} of {cfg.size} px: "
+                             "run `dvc repro frames`")
+        if quick:
+            keep = np.unique(np.linspace(0, len(fe) - 1, n).round().astype(int))
+            fe = F.FrameEpisodes(fe.frames[keep], fe.states[keep], fe.actions[keep], fe.terminated[keep], fe.episodes[keep])
+        got[split] = fe
+    digests = [file_digest(data / f"{split}.parquet") for split in got]
+    if quick:
+        digests.append(cfg.digest("train_episodes", "test_episodes"))
+    metrics_file = Path("metrics/frames.json")
+    stage = json.loads(metrics_file.read_text()) if metrics_file.is_file() else {}
+    return got["train"], got["test"], digest(digests), stage
 
 
 def _split_val(n: int, seed: int = 0, fraction: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
@@ -195,7 +190,7 @@ def fit_autoencoder(cfg: StudyConfig, train: F.FrameEpisodes, frames_digest: str
         blob = torch.load(path, map_location="cpu", weights_only=True)
         ae = ConvAutoencoder(**blob["arch"])
         ae.load_state_dict(blob["state_dict"])
-        meta = blob["meta"]
+        meta = {**blob["meta"], "cached": True}
     else:
         gen = seed_everything(0)
         ae = ConvAutoencoder(cfg.size, cfg.latent, cfg.channels)
@@ -204,6 +199,7 @@ def fit_autoencoder(cfg: StudyConfig, train: F.FrameEpisodes, frames_digest: str
         meta = {"best_iteration": r.best_iteration, "best_val_loss": r.best_val_loss, "train_seconds": r.seconds, "val_curve": r.val_curve}
         path.parent.mkdir(parents=True, exist_ok=True)
         torch.save({"arch": ae.arch, "state_dict": ae.state_dict(), "meta": meta}, path)
+        meta = {**meta, "cached": False}
     codec = LatentCodec.fit(ae, train.frames[tr])
     return codec, {**meta, "path": str(path), "parameters": sum(p.numel() for p in ae.parameters())}
 
@@ -218,7 +214,7 @@ def fit_heads(cfg: StudyConfig, codec: LatentCodec, z: np.ndarray, train: F.Fram
         blob = torch.load(path, map_location="cpu", weights_only=True)
         head.load_state_dict(blob["head"])
         probe.load_state_dict(blob["probe"])
-        meta = blob["meta"]
+        meta = {**blob["meta"], "cached": True}
     else:
         gen = seed_everything(0)
         tic = time.perf_counter()
@@ -324,9 +320,7 @@ def _control_one(args: tuple[StudyConfig, str, int, str, str, str, dict[str, Any
     """Phase 6, one (model, seed, cost) in a worker: ``PixelMPC`` behind ``FrameObserved`` on the episode seeds."""
     cfg, name, seed, cost_name, model_file, heads_file, planner, episode_seeds = args
     blob = torch.load(heads_file, map_location="cpu", weights_only=True)
-    ae = ConvAutoencoder(**blob["ae_arch"])
-    ae.load_state_dict(blob["ae"])
-    codec = LatentCodec(ae, blob["mean"], blob["std"])
+    codec = LatentCodec.from_state(blob)
     head, probe = TerminationHead(codec.dim), AngleProbe(codec.dim)
     head.load_state_dict(blob["head"])
     probe.load_state_dict(blob["probe"])
@@ -352,14 +346,14 @@ def pool(jobs: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
 
 
-def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY, data: Path = Path("data/split")) -> dict[str, Any]:
+def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY, frames: Path = FRAMES, quick: bool = False) -> dict[str, Any]:
     """Every phase (module docstring); writes the summary ``out`` and its figures beside it; returns the summary."""
     seconds: dict[str, float] = {}
     tic = time.perf_counter()
-    paths, frames_digest, seconds["render"] = render_frames(cfg, data, jobs)
-    train, test = F.read_frames(paths["train"]), F.read_frames(paths["test"])
+    train, test, frames_digest, stage = load_frames(cfg, frames, quick)
+    seconds["render"] = stage.get("train_render_seconds", float("nan")) + stage.get("test_render_seconds", float("nan"))  # the stage's
     say(f"frames: {train.frames.shape[0] * train.frames.shape[1]} training, {test.frames.shape[0] * test.frames.shape[1]} held out "
-        f"({cfg.size}x{cfg.size}); {seconds['render']:.0f} s rendering")
+        f"({cfg.size}x{cfg.size}; rendered by the frames stage in {seconds['render']:.0f} s)")
     t = time.perf_counter()
     codec, ae_meta = fit_autoencoder(cfg, train, frames_digest)
     seconds["autoencoder"] = time.perf_counter() - t  # ~0 where cached (its own training time: autoencoder.train_seconds)
@@ -377,8 +371,7 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
              terminated_test=test.terminated)
     heads_file = CACHE / "heads" / f"control-{up}.pt"
     value_path = CACHE / "heads" / f"value-{_key(cfg, 'heads', up, 'head_iterations', 'value_iterations')}.pt"
-    torch.save({"ae_arch": codec.autoencoder.arch, "ae": codec.autoencoder.state_dict(), "mean": codec.mean, "std": codec.std,
-                "head": head.state_dict(), "probe": probe.state_dict(), "value_path": str(value_path)}, heads_file)
+    torch.save({**codec.state(), "head": head.state_dict(), "probe": probe.state_dict(), "value_path": str(value_path)}, heads_file)
     t = time.perf_counter()
     with pool(jobs) as workers:
         value_job = workers.submit(fit_value_job, (cfg, str(latents), str(heads_file), str(value_path)))
@@ -398,33 +391,41 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
         seconds["prediction"] = time.perf_counter() - t
         t = time.perf_counter()
         mpc = params["mpc"]
-        episode_seeds = [mpc["seed"] + i for i in range(cfg.episodes)]
+        episode_seeds = {c: [mpc["seed"] + i for i in range(cfg.privileged_episodes if c == "privileged" else cfg.episodes)] for c in cfg.costs}
         files = {(r["model"], r["seed"]): r["path"] for r in trained}
-        controls = list(workers.map(_control_one, [(cfg, m, s, c, files[(m, s)], str(heads_file), mpc["planner"], episode_seeds)
+        controls = list(workers.map(_control_one, [(cfg, m, s, c, files[(m, s)], str(heads_file), mpc["planner"], episode_seeds[c])
                                                    for c in cfg.costs for m in cfg.models for s in range(cfg.seeds)]))
         seconds["control"] = time.perf_counter() - t
         say(f"control: {len(controls)} runs of {cfg.episodes} episodes ({seconds['control']:.0f} s)")
     seconds["total"] = time.perf_counter() - tic
     summary = summarize_study(cfg, params, trained, preds, controls)
+    whole = seconds["total"] + seconds["render"]  # the render is the frames stage's
+    summary["targets"]["whole_study"] = {"seconds": whole, "met": whole <= 7200, "cached": [r["model"] for r in trained if r["cached"]]
+                                         + (["autoencoder"] if ae_meta.get("cached") else [])}
     summary.update({"frames": {"size": cfg.size, "train": int(train.frames.shape[0] * train.frames.shape[1]),
-                               "test": int(test.frames.shape[0] * test.frames.shape[1]), "files": {k: str(v) for k, v in paths.items()}},
+                               "test": int(test.frames.shape[0] * test.frames.shape[1]), "folder": str(frames),
+                               "train_episodes": len(train), "test_episodes": len(test),
+                               "terminal_episodes": {"train": int(train.terminated.any(1).sum()), "test": int(test.terminated.any(1).sum())},
+                               "ms_per_frame": stage.get("ms_per_frame")},
                     "autoencoder": {k: v for k, v in ae_meta.items() if k != "val_curve"}, "heads": heads_meta, "seconds": seconds})
     summary["provenance"] = provenance.record(ENTRY, {"study": asdict(cfg), "planner": params["mpc"]["planner"], "stats": params["stats"],
                                                       "threshold": params["horizon"]["threshold"], "frames": frames_digest})
     write_json(out, summary)
     figures = _figures(codec, test, z_test, trained, controls, out.parent, cfg)
-    log_run(params, cfg, summary, ae_meta, trained, [out, *figures], [Path(ae_meta["path"]), heads_file, value_path], codec)
+    log_run(params, cfg, summary, ae_meta, trained, [out, *figures], [Path(ae_meta["path"]), heads_file, value_path], codec, quick)
     return summary
 
 
 def log_run(params: dict[str, Any], cfg: StudyConfig, summary: dict[str, Any], ae_meta: dict[str, Any], trained: Sequence[dict[str, Any]],
-            files: Sequence[Path], models: Sequence[Path], codec: LatentCodec) -> None:
+            files: Sequence[Path], models: Sequence[Path], codec: LatentCodec, quick: bool = False) -> None:
     """The study in MLflow: one run (tag ``nodempc.study: pixels``, under the pipeline execution of these params) with the
     settings, every controller's figures, the summary and figures as artifacts, child runs for the autoencoder and
-    each sequence model seed with their validation curves and checkpoints, and the registered models (``register``)."""
+    each sequence model seed with their validation curves and checkpoints, and the registered models (``register``).
+    A smoke run (``quick``) is tagged ``nodempc.quick`` and registers nothing."""
     from nodempc import tracking
 
-    with tracking.stage_run("pixels", params, run_name="pixels study", tags={"nodempc.study": "pixels"}) as run:
+    tags = {"nodempc.study": "pixels", **({"nodempc.quick": "true"} if quick else {})}
+    with tracking.stage_run("pixels", params, run_name="pixels smoke run" if quick else "pixels study", tags=tags) as run:
         run.log_params({f"pixels.{k}": v for k, v in asdict(cfg).items()})
         for key, e in summary.items():
             if isinstance(e, dict) and "success_rate" in e:
@@ -443,7 +444,8 @@ def log_run(params: dict[str, Any], cfg: StudyConfig, summary: dict[str, Any], a
                 for it, loss in r.get("val_curve", []):
                     child.log_metrics({"pixels/val_loss": loss}, step=it)
                 child.log_artifact(r["path"], "model")
-        register(run.run_id, codec, trained)
+        if not quick:
+            register(run.run_id, codec, trained)
 
 
 def register(run_id: str, codec: LatentCodec, trained: Sequence[dict[str, Any]]) -> list[str]:
@@ -557,7 +559,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     params = load_params("params.yaml").model_dump(mode="json")
     cfg = load_config(args.studies, quick=args.quick)
     out = args.out or (CACHE / "quick.json" if args.quick else SUMMARY)
-    summary = run(cfg, params, args.jobs, out)
+    summary = run(cfg, params, args.jobs, out, quick=args.quick)
     print(json.dumps(summary["targets"], indent=1))
 
 

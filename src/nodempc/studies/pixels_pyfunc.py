@@ -22,24 +22,20 @@ import numpy as np
 import pandas as pd
 import torch
 
-from nodempc.pixels.autoencoder import ConvAutoencoder
 from nodempc.pixels.latent import LatentCodec, sequence_model
 from nodempc.tracking.pyfuncs import predict_history
 
 
 def save_bundle(path: str | Path, codec: LatentCodec, name: str, arch: dict[str, Any], model: torch.nn.Module) -> None:
-    torch.save({"ae_arch": codec.autoencoder.arch, "ae": codec.autoencoder.state_dict(), "mean": codec.mean, "std": codec.std,
-                "model": {"name": name, "arch": arch, "dim": codec.dim, "state_dict": model.state_dict()}}, path)
+    torch.save({**codec.state(), "model": {"name": name, "arch": arch, "dim": codec.dim, "state_dict": model.state_dict()}}, path)
 
 
 def load_bundle(path: str | Path) -> tuple[LatentCodec, Any]:
     blob = torch.load(path, map_location="cpu", weights_only=True)
-    ae = ConvAutoencoder(**blob["ae_arch"])
-    ae.load_state_dict(blob["ae"])
     m = blob["model"]
     model = sequence_model(m["name"], m["dim"], **m["arch"])
     model.load_state_dict(m["state_dict"])
-    return LatentCodec(ae, blob["mean"], blob["std"]), model.eval()
+    return LatentCodec.from_state(blob), model.eval()
 
 
 def _fail(msg: str) -> None:

@@ -1,0 +1,80 @@
+"""Stage frames: Acrobot-v1's own frames of the split's episodes, the pixels study's data (docs/pixels.md).
+
+Renders ``presets/studies.yaml``'s ``pixels.study`` ``train_episodes`` / ``test_episodes`` full-length episodes of
+``data/split`` at ``size`` px (``nodempc.pixels.frames``), in worker processes (the bytes do not depend on how many),
+with the true states and the env's ``terminated`` beside each frame for evaluation only.
+"""
+
+import _env  # noqa: F401
+
+# isort: split
+import argparse
+import logging
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from nodempc import tracking
+from nodempc.cli import run_stage
+from nodempc.config import Params
+from nodempc.data import read_table
+from nodempc.io import write_json
+from nodempc.pixels import frames as F
+
+log = logging.getLogger("nodempc.frames")
+
+
+def main(params: Params, args: argparse.Namespace) -> None:
+    spec = F.read_spec(args.studies)
+    sources = {"train": (args.train, spec.train_episodes, args.train_out), "test": (args.test, spec.test_episodes, args.test_out)}
+    episodes = {split: F.split_episodes(read_table(src), n) for split, (src, n, _) in sources.items()}  # every input read first
+    with tracking.stage_run("frames", params.model_dump()) as run:
+        run.log_params({f"frames.{k}": v for k, v in vars(spec).items()})
+        metrics: dict[str, float] = {"size": spec.size}
+        rendered = {}
+        for split, (states, actions, ids) in episodes.items():
+            tic = time.perf_counter()
+            rendered[split] = F.frame_episodes(states, actions, ids, spec.size, workers=args.jobs)
+            metrics[f"{split}_render_seconds"] = time.perf_counter() - tic
+        for split, data in rendered.items():  # written together, after every frame is drawn
+            F.write_frames(data, sources[split][2])
+            n = data.frames.shape[0] * data.frames.shape[1]
+            metrics.update({f"{split}_episodes": len(data), f"{split}_frames": n, f"{split}_terminated": int(data.terminated.sum()),
+                            f"{split}_terminal_episodes": int(data.terminated.any(1).sum()), f"{split}_bytes": os.path.getsize(sources[split][2])})
+        frames = metrics["train_frames"] + metrics["test_frames"]
+        metrics["ms_per_frame"] = 1000 * (metrics["train_render_seconds"] + metrics["test_render_seconds"]) / frames
+        write_json(args.metrics, metrics)
+        run.log_metrics({f"frames/{k}": v for k, v in metrics.items()})
+        run.log_datasets({args.train: "read", args.test: "read"})
+        with tempfile.TemporaryDirectory() as tmp:
+            strip = Path(tmp) / "frames.png"
+            montage(rendered["train"], strip)
+            run.log_artifact(strip, "figures")
+        log.info("rendered %d frames (%d px) in %.0f s (%.1f ms a frame, %d workers) to %s and %s", frames, spec.size,
+                 metrics["train_render_seconds"] + metrics["test_render_seconds"], metrics["ms_per_frame"], args.jobs, args.train_out,
+                 args.test_out)
+
+
+def montage(data: F.FrameEpisodes, path: Path, rows: int = 4, cols: int = 10) -> None:
+    """Every ``T // cols``-th frame of ``rows`` episodes (one with a terminal frame first, where there is one), as a PNG."""
+    from PIL import Image
+
+    picks = [int(np.argmax(data.terminated.any(1)))] + [i for i in range(len(data)) if data.terminated.any(1)[i] == 0][: rows - 1]
+    steps = np.linspace(0, data.frames.shape[1] - 1, cols).round().astype(int)
+    grid = np.concatenate([np.concatenate(list(255 - data.frames[i, steps]), 1) for i in picks], 0)
+    Image.fromarray(grid.astype(np.uint8)).resize((grid.shape[1] * 2, grid.shape[0] * 2), Image.NEAREST).save(path)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--train", default="data/split/train.parquet")
+    parser.add_argument("--test", default="data/split/test.parquet")
+    parser.add_argument("--train-out", default="data/frames/train.parquet")
+    parser.add_argument("--test-out", default="data/frames/test.parquet")
+    parser.add_argument("--metrics", default="metrics/frames.json")
+    parser.add_argument("--studies", default=str(F.STUDIES), help="the file of the frames' settings (pixels.study)")
+    parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="render processes (the frames do not depend on it)")
+    run_stage("frames", main, parser)
