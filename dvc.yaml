@@ -581,6 +581,7 @@ stages:
       - src/nodempc/report/hidden.py
       - src/nodempc/report/observe.py
       - src/nodempc/studies/observe.py
+      - src/nodempc/report/from_pixels.py
       - src/nodempc/report/tasks.py
       - src/nodempc/studies/__init__.py
       - src/nodempc/studies/mbrl.py
@@ -591,6 +592,7 @@ stages:
       - src/nodempc/tracking/timings.py
       - benchmarks/dqn.py
       - stages/collect.py
+      - stages/frames.py
       - stages/horizon.py
       - stages/horizon_dt.py
       - stages/mpc.py
@@ -610,6 +612,7 @@ stages:
       - metrics/mpc.json
       - metrics/rates.json
       - metrics/tasks.json
+      - metrics/frames.json
       - metrics/figures/horizon
       - metrics/figures/horizon_dt
       - metrics/figures/mpc

@@ -30,7 +30,8 @@ log = logging.getLogger("nodempc.frames")
 def main(params: Params, args: argparse.Namespace) -> None:
     spec = F.read_spec(args.studies)
     sources = {"train": (args.train, spec.train_episodes, args.train_out), "test": (args.test, spec.test_episodes, args.test_out)}
-    episodes = {split: F.split_episodes(read_table(src), n) for split, (src, n, _) in sources.items()}  # every input read first
+    tables = {split: read_table(src) for split, (src, _, _) in sources.items()}  # every input read first
+    episodes = {split: F.split_episodes(tables[split], n) for split, (_, n, _) in sources.items()}
     with tracking.stage_run("frames", params.model_dump()) as run:
         run.log_params({f"frames.{k}": v for k, v in vars(spec).items()})
         metrics: dict[str, float] = {"size": spec.size}
@@ -44,6 +45,12 @@ def main(params: Params, args: argparse.Namespace) -> None:
             n = data.frames.shape[0] * data.frames.shape[1]
             metrics.update({f"{split}_episodes": len(data), f"{split}_frames": n, f"{split}_terminated": int(data.terminated.sum()),
                             f"{split}_terminal_episodes": int(data.terminated.any(1).sum()), f"{split}_bytes": os.path.getsize(sources[split][2])})
+            start = dict(zip(tables[split]["episode"].to_pylist(), tables[split]["start"].to_pylist(), strict=True))
+            kinds = [start[int(e)] for e in data.episodes]  # where the termination head's positives come from, by start distribution
+            for kind in sorted(set(kinds)):
+                mine = np.array([k == kind for k in kinds])
+                metrics[f"{split}_episodes_{kind}"] = int(mine.sum())
+                metrics[f"{split}_terminal_episodes_{kind}"] = int(data.terminated.any(1)[mine].sum())
         frames = metrics["train_frames"] + metrics["test_frames"]
         metrics["ms_per_frame"] = 1000 * (metrics["train_render_seconds"] + metrics["test_render_seconds"]) / frames
         write_json(args.metrics, metrics)

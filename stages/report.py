@@ -17,6 +17,7 @@ from nodempc.config import Params
 from nodempc.io import write_text
 from nodempc.report import continuous as report_continuous
 from nodempc.report import datasize as report_data
+from nodempc.report import from_pixels as report_pixels
 from nodempc.report import hidden as report_hidden
 from nodempc.report import loop as report_loop
 from nodempc.report import observe as report_observe
@@ -67,8 +68,12 @@ def main(params: Params, args: argparse.Namespace) -> None:
         suite = report_tasks.section(params.model_dump(), read_metrics(metrics / "tasks.json"), figures, dqn)
         observe = Path(args.presets) / "observe.json"  # the hidden-state study's (python -m nodempc.studies.observe run)
         hidden = report_observe.section(read_metrics(observe) if observe.is_file() else None, os.path.relpath(args.presets, out.parent))
+        pixels = Path(args.presets) / "pixels.json"  # the pixels study's (make pixels), beside the frames stage's metrics
+        frames = metrics / "frames.json"
+        from_pixels = report_pixels.section(read_metrics(pixels) if pixels.is_file() else None, os.path.relpath(args.presets, out.parent),
+                                            read_metrics(frames) if frames.is_file() else None)
         text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section,
-                      continuous=[*continuous, *suite, *data, *hidden])
+                      continuous=[*continuous, *suite, *data, *hidden, *from_pixels])
         write_text(out, text)
         run.log_artifact(out)
         run.log_artifact(out.parent / "figures" / "learning_curves.png", "figures")

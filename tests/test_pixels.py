@@ -162,6 +162,59 @@ def test_study_settings_are_checked_by_name(tmp_path):
     assert load_config(tmp_path / "none.yaml").size == 48
 
 
+def test_frames_stage_settings_come_from_the_studies_file_each_named_when_wrong(tmp_path):
+    path = tmp_path / "studies.yaml"
+    for spec, match in (({"size": 48, "train_episodes": 4}, r"must set \['test_episodes'\]"),
+                        ({"size": 20, "train_episodes": 4, "test_episodes": 1}, r"pixels\.study\.size: 20 px"),
+                        ({"size": 16, "train_episodes": 0, "test_episodes": 1}, r"pixels\.study\.train_episodes")):
+        path.write_text(yaml.safe_dump({"pixels": {"study": spec}}))
+        with pytest.raises(DataError, match=match):
+            F.read_spec(path)
+    path.write_text(yaml.safe_dump({"pixels": {"study": {"size": 16, "train_episodes": 4, "test_episodes": 1, "seeds": 3}}}))
+    assert F.read_spec(path) == F.FrameSpec(16, 4, 1)
+
+
+def test_split_episodes_picks_full_length_episodes_evenly_spaced_with_their_last_state():
+    import pyarrow as pa
+
+    from nodempc.data.table import NEXT_COLUMNS, STATE_COLUMNS
+
+    s, a = _episodes(6, 3, 2)
+    s[5, 3:], a[5, 2:] = np.nan, 0  # episode 5 is cut short after 2 steps: left out
+    rows = [(e, t) for e in range(6) for t in range(3 if e < 5 else 2)][::-1]  # any row order
+    cols = {"episode": [e for e, _ in rows], "t": [t for _, t in rows], "action": [int(a[e, t]) for e, t in rows]}
+    for k, c in enumerate(STATE_COLUMNS):
+        cols[c] = [s[e, t, k] for e, t in rows]
+    for k, c in enumerate(NEXT_COLUMNS):
+        cols[c] = [s[e, t + 1, k] for e, t in rows]
+    states, actions, ids = F.split_episodes(pa.table(cols), 3)
+    assert ids.tolist() == [0, 2, 4]  # evenly spaced over the five full episodes
+    assert np.array_equal(states, s[[0, 2, 4]]) and np.array_equal(actions, a[[0, 2, 4]])
+    assert F.split_episodes(pa.table(cols), 99)[2].tolist() == [0, 1, 2, 3, 4]
+
+
+def test_report_section_reads_the_summary_and_says_what_falls_short():
+    from nodempc.report.from_pixels import section
+
+    assert section(None, "x") == []
+    run = {"success_rate": 0.85, "success_rate_ci95": [0.7, 0.95], "mean_steps": 150.0, "mean_steps_ci95": [120.0, 180.0],
+           "ms_per_action": 96.0, "render_ms_per_call": 11.0, "privileged": False, "knows": "reward", "seeds": 3, "episodes": 20}
+    vs = {"verdict": "worse", "seed_level": {"mean_diff": 80.0, "ci95": [20.0, 140.0]}}
+    gru = {**run, "success_rate": 0.5, "success_rate_ci95": [0.3, 0.7], "paired_vs_latent_ode": vs}
+    summary = {"latent_ode": run, "gru": gru, "frames": {"size": 48, "train": 40400, "test": 10100, "train_episodes": 400,
+                                                        "terminal_episodes": {"train": 95}},
+               "targets": {"swing_up_from_pixels": {"model": "latent_ode", "success_rate": 0.85, "met": False, "knows": "reward"},
+                           "whole_study": {"seconds": 5400.0, "met": True}},
+               "seconds": {"render": 70.0, "control": 3000.0, "total": 5330.0}}
+    text = "\n".join(section(summary, "../presets/results", {"train_episodes": 400, "train_episodes_reset": 200,
+                                                             "train_terminal_episodes_reset": 0, "train_episodes_energy_bounded": 200,
+                                                             "train_terminal_episodes_energy_bounded": 95}))
+    assert "latent ODE 85% (**not met**, 5% short)" in text and "1.50 h with the frames stage's render (**met**)" in text
+    assert "| GRU | reward | no | 50% [30%, 70%] |" in text and "worse: +80.0 steps [+20.0, +140.0]" in text
+    assert "95 of the 200 from `energy_bounded` starts, 0 of the 200 from `reset` starts" in text
+    assert "no provenance" in text  # a summary without its provenance reads as stale
+
+
 def test_the_frames_model_predicts_frames_from_frames_and_names_a_bad_query(tiny):
     import pandas as pd
 

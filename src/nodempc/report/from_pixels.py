@@ -1,0 +1,156 @@
+"""The report's from-pixels section: the pixels study (presets/results/pixels.json) and its figures, shown once run.
+
+Every number is read from the study's summary; the section says where a target of issue 28 is met and by how much
+it falls short where it is not. Not imported by the study itself (``nodempc.report.pixels`` draws its figures), so
+that the report can change without staling the study's result.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from typing import Any
+
+from nodempc.provenance import is_stale
+from nodempc.report.tables import ci_cell, table
+
+MODELS = ("latent_ode", "gru", "mlp_stack")
+LABELS = {"latent_ode": "latent ODE", "gru": "GRU", "mlp_stack": "MLP on a frame stack"}
+HOURS_TARGET = 2.0  # [h] the whole study on 2 cores (issue 28)
+SUCCESS_TARGET = 0.9  # swing-ups from pixels with the best model, no true state in the planner
+
+
+def _label(key: str) -> str:
+    model, _, cost = key.partition("@")
+    return LABELS.get(model, model) + (f" ({cost})" if cost else "")
+
+
+def controllers(pixels: Mapping[str, Any]) -> list[str]:
+    """The controller entries of pixels.json (``<model>`` for the headline cost, ``<model>@<cost>`` else), in the file's order."""
+    return [k for k, v in pixels.items() if isinstance(v, Mapping) and "success_rate" in v]
+
+
+def _verdict(d: Mapping[str, Any] | None, unit: str, fmt: str = "+.1f") -> str:
+    """A seed-level comparison (``stats.between``/``stats.compare``): its verdict, the difference and its seed-level 95% CI."""
+    if not d or "verdict" not in d:
+        return "-"
+    seed = d.get("seed_level", {})
+    diff = seed.get("mean_diff", d.get("mean_diff", d.get("mean_diff_steps")))
+    lo, hi = seed.get("ci95", (None, None))
+    ci = f" [{lo:{fmt}}, {hi:{fmt}}]" if lo is not None else ""
+    return f"{d['verdict']}: {diff:{fmt}} {unit}{ci}" if diff is not None else d["verdict"]
+
+
+def _source(pixels: Mapping[str, Any], folder: str) -> str:
+    prov = pixels.get("provenance", {})
+    stale = is_stale(prov)
+    state = f"**stale**: {stale}" if stale else "current"
+    return (f"Source: [`presets/results/pixels.json`]({os.path.join(folder, 'pixels.json')}) (`{prov.get('entry')}` at "
+            f"`{str(prov.get('commit'))[:8]}`{', uncommitted changes' if prov.get('dirty') else ''}; {state}).")
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 3600:.2f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
+
+
+def targets(pixels: Mapping[str, Any]) -> list[str]:
+    """One bullet per target of issue 28: met, or short by how much."""
+    out = []
+    t = pixels.get("targets", {})
+    s = t.get("swing_up_from_pixels")
+    if s:
+        gap = "" if s["met"] else f", {SUCCESS_TARGET - s['success_rate']:.0%} short"
+        out.append(f"- Swing-up from pixels in >= {SUCCESS_TARGET:.0%} of episodes with the best model, the planner knowing the "
+                   f"{s['knows']} only: {_label(s['model'])} {s['success_rate']:.0%} (**{'met' if s['met'] else 'not met'}**{gap}).")
+    w = t.get("whole_study")
+    if w:
+        cached = f"; reused from the cache: {', '.join(w['cached'])}" if w.get("cached") else ""
+        out.append(f"- The whole study in <= {HOURS_TARGET:g} h on 2 cores: {_hours(w['seconds'])} with the frames stage's render "
+                   f"(**{'met' if w['met'] else 'not met'}**{cached}).")
+    return out
+
+
+def positives(frames: Mapping[str, Any], stage: Mapping[str, Any] | None) -> str:
+    """Where the termination head's positive examples come from: the training episodes that reach the line, by start
+    distribution (the frames stage's metrics, ``metrics/frames.json``)."""
+    terminal = frames.get("terminal_episodes", {})
+    text = f"Its positives come from {terminal.get('train', 0)} of {frames.get('train_episodes')} training episodes"
+    kinds = sorted(k.removeprefix("train_episodes_") for k in (stage or {}) if k.startswith("train_episodes_"))
+    if not kinds or stage.get("train_episodes") != frames.get("train_episodes"):
+        return text + "."
+    parts = [f"{stage[f'train_terminal_episodes_{k}']} of the {stage[f'train_episodes_{k}']} from `{k}` starts" for k in kinds]
+    return text + ": " + ", ".join(parts) + " (`reset`: Gymnasium's own; `energy_bounded`: set in the simulator)."
+
+
+def section(pixels: Mapping[str, Any] | None, figures: str, stage: Mapping[str, Any] | None = None) -> list[str]:
+    """Markdown lines of the section (empty when the study has not been run); ``figures``: its folder (presets/results)
+    relative to the report; ``stage``: the frames stage's metrics (``metrics/frames.json``)."""
+    if not pixels:
+        return []
+    frames, ae, heads, sec = pixels.get("frames", {}), pixels.get("autoencoder", {}), pixels.get("heads", {}), pixels.get("seconds", {})
+    study = pixels.get("provenance", {}).get("params", {}).get("study", {})
+    lines = ["## From pixels: Acrobot-v1's own frames, an autoencoder, and MPC in its latent space", "",
+             f"The pixels study (`make pixels`, `presets/results/pixels.json`, docs/pixels.md): {frames.get('train', 0)} training and "
+             f"{frames.get('test', 0)} held-out frames ({frames.get('size')}x{frames.get('size')} grayscale, {frames.get('train_episodes')} "
+             f"and {frames.get('test_episodes')} random-action episodes of the split, drawn by `render()` in the `frames` stage, "
+             f"{frames.get('ms_per_frame', float('nan')):.1f} ms a frame on 2 workers); a conv autoencoder ({ae.get('parameters', 0):,} "
+             f"parameters, held-out loss {ae.get('best_val_loss', float('nan')):.5f}), then the sequence models on its frozen latents "
+             f"({study.get('seeds')} seeds each). The planner sees encoded frames only.", ""]
+    probe = heads.get("probe_angle_error_rad", {})
+    term = heads.get("termination_test", {})
+    lines += [f"**Heads.** The diagnostic angle probe's own error on held-out frames (step 0, the floor of every decoded horizon): "
+              f"median {probe.get('median', float('nan')):.3f} rad, p90 {probe.get('p90', float('nan')):.3f} rad. The termination head "
+              f"(the env's `terminated`) on held-out frames: recall {term.get('recall', float('nan')):.2f} of {term.get('positives', 0)} "
+              f"positives, false positives {term.get('false_positive_rate', float('nan')):.1%}. {positives(frames, stage)} "
+              "V, the steps to go of a pair of "
+              f"latents, by fitted Q iteration on the frames' transitions: held-out TD error {heads.get('value_td_error', float('nan')):.2f} "
+              "steps.", ""]
+    pred = pixels.get("prediction", {})
+    models = [m for m in MODELS if m in pred]
+    if models:
+        steps = [k for k in pred[models[0]].get("angle_error_rad", {})]
+        vs = pred.get("latent_ode", {}).get("paired_vs", {})
+        rows = []
+        for m in models:
+            p = pred[m]
+            seeds = p.get("valid_horizon_s_per_seed", [])
+            spread = f" ({min(seeds):.1f}-{max(seeds):.1f})" if len(seeds) > 1 else ""
+            cens = f", {p['censored']:.0%} at the cap" if p.get("censored") else ""
+            rows.append([LABELS[m], f"{p['valid_horizon_s']:.1f} s{spread}{cens}", *[f"{p['angle_error_rad'][k]:.3f}" for k in steps],
+                         "reference" if m == "latent_ode" else _verdict(vs.get(m), "steps", "+.1f")])
+        threshold = pixels.get("provenance", {}).get("params", {}).get("threshold")
+        lines += [f"**Prediction**, open loop from a history of frames, decoded to angles by the probe, on the held-out episodes: "
+                  f"the valid horizon (until the mean angle error passes {threshold} rad; median over starts, mean over model seeds, "
+                  "(min-max of the seeds)) and the mean angle error [rad] at each step; the latent ODE against each other model at seed "
+                  "level (its horizon minus theirs, Holm over the family):", "",
+                  table(["model", "valid horizon", *[k.replace("step", "step ") for k in steps], "latent ODE vs it"], rows), ""]
+    keys = controllers(pixels)
+    if keys:
+        ref = pixels.get("latent_ode", {}).get("paired_vs", {})
+        rows = []
+        for k in keys:
+            e = pixels[k]
+            model, _, cost = k.partition("@")
+            vs = "reference" if model == "latent_ode" else _verdict(e.get("paired_vs_latent_ode"), "steps")
+            if not cost and model == "latent_ode":
+                vs = "; ".join(f"vs {LABELS.get(o, o)} {_verdict(d, 'steps')}" for o, d in ref.items()) or "reference"
+            rows.append([_label(k), e.get("knows", "-"), "yes" if e.get("privileged") else "no", ci_cell(e, "success_rate", ".0%"),
+                         ci_cell(e, "mean_steps", ".1f"), f"{e['ms_per_action']:.0f}", f"{e.get('render_ms_per_call', float('nan')):.1f}",
+                         f"{e['seeds']} x {e['episodes']}", vs])
+        lines += ["**Control from pixels** on Acrobot-v1 (the mpc stage's episode seeds, every model seed; success and mean steps "
+                  "[95% CI over episodes, each averaged over the model seeds]; ms per action is the planner's, the env's render "
+                  "apart; a model against the latent ODE: steps, seed level, Holm over the cost's family):", "",
+                  table(["controller", "knows", "privileged", "success", "mean steps", "ms/action", "render ms", "seeds x episodes",
+                         "vs the latent ODE"], rows), ""]
+    if sec:
+        names = [k for k in sec if k != "total"]
+        total = _hours(sec.get("total", 0) + sec.get("render", 0))
+        lines += ["**Stage times** (this run, 2 workers; render: the `frames` stage's):", "",
+                  table([*names, "total with the render"], [[*[f"{sec[k]:.0f} s" for k in names], total]]), ""]
+    met = targets(pixels)
+    if met:
+        lines += ["**Targets** (issue 28):", "", *met, ""]
+    for name, alt in (("pixels-prediction.png", "true, reconstructed and predicted frames"),
+                      ("pixels-swing-up.gif", "a swing-up from pixels: the real frames beside the belief's")):
+        lines.append(f"![{alt}]({os.path.join(figures, name)})")
+    return [*lines, "", _source(pixels, figures), ""]
