@@ -20,11 +20,18 @@ stages:
       - src/nodempc/models/node.py
       - src/nodempc/models/training.py
       - src/nodempc/observation
+      - src/nodempc/pixels/__init__.py
+      - src/nodempc/pixels/frames.py
       - src/nodempc/plants
       - src/nodempc/tracking/__init__.py
       - src/nodempc/tracking/runs.py
       - src/nodempc/tracking/timings.py
       - params.yaml
+    params:
+      - presets/studies.yaml:
+          - pixels.study.size
+          - pixels.study.train_episodes
+          - pixels.study.test_episodes
     outs:
       - data/validated:
           persist: true

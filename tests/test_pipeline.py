@@ -391,7 +391,7 @@ def test_nothing_to_do_then_only_the_stages_a_param_feeds_rerun(repo_copy):
     spec = yaml.safe_load(studies.read_text())
     spec["pixels"]["study"]["train_episodes"] += 1  # the frames stage's params live in the studies' file
     studies.write_text(yaml.safe_dump(spec, sort_keys=False))
-    assert set(_status(repo_copy.root)) == {"frames"}
+    assert set(_status(repo_copy.root)) == {"validate", "frames"}  # validate checks them first
 
 
 @pytest.mark.slow
@@ -508,6 +508,15 @@ def test_bad_params_through_plain_dvc_keep_every_output(repo_copy):
     assert out.returncode != 0 and "episodez" in out.stdout + out.stderr
     assert _snapshot(repo_copy.root) == before
     (repo_copy.root / "params.yaml").write_bytes(original)
+    studies = repo_copy.root / "presets/studies.yaml"
+    spec = studies.read_bytes()
+    bad = yaml.safe_load(spec)
+    bad["pixels"]["study"]["size"] = 20  # the frames stage's params: validate refuses them before DVC deletes the frames
+    studies.write_text(yaml.safe_dump(bad, sort_keys=False))
+    out = repo_copy.run(["dvc", "repro"], check=False)
+    assert out.returncode != 0 and "pixels.study.size: 20 px" in out.stdout + out.stderr
+    assert _snapshot(repo_copy.root) == before
+    studies.write_bytes(spec)
     # A Python without the project's dependencies (a shell where the venv is not active): one line saying how to run it.
     params["mpc"]["episodes"] = 3
     _write_params(repo_copy, params)
