@@ -134,6 +134,6 @@ observe: venv
 # The pixels study (presets/studies.yaml, entry pixels): frames of the split rendered by Acrobot-v1, an autoencoder, sequence
 # models in its latent space and MPC from frames, into presets/results/pixels.json (about an hour on 2 cores); the report shows it.
 pixels: venv
-	$(RUN) dvc repro frames
+	$(RUN) dvc repro stages/pixels/dvc.yaml
 	$(RUN) python -m nodempc.studies.pixels run --jobs 2
 	$(RUN) dvc repro report

@@ -20,18 +20,11 @@ stages:
       - src/nodempc/models/node.py
       - src/nodempc/models/training.py
       - src/nodempc/observation
-      - src/nodempc/pixels/__init__.py
-      - src/nodempc/pixels/frames.py
       - src/nodempc/plants
       - src/nodempc/tracking/__init__.py
       - src/nodempc/tracking/runs.py
       - src/nodempc/tracking/timings.py
       - params.yaml
-    params:
-      - presets/studies.yaml:
-          - pixels.study.size
-          - pixels.study.train_episodes
-          - pixels.study.test_episodes
     outs:
       - data/validated:
           persist: true
@@ -102,46 +95,6 @@ stages:
       - data/split/test.parquet
     metrics:
       - metrics/split.json:
-          cache: false
-
-  # The pixels study's data (docs/pixels.md): Acrobot-v1's own frames of the split's episodes, rendered as
-  # presets/studies.yaml's pixels.study says; the study (make pixels) trains and controls from them.
-  frames:
-    cmd: python3 stages/frames.py --train data/split/train.parquet --test data/split/test.parquet
-      --train-out data/frames/train.parquet --test-out data/frames/test.parquet --metrics metrics/frames.json
-    deps:
-      - stages/frames.py
-      - stages/_env.py
-      - src/nodempc/__init__.py
-      - src/nodempc/cli.py
-      - src/nodempc/config.py
-      - src/nodempc/io.py
-      - src/nodempc/data
-      - src/nodempc/models/__init__.py
-      - src/nodempc/models/base.py
-      - src/nodempc/models/gru.py
-      - src/nodempc/models/mlp.py
-      - src/nodempc/models/node.py
-      - src/nodempc/models/training.py
-      - src/nodempc/observation
-      - src/nodempc/pixels/__init__.py
-      - src/nodempc/pixels/frames.py
-      - src/nodempc/plants
-      - src/nodempc/tracking/__init__.py
-      - src/nodempc/tracking/runs.py
-      - src/nodempc/tracking/timings.py
-      - data/split/train.parquet
-      - data/split/test.parquet
-    params:
-      - presets/studies.yaml:
-          - pixels.study.size
-          - pixels.study.train_episodes
-          - pixels.study.test_episodes
-    outs:
-      - data/frames/train.parquet
-      - data/frames/test.parquet
-    metrics:
-      - metrics/frames.json:
           cache: false
 
   train:
@@ -589,6 +542,10 @@ stages:
       - src/nodempc/report/observe.py
       - src/nodempc/studies/observe.py
       - src/nodempc/report/from_pixels.py
+      - src/nodempc/report/pixels.py
+      - src/nodempc/pixels
+      - src/nodempc/studies/pixels.py
+      - src/nodempc/studies/pixels_pyfunc.py
       - src/nodempc/report/tasks.py
       - src/nodempc/studies/__init__.py
       - src/nodempc/studies/mbrl.py
@@ -599,7 +556,6 @@ stages:
       - src/nodempc/tracking/timings.py
       - benchmarks/dqn.py
       - stages/collect.py
-      - stages/frames.py
       - stages/horizon.py
       - stages/horizon_dt.py
       - stages/mpc.py
@@ -619,7 +575,6 @@ stages:
       - metrics/mpc.json
       - metrics/rates.json
       - metrics/tasks.json
-      - metrics/frames.json
       - metrics/figures/horizon
       - metrics/figures/horizon_dt
       - metrics/figures/mpc

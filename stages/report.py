@@ -68,10 +68,8 @@ def main(params: Params, args: argparse.Namespace) -> None:
         suite = report_tasks.section(params.model_dump(), read_metrics(metrics / "tasks.json"), figures, dqn)
         observe = Path(args.presets) / "observe.json"  # the hidden-state study's (python -m nodempc.studies.observe run)
         hidden = report_observe.section(read_metrics(observe) if observe.is_file() else None, os.path.relpath(args.presets, out.parent))
-        pixels = Path(args.presets) / "pixels.json"  # the pixels study's (make pixels), beside the frames stage's metrics
-        frames = metrics / "frames.json"
-        from_pixels = report_pixels.section(read_metrics(pixels) if pixels.is_file() else None, os.path.relpath(args.presets, out.parent),
-                                            read_metrics(frames) if frames.is_file() else None)
+        pixels = Path(args.presets) / "pixels.json"  # the pixels study's (make pixels)
+        from_pixels = report_pixels.section(read_metrics(pixels) if pixels.is_file() else None, os.path.relpath(args.presets, out.parent))
         text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section,
                       continuous=[*continuous, *suite, *data, *hidden, *from_pixels])
         write_text(out, text)

@@ -40,6 +40,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 # read from the thread that runs the session's pipelines).
 _BASE_ENV = dict(os.environ)
 
+PIXELS_PIPELINE = "stages/pixels/dvc.yaml"  # the frames stage, left out of the root pipeline's `dvc repro`
+
 # What a pipeline run needs of the project; copied into a temporary git repo.
 PIPELINE_FILES = ["dvc.yaml", "params.yaml", "stages", "src", "presets", ".dvc/config", ".dvcignore", ".gitignore", "pyproject.toml",
                   "metrics/mbrl.json", "benchmarks/dqn.json",  # results of runs outside the pipeline that the report reads
@@ -204,6 +206,7 @@ class _SessionPipelines:
     def _repro(self, root: Path) -> Repo:
         repo = _new_pipeline_repo(root)
         self._run(["dvc", "repro"], repo.root, repo.env)  # its first stage creates the MLflow store
+        self._run(["dvc", "repro", PIXELS_PIPELINE], repo.root, repo.env)  # the pixels study's frames: a pipeline of its own
         # As in the project: dvc.lock, metrics/ and report/ in git, data/ in DVC's cache.
         repo.run(["git", "add", "-A"])
         repo.run(["git", "commit", "-qm", "repro"])

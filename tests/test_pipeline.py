@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from conftest import Repo
+from conftest import PIXELS_PIPELINE, Repo
 from mlflow.tracking import MlflowClient
 from test_interrupts import default_sigint
 
@@ -31,9 +31,9 @@ from nodempc.models.training import load_checkpoint
 from nodempc.stats import VERDICTS, wilson_interval
 
 MODELS = ("gru", "mlp", "node")
-STAGES = {"validate", "collect", "split", "frames", "train@gru", "train@mlp", "train@node", "value", "horizon", "horizon_dt", "mpc", "rates", "tasks",
+STAGES = {"validate", "collect", "split", "train@gru", "train@mlp", "train@node", "value", "horizon", "horizon_dt", "mpc", "rates", "tasks",
           "report"}
-LOGGED = STAGES - {"validate"}  # the stages that log an MLflow run
+LOGGED = STAGES - {"validate"} | {"frames"}  # the stages that log an MLflow run (frames: the pixels pipeline's, run after)
 
 
 def _json(root: Path, path: str) -> dict:
@@ -99,8 +99,12 @@ def test_frames_stage_renders_the_split_episodes_the_studies_file_names(pipeline
         states, actions, ids = F.split_episodes(read_table(root / f"data/split/{split}.parquet"), spec[f"{split}_episodes"])
         assert data.size == spec["size"] and len(data) == spec[f"{split}_episodes"] == metrics[f"{split}_episodes"]
         assert np.array_equal(data.states, states) and np.array_equal(data.actions, actions) and np.array_equal(data.episodes, ids)
-        assert metrics[f"{split}_frames"] == data.frames.shape[0] * data.frames.shape[1] and data.frames.max() > 0
-    assert metrics["ms_per_frame"] > 0
+        assert metrics[f"{split}_frames"] == data.frames.shape[0] * data.frames.shape[1]
+        assert np.array_equal(data.frames[0, [0, -1]], F.render_states(states[0, [0, -1]], spec["size"]))  # the env's drawing
+        assert sum(metrics[f"{split}_episodes_{k}"] for k in ("reset", "energy_bounded") if f"{split}_episodes_{k}" in metrics) == len(data)
+    timing = _json(root, "metrics/timings/frames.json")  # times apart from the counts: a rerun changes no DVC output
+    assert timing["ms_per_frame"] > 0 and timing["frames"] == metrics["train_frames"] + metrics["test_frames"]
+    assert not any("seconds" in k or "ms_" in k for k in metrics)
 
 
 @pytest.mark.slow
@@ -391,7 +395,7 @@ def test_nothing_to_do_then_only_the_stages_a_param_feeds_rerun(repo_copy):
     spec = yaml.safe_load(studies.read_text())
     spec["pixels"]["study"]["train_episodes"] += 1  # the frames stage's params live in the studies' file
     studies.write_text(yaml.safe_dump(spec, sort_keys=False))
-    assert set(_status(repo_copy.root)) == {"validate", "frames"}  # validate checks them first
+    assert set(_status(repo_copy.root)) == {"frames"}  # the pixels pipeline's stage, nothing of the root pipeline
 
 
 @pytest.mark.slow
@@ -422,15 +426,14 @@ def test_bad_params_stop_a_stage_and_keep_outputs(repo_copy):
             assert message in str(err.value) and "\n" not in str(err.value)
         assert (repo_copy.root / "metrics/tasks.json").read_bytes() == before
     _write_params(repo_copy, original)
-    before = (repo_copy.root / "data/frames/train.parquet").read_bytes()
     studies = repo_copy.root / "presets/studies.yaml"
     spec = yaml.safe_load(studies.read_text())
-    spec["pixels"]["study"]["size"] = 20
+    spec["pixels"]["study"]["train_episodes"] = 10_000  # more full-length episodes than the split holds
     studies.write_text(yaml.safe_dump(spec, sort_keys=False))
     out = repo_copy.run([sys.executable, "stages/frames.py"], check=False)
     errors = [line for line in out.stderr.splitlines() if "ERROR" in line]
-    assert out.returncode == 2 and len(errors) == 1 and "pixels.study.size: 20 px" in errors[0], out.stderr[-2000:]
-    assert (repo_copy.root / "data/frames/train.parquet").read_bytes() == before
+    assert out.returncode == 2 and len(errors) == 1, out.stderr[-2000:]
+    assert "data/split/train.parquet:" in errors[0] and "10000 asked for" in errors[0] and "pixels.study.train_episodes" in errors[0]
 
 
 @pytest.mark.slow
@@ -511,11 +514,11 @@ def test_bad_params_through_plain_dvc_keep_every_output(repo_copy):
     studies = repo_copy.root / "presets/studies.yaml"
     spec = studies.read_bytes()
     bad = yaml.safe_load(spec)
-    bad["pixels"]["study"]["size"] = 20  # the frames stage's params: validate refuses them before DVC deletes the frames
+    bad["pixels"]["study"]["size"] = 20  # the frames stage's params
     studies.write_text(yaml.safe_dump(bad, sort_keys=False))
-    out = repo_copy.run(["dvc", "repro"], check=False)
+    out = repo_copy.run(["dvc", "repro", PIXELS_PIPELINE], check=False)
     assert out.returncode != 0 and "pixels.study.size: 20 px" in out.stdout + out.stderr
-    assert _snapshot(repo_copy.root) == before
+    assert _snapshot(repo_copy.root) == before  # its outputs persist: DVC deleted no frame before the stage refused
     studies.write_bytes(spec)
     # A Python without the project's dependencies (a shell where the venv is not active): one line saying how to run it.
     params["mpc"]["episodes"] = 3

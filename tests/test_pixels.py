@@ -180,17 +180,20 @@ def test_split_episodes_picks_full_length_episodes_evenly_spaced_with_their_last
     from nodempc.data.table import NEXT_COLUMNS, STATE_COLUMNS
 
     s, a = _episodes(6, 3, 2)
-    s[5, 3:], a[5, 2:] = np.nan, 0  # episode 5 is cut short after 2 steps: left out
-    rows = [(e, t) for e in range(6) for t in range(3 if e < 5 else 2)][::-1]  # any row order
-    cols = {"episode": [e for e, _ in rows], "t": [t for _, t in rows], "action": [int(a[e, t]) for e, t in rows]}
+    ids = np.array([10, 13, 17, 21, 22, 30])
+    s[2, 3:], a[2, 2:] = np.nan, 0  # the third episode (id 17) is cut short after 2 steps: left out
+    rows = [(e, t) for e in range(6) for t in range(2 if e == 2 else 3)][::-1]  # any row order
+    cols = {"episode": [int(ids[e]) for e, _ in rows], "t": [t for _, t in rows], "action": [int(a[e, t]) for e, t in rows]}
     for k, c in enumerate(STATE_COLUMNS):
         cols[c] = [s[e, t, k] for e, t in rows]
     for k, c in enumerate(NEXT_COLUMNS):
         cols[c] = [s[e, t + 1, k] for e, t in rows]
-    states, actions, ids = F.split_episodes(pa.table(cols), 3)
-    assert ids.tolist() == [0, 2, 4]  # evenly spaced over the five full episodes
-    assert np.array_equal(states, s[[0, 2, 4]]) and np.array_equal(actions, a[[0, 2, 4]])
-    assert F.split_episodes(pa.table(cols), 99)[2].tolist() == [0, 1, 2, 3, 4]
+    states, actions, got = F.split_episodes(pa.table(cols), 3)
+    assert got.tolist() == [10, 21, 30]  # evenly spaced over the five full episodes 10, 13, 21, 22, 30
+    assert np.array_equal(states, s[[0, 3, 5]]) and np.array_equal(actions, a[[0, 3, 5]])
+    assert F.split_episodes(pa.table(cols), 5)[2].tolist() == [10, 13, 21, 22, 30]
+    with pytest.raises(DataError, match="5 full-length episodes, 6 asked for"):
+        F.split_episodes(pa.table(cols), 6)
 
 
 def test_report_section_reads_the_summary_and_says_what_falls_short():
@@ -198,21 +201,42 @@ def test_report_section_reads_the_summary_and_says_what_falls_short():
 
     assert section(None, "x") == []
     run = {"success_rate": 0.85, "success_rate_ci95": [0.7, 0.95], "mean_steps": 150.0, "mean_steps_ci95": [120.0, 180.0],
-           "ms_per_action": 96.0, "render_ms_per_call": 11.0, "privileged": False, "knows": "reward", "seeds": 3, "episodes": 20}
+           "ms_per_action": 96.0, "render_ms_per_call": None, "privileged": False, "knows": "reward", "seeds": 3, "episodes": 20}
     vs = {"verdict": "worse", "seed_level": {"mean_diff": 80.0, "ci95": [20.0, 140.0]}}
     gru = {**run, "success_rate": 0.5, "success_rate_ci95": [0.3, 0.7], "paired_vs_latent_ode": vs}
-    summary = {"latent_ode": run, "gru": gru, "frames": {"size": 48, "train": 40400, "test": 10100, "train_episodes": 400,
-                                                        "terminal_episodes": {"train": 95}},
+    pred = {"valid_horizon_s": 2.0, "valid_horizon_s_per_seed": [1.8, 2.2], "angle_error_rad": {"step0": 0.01, "step5": 0.1}}
+    summary = {"latent_ode": run, "gru": gru, "jobs": 2,
+               "prediction": {"latent_ode": {**pred, "paired_vs": {"gru": {"verdict": "better", "seed_level": {"mean_diff": 3.0, "ci95": None}}}},
+                              "gru": {**pred, "valid_horizon_s": 1.4}},
+               "frames": {"size": 48, "train": 40400, "test": 10100, "train_episodes": 400, "terminal_episodes": {"train": 95},
+                          "ms_per_frame": None, "by_start": {"episodes_reset": 200, "terminal_episodes_reset": 0, "episodes_energy_bounded": 200,
+                                                              "terminal_episodes_energy_bounded": 95}},
                "targets": {"swing_up_from_pixels": {"model": "latent_ode", "success_rate": 0.85, "met": False, "knows": "reward"},
-                           "whole_study": {"seconds": 5400.0, "met": True}},
-               "seconds": {"render": 70.0, "control": 3000.0, "total": 5330.0}}
-    text = "\n".join(section(summary, "../presets/results", {"train_episodes": 400, "train_episodes_reset": 200,
-                                                             "train_terminal_episodes_reset": 0, "train_episodes_energy_bounded": 200,
-                                                             "train_terminal_episodes_energy_bounded": 95}))
-    assert "latent ODE 85% (**not met**, 5% short)" in text and "1.50 h with the frames stage's render (**met**)" in text
+                           "whole_study": {"seconds": 5400.0, "limit_seconds": 7200, "met": True, "jobs": 2, "render_workers": 2}},
+               "seconds": {"render": 70.0, "control": None, "total": 5330.0}}
+    text = "\n".join(section(summary, "../presets/results"))
+    assert "latent ODE 85% (**not met**, 5% short)" in text and "<= 2.00 h (2 worker processes" in text and ": 1.50 h (**met**)" in text
+    assert "| latent ODE | reward | no | 85% [70%, 95%] | 150.0 [120.0, 180.0] | 96 | - | 3 x 20 | reference |" in text
     assert "| GRU | reward | no | 50% [30%, 70%] |" in text and "worse: +80.0 steps [+20.0, +140.0]" in text
-    assert "95 of the 200 from `energy_bounded` starts, 0 of the 200 from `reset` starts" in text
+    assert "| GRU | 1.4 s (1.8-2.2) | 0.010 | 0.100 | better: +3.0 steps |" in text  # the latent ODE's horizon minus the GRU's
+    assert "95 of the 200 from `energy_bounded` starts, 0 of the 200 from `reset` starts" in text and "- ms a frame" in text
     assert "no provenance" in text  # a summary without its provenance reads as stale
+
+
+def test_each_model_is_compared_with_the_latent_ode_over_model_seeds_on_the_same_episodes():
+    from nodempc.studies.pixels import vs_latent_ode
+
+    rng = np.random.default_rng(0)
+    base = rng.integers(80, 200, 12).astype(float)
+    family = {"latent_ode": {"outcomes": {"steps": [base + rng.normal(0, 3, 12) for _ in range(3)]}},
+              "gru": {"outcomes": {"steps": [base + 60 + rng.normal(0, 3, 12) for _ in range(3)]}},
+              "mlp_stack": {"outcomes": {"steps": [base + rng.normal(0, 3, 12) for _ in range(2)]}}}
+    vs_latent_ode(family, {"equivalence_margin": 0.2, "alpha": 0.05, "bootstrap": 200})
+    assert "paired_vs_latent_ode" not in family["latent_ode"]
+    gru, mlp = family["gru"]["paired_vs_latent_ode"], family["mlp_stack"]["paired_vs_latent_ode"]
+    assert 50 < gru["seed_level"]["mean_diff"] < 70 and gru["verdict"] == "worse"  # its steps minus the latent ODE's
+    assert gru["seed_level"]["n"] == 3 and mlp["seed_level"]["n"] == 2 and gru["family"] == mlp["family"] == 2
+    assert mlp["verdict"] in ("equivalent", "no detectable difference")
 
 
 def test_the_frames_model_predicts_frames_from_frames_and_names_a_bad_query(tiny):

@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -53,9 +54,13 @@ def read_spec(path: str | Path = STUDIES) -> FrameSpec:
     """``presets/studies.yaml``'s ``pixels.study`` size and episode counts; each must be set there (the stage's params)."""
     path = Path(path)
     try:
-        spec = ((yaml.safe_load(path.read_text()) or {}).get("pixels") or {}).get("study") or {}
+        spec: Any = yaml.safe_load(path.read_text()) or {}
     except (OSError, yaml.YAMLError) as err:
         raise DataError(f"{path}: not readable ({err})") from None
+    for key in ("pixels", "study"):
+        spec = spec.get(key) if isinstance(spec, dict) else None
+        if not isinstance(spec, dict):
+            raise DataError(f"{path}: pixels.study must be a mapping holding {list(SPEC_KEYS)}")
     missing = [k for k in SPEC_KEYS if k not in spec]
     if missing:
         raise DataError(f"{path}: pixels.study must set {missing} (the frames stage renders what they say)")
@@ -72,13 +77,15 @@ def split_episodes(table: pa.Table, n: int) -> tuple[np.ndarray, np.ndarray, np.
 
     Evenly spaced, not the first ``n``: a split's episodes come grouped by start distribution, and only the
     ``energy_bounded`` starts reach the line (the termination head's positives). An episode cut short (the last one
-    of a collection) is left out.
+    of a collection) is left out; fewer than ``n`` full-length episodes is a ``DataError``.
     """
     ep, t = table["episode"].to_numpy(), table["t"].to_numpy()
     order = np.lexsort((t, ep))
     ids, first, counts = np.unique(ep[order], return_index=True, return_counts=True)
     length = int(counts.max())
     full = np.flatnonzero(counts == length)
+    if len(full) < n:
+        raise DataError(f"{len(full)} full-length episodes, {n} asked for")
     full = full[np.unique(np.linspace(0, len(full) - 1, min(n, len(full))).round().astype(int))]
     rows = order[first[full][:, None] + np.arange(length)]  # (E, T) row indices, each episode's steps in order
     if not np.array_equal(t[rows], np.broadcast_to(t[rows[:, :1]] + np.arange(length), rows.shape)):

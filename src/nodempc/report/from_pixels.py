@@ -7,6 +7,7 @@ that the report can change without staling the study's result.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Mapping
 from typing import Any
@@ -16,8 +17,12 @@ from nodempc.report.tables import ci_cell, table
 
 MODELS = ("latent_ode", "gru", "mlp_stack")
 LABELS = {"latent_ode": "latent ODE", "gru": "GRU", "mlp_stack": "MLP on a frame stack"}
-HOURS_TARGET = 2.0  # [h] the whole study on 2 cores (issue 28)
-SUCCESS_TARGET = 0.9  # swing-ups from pixels with the best model, no true state in the planner
+SUCCESS_TARGET = 0.9  # swing-ups from pixels with the best model, no true state in the planner (issue 28)
+
+
+def _f(x: Any, fmt: str) -> str:
+    """``x`` formatted, or "-" where the file holds none (null, or NaN written as null)."""
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:{fmt}}"
 
 
 def _label(key: str) -> str:
@@ -36,7 +41,7 @@ def _verdict(d: Mapping[str, Any] | None, unit: str, fmt: str = "+.1f") -> str:
         return "-"
     seed = d.get("seed_level", {})
     diff = seed.get("mean_diff", d.get("mean_diff", d.get("mean_diff_steps")))
-    lo, hi = seed.get("ci95", (None, None))
+    lo, hi = seed.get("ci95") or (None, None)
     ci = f" [{lo:{fmt}}, {hi:{fmt}}]" if lo is not None else ""
     return f"{d['verdict']}: {diff:{fmt}} {unit}{ci}" if diff is not None else d["verdict"]
 
@@ -49,7 +54,9 @@ def _source(pixels: Mapping[str, Any], folder: str) -> str:
             f"`{str(prov.get('commit'))[:8]}`{', uncommitted changes' if prov.get('dirty') else ''}; {state}).")
 
 
-def _hours(seconds: float) -> str:
+def _hours(seconds: float | None) -> str:
+    if seconds is None or math.isnan(seconds):
+        return "-"
     return f"{seconds / 3600:.2f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
 
 
@@ -65,26 +72,28 @@ def targets(pixels: Mapping[str, Any]) -> list[str]:
     w = t.get("whole_study")
     if w:
         cached = f"; reused from the cache: {', '.join(w['cached'])}" if w.get("cached") else ""
-        out.append(f"- The whole study in <= {HOURS_TARGET:g} h on 2 cores: {_hours(w['seconds'])} with the frames stage's render "
-                   f"(**{'met' if w['met'] else 'not met'}**{cached}).")
+        limit = _hours(w.get("limit_seconds"))
+        out.append(f"- The whole study in <= {limit} ({w.get('jobs', '?')} worker processes; the frames stage's render on "
+                   f"{w.get('render_workers') or '?'}): {_hours(w['seconds'])} (**{'met' if w['met'] else 'not met'}**{cached}).")
     return out
 
 
-def positives(frames: Mapping[str, Any], stage: Mapping[str, Any] | None) -> str:
+def positives(frames: Mapping[str, Any]) -> str:
     """Where the termination head's positive examples come from: the training episodes that reach the line, by start
-    distribution (the frames stage's metrics, ``metrics/frames.json``)."""
+    distribution (the frames stage's counts, copied into pixels.json's ``frames.by_start``)."""
     terminal = frames.get("terminal_episodes", {})
     text = f"Its positives come from {terminal.get('train', 0)} of {frames.get('train_episodes')} training episodes"
-    kinds = sorted(k.removeprefix("train_episodes_") for k in (stage or {}) if k.startswith("train_episodes_"))
-    if not kinds or stage.get("train_episodes") != frames.get("train_episodes"):
+    by = frames.get("by_start") or {}
+    kinds = sorted(k.removeprefix("episodes_") for k in by if k.startswith("episodes_"))
+    if not kinds:
         return text + "."
-    parts = [f"{stage[f'train_terminal_episodes_{k}']} of the {stage[f'train_episodes_{k}']} from `{k}` starts" for k in kinds]
+    parts = [f"{by.get(f'terminal_episodes_{k}', 0)} of the {by[f'episodes_{k}']} from `{k}` starts" for k in kinds]
     return text + ": " + ", ".join(parts) + " (`reset`: Gymnasium's own; `energy_bounded`: set in the simulator)."
 
 
-def section(pixels: Mapping[str, Any] | None, figures: str, stage: Mapping[str, Any] | None = None) -> list[str]:
+def section(pixels: Mapping[str, Any] | None, figures: str) -> list[str]:
     """Markdown lines of the section (empty when the study has not been run); ``figures``: its folder (presets/results)
-    relative to the report; ``stage``: the frames stage's metrics (``metrics/frames.json``)."""
+    relative to the report."""
     if not pixels:
         return []
     frames, ae, heads, sec = pixels.get("frames", {}), pixels.get("autoencoder", {}), pixels.get("heads", {}), pixels.get("seconds", {})
@@ -93,17 +102,17 @@ def section(pixels: Mapping[str, Any] | None, figures: str, stage: Mapping[str, 
              f"The pixels study (`make pixels`, `presets/results/pixels.json`, docs/pixels.md): {frames.get('train', 0)} training and "
              f"{frames.get('test', 0)} held-out frames ({frames.get('size')}x{frames.get('size')} grayscale, {frames.get('train_episodes')} "
              f"and {frames.get('test_episodes')} random-action episodes of the split, drawn by `render()` in the `frames` stage, "
-             f"{frames.get('ms_per_frame', float('nan')):.1f} ms a frame on 2 workers); a conv autoencoder ({ae.get('parameters', 0):,} "
-             f"parameters, held-out loss {ae.get('best_val_loss', float('nan')):.5f}), then the sequence models on its frozen latents "
-             f"({study.get('seeds')} seeds each). The planner sees encoded frames only.", ""]
+             f"{_f(frames.get('ms_per_frame'), '.1f')} ms a frame on {frames.get('render_workers') or '?'} workers); a conv autoencoder "
+             f"({ae.get('parameters', 0):,} parameters, held-out loss {_f(ae.get('best_val_loss'), '.5f')}), then the sequence models "
+             f"on its frozen latents ({study.get('seeds')} seeds each). The planner sees encoded frames only.", ""]
     probe = heads.get("probe_angle_error_rad", {})
     term = heads.get("termination_test", {})
     lines += [f"**Heads.** The diagnostic angle probe's own error on held-out frames (step 0, the floor of every decoded horizon): "
-              f"median {probe.get('median', float('nan')):.3f} rad, p90 {probe.get('p90', float('nan')):.3f} rad. The termination head "
-              f"(the env's `terminated`) on held-out frames: recall {term.get('recall', float('nan')):.2f} of {term.get('positives', 0)} "
-              f"positives, false positives {term.get('false_positive_rate', float('nan')):.1%}. {positives(frames, stage)} "
+              f"median {_f(probe.get('median'), '.3f')} rad, p90 {_f(probe.get('p90'), '.3f')} rad. The termination head "
+              f"(the env's `terminated`) on held-out frames: recall {_f(term.get('recall'), '.2f')} of {term.get('positives', 0)} "
+              f"positives, false positives {_f(term.get('false_positive_rate'), '.1%')}. {positives(frames)} "
               "V, the steps to go of a pair of "
-              f"latents, by fitted Q iteration on the frames' transitions: held-out TD error {heads.get('value_td_error', float('nan')):.2f} "
+              f"latents, by fitted Q iteration on the frames' transitions: held-out TD error {_f(heads.get('value_td_error'), '.2f')} "
               "steps.", ""]
     pred = pixels.get("prediction", {})
     models = [m for m in MODELS if m in pred]
@@ -121,32 +130,31 @@ def section(pixels: Mapping[str, Any] | None, figures: str, stage: Mapping[str, 
         threshold = pixels.get("provenance", {}).get("params", {}).get("threshold")
         lines += [f"**Prediction**, open loop from a history of frames, decoded to angles by the probe, on the held-out episodes: "
                   f"the valid horizon (until the mean angle error passes {threshold} rad; median over starts, mean over model seeds, "
-                  "(min-max of the seeds)) and the mean angle error [rad] at each step; the latent ODE against each other model at seed "
-                  "level (its horizon minus theirs, Holm over the family):", "",
+                  "(min-max of the seeds)) and the mean angle error [rad] at each step; the latent ODE against each other model over "
+                  "model seeds (its valid horizon minus theirs, in steps, [95% CI], Holm over the family; \"better\": the latent ODE's "
+                  "is longer):", "",
                   table(["model", "valid horizon", *[k.replace("step", "step ") for k in steps], "latent ODE vs it"], rows), ""]
     keys = controllers(pixels)
     if keys:
-        ref = pixels.get("latent_ode", {}).get("paired_vs", {})
         rows = []
         for k in keys:
             e = pixels[k]
             model, _, cost = k.partition("@")
             vs = "reference" if model == "latent_ode" else _verdict(e.get("paired_vs_latent_ode"), "steps")
-            if not cost and model == "latent_ode":
-                vs = "; ".join(f"vs {LABELS.get(o, o)} {_verdict(d, 'steps')}" for o, d in ref.items()) or "reference"
             rows.append([_label(k), e.get("knows", "-"), "yes" if e.get("privileged") else "no", ci_cell(e, "success_rate", ".0%"),
-                         ci_cell(e, "mean_steps", ".1f"), f"{e['ms_per_action']:.0f}", f"{e.get('render_ms_per_call', float('nan')):.1f}",
+                         ci_cell(e, "mean_steps", ".1f"), _f(e.get('ms_per_action'), '.0f'), f"{_f(e.get('render_ms_per_call'), '.1f')}",
                          f"{e['seeds']} x {e['episodes']}", vs])
         lines += ["**Control from pixels** on Acrobot-v1 (the mpc stage's episode seeds, every model seed; success and mean steps "
                   "[95% CI over episodes, each averaged over the model seeds]; ms per action is the planner's, the env's render "
-                  "apart; a model against the latent ODE: steps, seed level, Holm over the cost's family):", "",
+                  "apart; a model against the latent ODE of the same cost: its mean steps minus the latent ODE's, over model seeds, "
+                  "[95% CI], Holm over the cost's family; \"worse\" means it needs more steps):", "",
                   table(["controller", "knows", "privileged", "success", "mean steps", "ms/action", "render ms", "seeds x episodes",
                          "vs the latent ODE"], rows), ""]
     if sec:
         names = [k for k in sec if k != "total"]
-        total = _hours(sec.get("total", 0) + sec.get("render", 0))
-        lines += ["**Stage times** (this run, 2 workers; render: the `frames` stage's):", "",
-                  table([*names, "total with the render"], [[*[f"{sec[k]:.0f} s" for k in names], total]]), ""]
+        total = _hours(pixels.get("targets", {}).get("whole_study", {}).get("seconds"))
+        lines += [f"**Stage times** (this run, {pixels.get('jobs', '?')} worker processes; render: the `frames` stage's):", "",
+                  table([*names, "total with the render"], [[*[_f(sec[k], ".0f") + (" s" if sec[k] is not None else "") for k in names], total]]), ""]
     met = targets(pixels)
     if met:
         lines += ["**Targets** (issue 28):", "", *met, ""]

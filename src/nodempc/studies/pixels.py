@@ -1,11 +1,11 @@
 """The pixels study: Acrobot-v1's own frames, a conv autoencoder, sequence models in its latent space, MPC from frames.
 
-In order (each phase cached under ``data/pixels/`` by a digest of its inputs, settings and code):
+In order (each phase after the first cached under ``data/pixels/`` by a digest of its inputs, settings and code):
 
-1. **frames**: every full-length episode of the pipeline's split (``data/split/{train,test}.parquet``: random actions,
-   half the episodes from Gymnasium's reset, half from ``energy_bounded`` starts set in the simulator), up to
-   ``train_episodes`` / ``test_episodes``, drawn by Acrobot-v1's ``render()`` (``nodempc.pixels.frames``) in worker
-   processes; the true states stay beside the frames for evaluation only.
+1. **frames**: the frames stage's output (``stages/pixels/dvc.yaml``, ``data/frames/{train,test}.parquet``):
+   ``train_episodes`` / ``test_episodes`` full-length random-action episodes of the pipeline's split (half from
+   Gymnasium's reset, half from ``energy_bounded`` starts set in the simulator), evenly spaced, drawn by Acrobot-v1's
+   ``render()`` (``nodempc.pixels.frames``); the true states stay beside the frames for evaluation only.
 2. **autoencoder** on the training frames (its checkpoint picked on held-out training episodes), then the frozen
    encoder's standardised latents of every frame (``LatentCodec``). World Models' order: the autoencoder first, the
    dynamics on its latents; no joint fine-tuning (see ``docs/pixels.md``).
@@ -45,7 +45,8 @@ import numpy as np
 import torch
 import yaml
 
-from nodempc import provenance
+from nodempc import provenance, stats
+from nodempc.data.table import DataError
 from nodempc.evaluation.belief_horizon import horizon_summary, prediction_starts
 from nodempc.evaluation.horizon import compare_models, valid_horizon
 from nodempc.io import write_json
@@ -56,7 +57,7 @@ from nodempc.pixels import frames as F
 from nodempc.pixels.autoencoder import AutoencoderConfig, ConvAutoencoder, train_autoencoder
 from nodempc.pixels.control import KNOWS, FrameObserved, PixelMPC, fit_latent_value, planner_ms, privileged, steps_to_go, value_config
 from nodempc.pixels.latent import AngleProbe, HeadConfig, LatentCodec, TerminationHead, sequence_model, train_probe, train_termination
-from nodempc.planning.episodes import compare_entries, run_episodes, summarize_seeds
+from nodempc.planning.episodes import run_episodes, summarize_seeds
 from nodempc.planning.optimizers import CEM
 from nodempc.plants import acrobot
 from nodempc.seeding import seed_everything
@@ -64,7 +65,10 @@ from nodempc.seeding import seed_everything
 ENTRY = "src/nodempc/studies/pixels.py"
 SUMMARY = Path("presets/results/pixels.json")
 CACHE = Path("data/pixels")
-FRAMES = Path("data/frames")  # the frames stage's output (dvc.yaml)
+FRAMES = Path("data/frames")  # the frames stage's output (stages/pixels/dvc.yaml)
+FRAMES_STAGE = "stages/pixels/dvc.yaml"
+FRAMES_METRICS, FRAMES_TIMINGS = Path("metrics/frames.json"), Path("metrics/timings/frames.json")
+WHOLE_STUDY_SECONDS = 7200  # issue 28: render, train, evaluate and control in <= 2 hours on 2 cores
 MODELS = ("latent_ode", "gru", "mlp_stack")
 COSTS = ("steps_to_go", "privileged")
 
@@ -110,7 +114,8 @@ def load_config(studies: Path = Path("presets/studies.yaml"), quick: bool = Fals
     check(cfg, f"{studies}: pixels.study")
     if quick:  # a smoke run: minutes; never the reported numbers
         cfg = replace(cfg, train_episodes=min(cfg.train_episodes, 40), test_episodes=min(cfg.test_episodes, 10), ae_iterations=300,
-                      seeds=1, iterations=200, head_iterations=200, value_iterations=500, episodes=2, privileged_episodes=2, models=("latent_ode",),
+                      seeds=1, iterations=200, head_iterations=200, value_iterations=500, episodes=2, privileged_episodes=2,
+                      models=tuple(cfg.models[:2]),
                       predict_steps=20)
     return cfg
 
@@ -152,16 +157,18 @@ def _key(cfg: StudyConfig, phase: str, upstream: str, *keys: str) -> str:
     return digest({"up": upstream, "cfg": cfg.digest(*keys), "code": provenance.digest(CODE[phase])})
 
 
-def load_frames(cfg: StudyConfig, data: Path, quick: bool = False) -> tuple[F.FrameEpisodes, F.FrameEpisodes, str, dict[str, Any]]:
+def load_frames(cfg: StudyConfig, data: Path, quick: bool = False
+                ) -> tuple[F.FrameEpisodes, F.FrameEpisodes, str, dict[str, Any], dict[str, Any]]:
     """Phase 1: the frames stage's output (``data/frames``), checked against the study's settings; a quick run takes an
-    evenly spaced subset of its episodes. Returns both splits, their digest and the stage's metrics (its render time)."""
+    evenly spaced subset of its episodes. Returns both splits, their digest, the stage's render times (its timing file,
+    where it timed these frames) and its counts of episodes and terminal episodes by start distribution."""
     got = {}
     for split, n in (("train", cfg.train_episodes), ("test", cfg.test_episodes)):
         path = data / f"{split}.parquet"
         fe = F.read_frames(path)
         if fe.size != cfg.size or (len(fe) < n if quick else len(fe) != n):
-            raise SystemExit(f"{path}: {len(fe)} episodes of {fe.size} px frames; pixels.study asks for {n} of {cfg.size} px: "
-                             "run `dvc repro frames`")
+            raise SystemExit(f"{path}: {len(fe)} episodes of {fe.size} px frames, the study's settings ask for {n} of {cfg.size} px; "
+                             f"the frames stage renders {F.STUDIES}'s pixels.study: `dvc repro {FRAMES_STAGE}`")
         if quick:
             keep = np.unique(np.linspace(0, len(fe) - 1, n).round().astype(int))
             fe = F.FrameEpisodes(fe.frames[keep], fe.states[keep], fe.actions[keep], fe.terminated[keep], fe.episodes[keep])
@@ -169,9 +176,13 @@ def load_frames(cfg: StudyConfig, data: Path, quick: bool = False) -> tuple[F.Fr
     digests = [file_digest(data / f"{split}.parquet") for split in got]
     if quick:
         digests.append(cfg.digest("train_episodes", "test_episodes"))
-    metrics_file = Path("metrics/frames.json")
-    stage = json.loads(metrics_file.read_text()) if metrics_file.is_file() else {}
-    return got["train"], got["test"], digest(digests), stage
+    metrics = json.loads(FRAMES_METRICS.read_text()) if FRAMES_METRICS.is_file() else {}
+    timing = json.loads(FRAMES_TIMINGS.read_text()) if FRAMES_TIMINGS.is_file() else {}
+    mine = metrics.get("size") == cfg.size and all(metrics.get(f"{k}_episodes") == len(fe) for k, fe in got.items())
+    if not (mine and timing.get("frames") == sum(fe.frames.shape[0] * fe.frames.shape[1] for fe in got.values())):
+        timing = {}  # the stage timed other frames (a quick run's subset): no render time for these
+    counts = {k.removeprefix("train_"): v for k, v in metrics.items() if k.startswith("train_") and "episodes_" in k} if mine else {}
+    return got["train"], got["test"], digest(digests), timing, counts
 
 
 def _split_val(n: int, seed: int = 0, fraction: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
@@ -350,7 +361,7 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
     """Every phase (module docstring); writes the summary ``out`` and its figures beside it; returns the summary."""
     seconds: dict[str, float] = {}
     tic = time.perf_counter()
-    train, test, frames_digest, stage = load_frames(cfg, frames, quick)
+    train, test, frames_digest, stage, counts = load_frames(cfg, frames, quick)
     seconds["render"] = stage.get("train_render_seconds", float("nan")) + stage.get("test_render_seconds", float("nan"))  # the stage's
     say(f"frames: {train.frames.shape[0] * train.frames.shape[1]} training, {test.frames.shape[0] * test.frames.shape[1]} held out "
         f"({cfg.size}x{cfg.size}; rendered by the frames stage in {seconds['render']:.0f} s)")
@@ -377,7 +388,7 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
         value_job = workers.submit(fit_value_job, (cfg, str(latents), str(heads_file), str(value_path)))
         trained = list(workers.map(train_sequence, [(cfg, m, s, up, str(latents)) for m in cfg.models for s in range(cfg.seeds)]))
         value_meta = value_job.result()
-        heads_meta.update({k: v for k, v in value_meta.items() if k != "td_curve"})
+        heads_meta.update({("value_cached" if k == "cached" else k): v for k, v in value_meta.items() if k != "td_curve"})
         say(f"V: held-out TD error {value_meta['value_td_error']:.2f} steps")
         seconds["sequence_models_and_value"] = time.perf_counter() - t
         say(f"sequence models and V: {len(trained)} models trained or cached ({seconds['sequence_models_and_value']:.0f} s)")
@@ -396,18 +407,24 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
         controls = list(workers.map(_control_one, [(cfg, m, s, c, files[(m, s)], str(heads_file), mpc["planner"], episode_seeds[c])
                                                    for c in cfg.costs for m in cfg.models for s in range(cfg.seeds)]))
         seconds["control"] = time.perf_counter() - t
-        say(f"control: {len(controls)} runs of {cfg.episodes} episodes ({seconds['control']:.0f} s)")
+        say(f"control: {len(controls)} runs ({cfg.episodes} episodes each, {cfg.privileged_episodes} privileged) "
+            f"({seconds['control']:.0f} s)")
     seconds["total"] = time.perf_counter() - tic
     summary = summarize_study(cfg, params, trained, preds, controls)
     whole = seconds["total"] + seconds["render"]  # the render is the frames stage's
-    summary["targets"]["whole_study"] = {"seconds": whole, "met": whole <= 7200, "cached": [r["model"] for r in trained if r["cached"]]
-                                         + (["autoencoder"] if ae_meta.get("cached") else [])}
+    cached = [f"{r['model']} seed {r['seed']}" for r in trained if r["cached"]] + [
+        name for name, hit in (("autoencoder", ae_meta.get("cached")), ("heads", heads_meta.get("cached")),
+                               ("value", heads_meta.get("value_cached"))) if hit]
+    summary["targets"]["whole_study"] = {"seconds": whole, "limit_seconds": WHOLE_STUDY_SECONDS, "met": whole <= WHOLE_STUDY_SECONDS,
+                                         "cached": cached, "jobs": jobs, "render_workers": stage.get("workers")}
     summary.update({"frames": {"size": cfg.size, "train": int(train.frames.shape[0] * train.frames.shape[1]),
                                "test": int(test.frames.shape[0] * test.frames.shape[1]), "folder": str(frames),
                                "train_episodes": len(train), "test_episodes": len(test),
                                "terminal_episodes": {"train": int(train.terminated.any(1).sum()), "test": int(test.terminated.any(1).sum())},
-                               "ms_per_frame": stage.get("ms_per_frame")},
-                    "autoencoder": {k: v for k, v in ae_meta.items() if k != "val_curve"}, "heads": heads_meta, "seconds": seconds})
+                               "ms_per_frame": stage.get("ms_per_frame"), "render_workers": stage.get("workers"),
+                               "by_start": counts},
+                    "autoencoder": {k: v for k, v in ae_meta.items() if k != "val_curve"}, "heads": heads_meta, "seconds": seconds,
+                    "jobs": jobs})
     summary["provenance"] = provenance.record(ENTRY, {"study": asdict(cfg), "planner": params["mpc"]["planner"], "stats": params["stats"],
                                                       "threshold": params["horizon"]["threshold"], "frames": frames_digest})
     write_json(out, summary)
@@ -497,15 +514,26 @@ def summarize_study(cfg: StudyConfig, params: dict[str, Any], trained: Sequence[
                       "privileged": c == "privileged", "knows": KNOWS[c], "cost": c, "seeds": e.pop("model_seeds", len(rows)),
                       "seconds": float(sum(r["seconds"] for r in rows))})
             family[m if c == "steps_to_go" else f"{m}@{c}"] = e
-        learned = list(family)
-        if len(learned) > 1:  # the latent ODE against the others, seed level (no reference runs from pixels: vs itself)
-            ref = next(k for k in learned if k.startswith("latent_ode")) if any(k.startswith("latent_ode") for k in learned) else learned[0]
-            compare_entries(family, learned, ref, list(cfg.models), "latent_ode", margin_fraction=st["equivalence_margin"],
-                            alpha=st["alpha"], resamples=st["bootstrap"], seed=0, key="paired_vs_latent_ode")
-            family[ref].pop("paired_vs_latent_ode", None)
+        vs_latent_ode(family, st)
         entries.update(family)
     training = [{k: r[k] for k in ("model", "seed", "best_iteration", "best_val_loss", "train_seconds", "cached")} for r in trained]
     return {**entries, "prediction": prediction, "training": training, "targets": targets(entries, cfg)}
+
+
+def vs_latent_ode(family: dict[str, dict[str, Any]], st: dict[str, Any]) -> None:
+    """Each other model of one cost against the latent ODE on the same episodes, over model seeds on both sides
+    (``stats.between``: its steps minus the latent ODE's, lower is better; TOST within the margin of the latent ODE's mean
+    steps), decided together with Holm's correction (``stats.decide``); stored as ``paired_vs_latent_ode``."""
+    ref = next((k for k in family if k.partition("@")[0] == "latent_ode"), None)
+    if ref is None:
+        return
+    steps = {k: np.asarray(e["outcomes"]["steps"], dtype=np.float64) for k, e in family.items()}
+    margin = st["equivalence_margin"] * abs(float(steps[ref].mean()))
+    others = [k for k in family if k != ref]
+    comparisons = [stats.between(steps[k], steps[ref], margin, st["bootstrap"], [0, j], higher_is_better=False) for j, k in enumerate(others)]
+    stats.decide(comparisons, st["alpha"])
+    for k, c in zip(others, comparisons, strict=True):
+        family[k]["paired_vs_latent_ode"] = {"mean_diff_steps": c.pop("mean_diff"), **c}
 
 
 def targets(entries: dict[str, Any], cfg: StudyConfig) -> dict[str, Any]:
@@ -559,7 +587,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     params = load_params("params.yaml").model_dump(mode="json")
     cfg = load_config(args.studies, quick=args.quick)
     out = args.out or (CACHE / "quick.json" if args.quick else SUMMARY)
-    summary = run(cfg, params, args.jobs, out, quick=args.quick)
+    try:
+        summary = run(cfg, params, args.jobs, out, quick=args.quick)
+    except DataError as err:
+        raise SystemExit(f"pixels: {err} (the frames stage writes them: `dvc repro {FRAMES_STAGE}`)") from None
     print(json.dumps(summary["targets"], indent=1))
 
 
