@@ -77,10 +77,20 @@ def _expand(dep: str) -> set[str]:
     return {module_name(f) for f in files if f.suffix == ".py"}
 
 
+PIPELINES = ("dvc.yaml", "stages/pixels/dvc.yaml")  # the root pipeline and the pixels study's frames
+
+
+def _stage_names() -> list[str]:
+    return [name if f == "dvc.yaml" else f"{f}:{name}" for f in PIPELINES for name in yaml.safe_load((ROOT / f).read_text())["stages"]]
+
+
 @cache
 def _stages() -> dict[str, dict]:
-    spec = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
-    return {name: stage.get("do", stage) for name, stage in spec.items()}
+    out = {}
+    for f in PIPELINES:
+        for name, stage in yaml.safe_load((ROOT / f).read_text())["stages"].items():
+            out[name if f == "dvc.yaml" else f"{f}:{name}"] = stage.get("do", stage)
+    return out
 
 
 def judges_staleness(mods: set[str]) -> bool:
@@ -88,7 +98,7 @@ def judges_staleness(mods: set[str]) -> bool:
     return any("is_stale(" in modules()[m].read_text() for m in mods if m != "nodempc.provenance")
 
 
-@pytest.mark.parametrize("stage", list(yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]))
+@pytest.mark.parametrize("stage", _stage_names())
 def test_each_stage_depends_on_exactly_the_library_code_it_runs(stage):
     """A module a stage imports but does not list would not rerun it when changed (stale results); one it lists
     but never imports reruns it for nothing."""
