@@ -513,6 +513,7 @@ stages:
   report:
     cmd: python3 stages/report.py --metrics metrics --out report/README.md --presets presets/results
       --presets-spec presets/ablation.yaml --mbrl metrics/mbrl.json --dqn benchmarks/dqn.json
+      --pixels-latency benchmarks/pixels_latency.json
     deps:
       - stages/report.py
       - stages/_env.py
@@ -555,6 +556,7 @@ stages:
       - src/nodempc/tracking/runs.py
       - src/nodempc/tracking/timings.py
       - benchmarks/dqn.py
+      - benchmarks/pixels_latency.py
       - stages/collect.py
       - stages/horizon.py
       - stages/horizon_dt.py
@@ -568,6 +570,7 @@ stages:
       - presets/results
       - metrics/mbrl.json
       - benchmarks/dqn.json
+      - benchmarks/pixels_latency.json
       - presets/ablation.yaml
       - metrics/train
       - metrics/horizon.json

@@ -214,9 +214,11 @@ def test_report_section_reads_the_summary_and_says_what_falls_short():
                "targets": {"swing_up_from_pixels": {"model": "latent_ode", "success_rate": 0.85, "met": False, "knows": "reward"},
                            "whole_study": {"seconds": 5400.0, "limit_seconds": 7200, "met": True, "jobs": 2, "render_workers": 2}},
                "seconds": {"render": 70.0, "control": None, "total": 5330.0}}
-    text = "\n".join(section(summary, "../presets/results"))
+    latency = {"alone": {"latent_ode": {"ms_per_action": 55.0, "render_ms_per_call": 3.5}}, "threads": 1, "episode_seeds": [5000]}
+    text = "\n".join(section(summary, "../presets/results", latency, "../benchmarks"))
     assert "latent ODE 85% (**not met**, 5% short)" in text and "<= 2.00 h (2 worker processes" in text and ": 1.50 h (**met**)" in text
-    assert "| latent ODE | reward | no | 85% [70%, 95%] | 150.0 [120.0, 180.0] | 96 | - | 3 x 20 | reference |" in text
+    assert "| latent ODE | reward | no | 85% [70%, 95%] | 150.0 [120.0, 180.0] | 55 | 3.5 | 96 | 3 x 20 | reference |" in text
+    assert "| GRU | reward | no | 50% [30%, 70%] | 150.0 [120.0, 180.0] | - | - | 96 | 3 x 20 |" in text  # not measured alone
     assert "| GRU | reward | no | 50% [30%, 70%] |" in text and "worse: +80.0 steps [+20.0, +140.0]" in text
     assert "| GRU | 1.4 s (1.8-2.2) | 0.010 | 0.100 | better: +3.0 steps |" in text  # the latent ODE's horizon minus the GRU's
     assert "95 of the 200 from `energy_bounded` starts, 0 of the 200 from `reset` starts" in text and "- ms a frame" in text

@@ -54,6 +54,15 @@ def _source(pixels: Mapping[str, Any], folder: str) -> str:
             f"`{str(prov.get('commit'))[:8]}`{', uncommitted changes' if prov.get('dirty') else ''}; {state}).")
 
 
+def _latency_source(latency: Mapping[str, Any] | None, bench: str) -> str:
+    if not latency:
+        return "not measured: `benchmarks/pixels_latency.py`"
+    stale = is_stale(latency.get("provenance"))
+    state = f"**stale**: {stale}" if stale else "current"
+    return (f"[`benchmarks/pixels_latency.json`]({os.path.join(bench, 'pixels_latency.json')}), {latency.get('threads')} torch thread, "
+            f"episodes {latency.get('episode_seeds')} of the tuning seeds; {state}")
+
+
 def _hours(seconds: float | None) -> str:
     if seconds is None or math.isnan(seconds):
         return "-"
@@ -91,9 +100,10 @@ def positives(frames: Mapping[str, Any]) -> str:
     return text + ": " + ", ".join(parts) + " (`reset`: Gymnasium's own; `energy_bounded`: set in the simulator)."
 
 
-def section(pixels: Mapping[str, Any] | None, figures: str) -> list[str]:
+def section(pixels: Mapping[str, Any] | None, figures: str, latency: Mapping[str, Any] | None = None, bench: str = "") -> list[str]:
     """Markdown lines of the section (empty when the study has not been run); ``figures``: its folder (presets/results)
-    relative to the report."""
+    relative to the report; ``latency``: benchmarks/pixels_latency.json (each controller planning one episode alone),
+    at ``bench`` relative to the report."""
     if not pixels:
         return []
     frames, ae, heads, sec = pixels.get("frames", {}), pixels.get("autoencoder", {}), pixels.get("heads", {}), pixels.get("seconds", {})
@@ -136,20 +146,24 @@ def section(pixels: Mapping[str, Any] | None, figures: str) -> list[str]:
                   table(["model", "valid horizon", *[k.replace("step", "step ") for k in steps], "latent ODE vs it"], rows), ""]
     keys = controllers(pixels)
     if keys:
+        alone = (latency or {}).get("alone", {})
         rows = []
         for k in keys:
             e = pixels[k]
             model, _, cost = k.partition("@")
             vs = "reference" if model == "latent_ode" else _verdict(e.get("paired_vs_latent_ode"), "steps")
+            one = alone.get(k, {})
             rows.append([_label(k), e.get("knows", "-"), "yes" if e.get("privileged") else "no", ci_cell(e, "success_rate", ".0%"),
-                         ci_cell(e, "mean_steps", ".1f"), _f(e.get('ms_per_action'), '.0f'), f"{_f(e.get('render_ms_per_call'), '.1f')}",
-                         f"{e['seeds']} x {e['episodes']}", vs])
+                         ci_cell(e, "mean_steps", ".1f"), _f(one.get("ms_per_action"), ".0f"), _f(one.get("render_ms_per_call"), ".1f"),
+                         _f(e.get("ms_per_action"), ".0f"), f"{e['seeds']} x {e['episodes']}", vs])
         lines += ["**Control from pixels** on Acrobot-v1 (the mpc stage's episode seeds, every model seed; success and mean steps "
-                  "[95% CI over episodes, each averaged over the model seeds]; ms per action is the planner's, the env's render "
-                  "apart; a model against the latent ODE of the same cost: its mean steps minus the latent ODE's, over model seeds, "
+                  "[95% CI over episodes, each averaged over the model seeds]; ms/action: the planner's median time per action of one "
+                  f"episode planned alone, the env's render of its frame apart ({_latency_source(latency, bench)}); batched ms: one "
+                  "planning call for all of a model seed's episodes together, as the study runs them; a model against the latent "
+                  "ODE of the same cost: its mean steps minus the latent ODE's, over model seeds, "
                   "[95% CI], Holm over the cost's family; \"worse\" means it needs more steps):", "",
-                  table(["controller", "knows", "privileged", "success", "mean steps", "ms/action", "render ms", "seeds x episodes",
-                         "vs the latent ODE"], rows), ""]
+                  table(["controller", "knows", "privileged", "success", "mean steps", "ms/action", "render ms", "batched ms",
+                         "seeds x episodes", "vs the latent ODE"], rows), ""]
     if sec:
         names = [k for k in sec if k != "total"]
         total = _hours(pixels.get("targets", {}).get("whole_study", {}).get("seconds"))

@@ -64,6 +64,7 @@ class Sources:
     tasks: dict[str, Any] | None = None  # metrics/tasks.json, None when missing
     observe: dict[str, Any] | None = None  # presets/results/observe.json, None when missing
     pixels: dict[str, Any] | None = None  # presets/results/pixels.json, None when missing
+    pixels_latency: dict[str, Any] | None = None  # benchmarks/pixels_latency.json, None when missing
 
 
 def load_sources(root: Path) -> Sources:
@@ -90,6 +91,7 @@ def load_sources(root: Path) -> Sources:
         tasks=read_metrics(root / "metrics/tasks.json") if (root / "metrics/tasks.json").is_file() else None,
         observe=read_metrics(root / "presets/results/observe.json") if (root / "presets/results/observe.json").is_file() else None,
         pixels=read_metrics(root / "presets/results/pixels.json") if (root / "presets/results/pixels.json").is_file() else None,
+        pixels_latency=read_metrics(root / "benchmarks/pixels_latency.json") if (root / "benchmarks/pixels_latency.json").is_file() else None,
     )
 
 
@@ -306,10 +308,12 @@ def hidden_state(observe: Mapping[str, Any] | None) -> list[str]:
             *_lines(["observation", *[report_observe.LABELS[m] for m in names]], rows), ""]
 
 
-def from_pixels(pixels: Mapping[str, Any] | None) -> list[str]:
-    """The pixels study's control and prediction table: one row per controller (model and cost)."""
+def from_pixels(pixels: Mapping[str, Any] | None, latency: Mapping[str, Any] | None = None) -> list[str]:
+    """The pixels study's control and prediction table: one row per controller (model and cost); the planner's time per
+    action of one episode planned alone from ``latency`` (benchmarks/pixels_latency.json) where it has been measured."""
     if not pixels:
         return []
+    alone = (latency or {}).get("alone", {})
     rows = []
     for key, e in pixels.items():
         if not (isinstance(e, dict) and "success_rate" in e):
@@ -318,12 +322,13 @@ def from_pixels(pixels: Mapping[str, Any] | None) -> list[str]:
         vh = pixels.get("prediction", {}).get(model, {}).get("valid_horizon_s")
         lo, hi = e.get("success_rate_ci95") or (None, None)
         rows.append([f"`{key}`", f"`{e['knows']}`" + (" (privileged)" if e.get("privileged") else ""),
-                     f"{e['success_rate']:.0%} [{_g(lo, '.0%')}, {_g(hi, '.0%')}]", _g(e["mean_steps"], ".1f"), _g(e.get("ms_per_action"), ".0f"),
-                     _g(vh, ".2f"), str(e.get("seeds", "-"))])
+                     f"{e['success_rate']:.0%} [{_g(lo, '.0%')}, {_g(hi, '.0%')}]", _g(e["mean_steps"], ".1f"),
+                     _g(alone.get(key, {}).get("ms_per_action"), ".0f"), _g(vh, ".2f"), str(e.get("seeds", "-"))])
     f = pixels.get("frames", {})
     return [f"From pixels ([`presets/results/pixels.json`](presets/results/pixels.json), `make pixels`; {f.get('size', '?')}x"
             f"{f.get('size', '?')} frames of Acrobot-v1's own render, {f.get('train', '?')} for training; success [95% CI over "
-            "episodes], mean steps, planner ms per action without the render, valid horizon of the probe-decoded angles;"
+            "episodes], mean steps, planner ms per action of one episode planned alone, the render apart "
+            "([`benchmarks/pixels_latency.json`](benchmarks/pixels_latency.json)), valid horizon of the probe-decoded angles;"
             " [`docs/pixels.md`](docs/pixels.md)):", "",
             *_lines(["controller", "knows", "success", "mean steps", "ms/action", "valid horizon [s]", "model seeds"], rows), ""]
 
@@ -351,7 +356,7 @@ def render_block(src: Sources) -> str:
         *data_efficiency(src.datasize),
         *model_based_loop(src.mbrl, src.dqn),
         *hidden_state(src.observe),
-        *from_pixels(src.pixels),
+        *from_pixels(src.pixels, src.pixels_latency),
         *latency(src.bench),
         "Wall time of the last run of each stage ([`metrics/timings/`](metrics/timings/README.md); it excludes the interpreter's"
         " start-up):",

@@ -1,0 +1,72 @@
+"""Planning speed from pixels, one episode alone: the real-time figure of the pixels study's controllers.
+
+The study (``python -m nodempc.studies.pixels run``) plans a model seed's evaluation episodes together, as the mpc stage
+does, so its ``ms_per_action`` is the time of one batched call for all of them. This measures what a controller on
+the real plant would spend: each episode planned alone, on one torch thread, the env's render of its frame timed
+apart. Run after the study (it loads its cached models, heads and V from ``data/pixels/``):
+
+    .venv/bin/python benchmarks/pixels_latency.py [--episodes 3] [--out benchmarks/pixels_latency.json]
+
+Episodes: ``mpc.tuning_seed`` ... of params.yaml (never the evaluation's seeds); model seed 0 of each architecture,
+under each cost of the study; each episode's median over its planned actions, then the median over the episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from nodempc import provenance
+from nodempc.config import load_params
+from nodempc.io import write_json
+from nodempc.studies import pixels as study
+
+ENTRY = "benchmarks/pixels_latency.py"
+OUT = Path("benchmarks/pixels_latency.json")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--episodes", type=int, default=3, help="episodes per controller, each planned alone")
+    parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--summary", type=Path, default=study.SUMMARY, help="the study's summary (its settings and the models it trained)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    params = load_params("params.yaml").model_dump(mode="json")
+    summary = json.loads(args.summary.read_text())
+    cfg = study.load_config()
+    up = study.digest([summary["provenance"]["params"]["frames"], summary["autoencoder"]["path"]])  # the study's own cache keys
+    heads = study.CACHE / "heads" / f"control-{up}.pt"
+    if not heads.is_file():
+        raise SystemExit(f"{heads}: missing; run the study first (make pixels)")
+    mpc = params["mpc"]
+    seeds = [mpc["tuning_seed"] + i for i in range(args.episodes)]
+    out: dict[str, dict[str, float]] = {}
+    for cost in cfg.costs:
+        for name in cfg.models:
+            model = study._model_path(cfg, name, 0, up)
+            if not model.is_file():
+                raise SystemExit(f"{model}: missing; run the study first (make pixels)")
+            runs = [study._control_one((cfg, name, 1, cost, str(model), str(heads), mpc["planner"], [s])) for s in seeds]
+            key = name if cost == "steps_to_go" else f"{name}@{cost}"
+            out[key] = {"ms_per_action": float(np.median([r["ms_per_action"] for r in runs])),  # median over episodes of each one's median
+                        "ms_per_action_per_episode": [r["ms_per_action"] for r in runs],
+                        "render_ms_per_call": float(np.median([r["render_ms_per_call"] for r in runs])),
+                        "actions": int(sum(len(e.seconds_per_action) for r in runs for e in r["episodes"])), "episodes": len(seeds),
+                        "success_rate": float(np.mean([e.terminated for r in runs for e in r["episodes"]]))}
+            print(f"{time.strftime('%H:%M:%S')} {key}: {out[key]['ms_per_action']:.1f} ms per action alone "
+                  f"(render {out[key]['render_ms_per_call']:.1f} ms apart)", flush=True)
+    record = {"alone": out, "threads": 1, "episode_seeds": seeds, "machine": platform.processor() or platform.machine(),
+              "study_commit": summary.get("provenance", {}).get("commit"),
+              "provenance": provenance.record(ENTRY, {"planner": mpc["planner"], "episodes": args.episodes, "study": cfg.__dict__})}
+    write_json(args.out, record)
+
+
+if __name__ == "__main__":
+    main()
