@@ -172,6 +172,10 @@ def section(pixels: Mapping[str, Any] | None, figures: str, latency: Mapping[str
     met = targets(pixels)
     if met:
         lines += ["**Targets** (issue 28):", "", *met, ""]
+    lines += ["The strip: the held-out episode whose tip height spans the widest range (the fastest, hardest to predict of the "
+              "set, not a typical one), the 20 frames after a 16-frame history; rows: the true frames, the autoencoder's "
+              "reconstructions, and each model's decoded open-loop prediction (model seed 0). The GIF: a swing-up from pixels "
+              "by the latent ODE (model seed 0, `steps_to_go`), the real frames beside what its belief decodes to.", ""]
     for name, alt in (("pixels-prediction.png", "true, reconstructed and predicted frames"),
                       ("pixels-swing-up.gif", "a swing-up from pixels: the real frames beside the belief's")):
         lines.append(f"![{alt}]({os.path.join(figures, name)})")
