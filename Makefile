@@ -136,4 +136,5 @@ observe: venv
 pixels: venv
 	$(RUN) dvc repro stages/pixels/dvc.yaml
 	$(RUN) python -m nodempc.studies.pixels run --jobs 2
+	$(RUN) python benchmarks/pixels_latency.py
 	$(RUN) dvc repro report
