@@ -15,6 +15,7 @@ from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params
 from nodempc.io import write_text
+from nodempc.plants.acrobot import DT
 from nodempc.report import continuous as report_continuous
 from nodempc.report import datasize as report_data
 from nodempc.report import from_pixels as report_pixels
@@ -71,7 +72,9 @@ def main(params: Params, args: argparse.Namespace) -> None:
         pixels = Path(args.presets) / "pixels.json"  # the pixels study's (make pixels)
         latency = Path(args.pixels_latency)  # its controllers' planning time, one episode alone (benchmarks/pixels_latency.py)
         from_pixels = report_pixels.section(read_metrics(pixels) if pixels.is_file() else None, os.path.relpath(args.presets, out.parent),
-                                            read_metrics(latency) if latency.is_file() else None, os.path.relpath(latency.parent, out.parent))
+                                            read_metrics(latency) if latency.is_file() else None, os.path.relpath(latency.parent, out.parent),
+                                            {m: horizon[m] for m in params.models if m in horizon},
+                                            read_metrics(observe) if observe.is_file() else None, DT, params.horizon.steps)
         text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section,
                       continuous=[*continuous, *suite, *data, *hidden, *from_pixels])
         write_text(out, text)

@@ -223,6 +223,11 @@ def test_report_section_reads_the_summary_and_says_what_falls_short():
     assert "| GRU | 1.4 s (1.8-2.2) | 0.010 | 0.100 | better: +3.0 steps |" in text  # the latent ODE's horizon minus the GRU's
     assert "95 of the 200 from `energy_bounded` starts, 0 of the 200 from `reset` starts" in text and "- ms a frame" in text
     assert "no provenance" in text  # a summary without its provenance reads as stale
+    horizon = {"gru": {"reset": {"valid_horizon": 100.0}, "energy_bounded": {"valid_horizon": 29.0}},
+               "node": {"reset": {"valid_horizon": 100.0}, "energy_bounded": {"valid_horizon": 36.0}}}
+    observe = {"angles": {"latent_ode": {"valid_horizon_s": 2.5}}}
+    text = "\n".join(section(summary, "x", horizon=horizon, observe=observe, dt=0.2, cap_steps=100))
+    assert "reach 20.0 s from `reset` starts and 5.8-7.2 s from `energy_bounded` starts" in text and "latent ODE 2.5 s" in text
 
 
 def test_each_model_is_compared_with_the_latent_ode_over_model_seeds_on_the_same_episodes():

@@ -100,10 +100,35 @@ def positives(frames: Mapping[str, Any]) -> str:
     return text + ": " + ", ".join(parts) + " (`reset`: Gymnasium's own; `energy_bounded`: set in the simulator)."
 
 
-def section(pixels: Mapping[str, Any] | None, figures: str, latency: Mapping[str, Any] | None = None, bench: str = "") -> list[str]:
+def state_models(horizon: Mapping[str, Any] | None, observe: Mapping[str, Any] | None, dt: float, cap_steps: int | None) -> str:
+    """The valid horizons of the models that see more than frames, for scale: the pipeline's state models by start set
+    (metrics/horizon.json, steps) and the hidden-state study's from angles alone (observe.json, condition ``angles``)."""
+    parts = []
+    sets = ("reset", "energy_bounded")
+    rows = {m: h for m, h in (horizon or {}).items() if isinstance(h, Mapping) and all(isinstance(h.get(k), Mapping) for k in sets)}
+    for k in sets:
+        vals = [rows[m][k]["valid_horizon"] for m in rows if "valid_horizon" in rows[m][k]]
+        if vals:
+            span = f"{min(vals) * dt:.1f}" + (f"-{max(vals) * dt:.1f}" if max(vals) > min(vals) else "")
+            parts.append(f"{span} s from `{k}` starts")
+    text = ""
+    if parts:
+        text = f"From the true state, the pipeline's models reach {' and '.join(parts)} (`metrics/horizon.json`"
+        text += f", capped at {cap_steps * dt:.0f} s)" if cap_steps else ")"
+    angles = (observe or {}).get("angles", {}).get("latent_ode", {})
+    if "valid_horizon_s" in angles:
+        text += (("; f" if text else "F") + f"rom the angles alone, the hidden-state study's latent ODE {angles['valid_horizon_s']:.1f} s "
+                 "(`energy_bounded` starts, `observe.json`)")
+    return (text + ". The pixels study's starts mix both start sets, so its horizon lies between; it is not yet measured by set.") if text else ""
+
+
+def section(pixels: Mapping[str, Any] | None, figures: str, latency: Mapping[str, Any] | None = None, bench: str = "",
+            horizon: Mapping[str, Any] | None = None, observe: Mapping[str, Any] | None = None, dt: float = 0.2,
+            cap_steps: int | None = None) -> list[str]:
     """Markdown lines of the section (empty when the study has not been run); ``figures``: its folder (presets/results)
     relative to the report; ``latency``: benchmarks/pixels_latency.json (each controller planning one episode alone),
-    at ``bench`` relative to the report."""
+    at ``bench`` relative to the report; ``horizon`` (metrics/horizon.json) and ``observe`` (observe.json): the state
+    and angle models' horizons beside, ``cap_steps`` the pipeline's horizon.steps."""
     if not pixels:
         return []
     frames, ae, heads, sec = pixels.get("frames", {}), pixels.get("autoencoder", {}), pixels.get("heads", {}), pixels.get("seconds", {})
@@ -144,6 +169,10 @@ def section(pixels: Mapping[str, Any] | None, figures: str, latency: Mapping[str
                   "model seeds (its valid horizon minus theirs, in steps, [95% CI], Holm over the family; \"better\": the latent ODE's "
                   "is longer):", "",
                   table(["model", "valid horizon", *[k.replace("step", "step ") for k in steps], "latent ODE vs it"], rows), ""]
+        scale = state_models(horizon, observe, dt, cap_steps)
+        if scale:
+            lines += [f"The cap here is {pixels.get('provenance', {}).get('params', {}).get('study', {}).get('predict_steps', '?')} steps. "
+                      + scale, ""]
     keys = controllers(pixels)
     if keys:
         alone = (latency or {}).get("alone", {})
