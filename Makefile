@@ -137,4 +137,5 @@ pixels: venv
 	$(RUN) dvc repro stages/pixels/dvc.yaml
 	$(RUN) python -m nodempc.studies.pixels run --jobs 2
 	$(RUN) python benchmarks/pixels_latency.py
+	$(RUN) python benchmarks/pixels_horizon.py
 	$(RUN) dvc repro report

@@ -513,7 +513,7 @@ stages:
   report:
     cmd: python3 stages/report.py --metrics metrics --out report/README.md --presets presets/results
       --presets-spec presets/ablation.yaml --mbrl metrics/mbrl.json --dqn benchmarks/dqn.json
-      --pixels-latency benchmarks/pixels_latency.json
+      --pixels-latency benchmarks/pixels_latency.json --pixels-horizon benchmarks/pixels_horizon.json
     deps:
       - stages/report.py
       - stages/_env.py
@@ -557,6 +557,7 @@ stages:
       - src/nodempc/tracking/timings.py
       - benchmarks/dqn.py
       - benchmarks/pixels_latency.py
+      - benchmarks/pixels_horizon.py
       - stages/collect.py
       - stages/horizon.py
       - stages/horizon_dt.py
@@ -571,6 +572,7 @@ stages:
       - metrics/mbrl.json
       - benchmarks/dqn.json
       - benchmarks/pixels_latency.json
+      - benchmarks/pixels_horizon.json
       - presets/ablation.yaml
       - metrics/train
       - metrics/horizon.json

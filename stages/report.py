@@ -71,10 +71,12 @@ def main(params: Params, args: argparse.Namespace) -> None:
         hidden = report_observe.section(read_metrics(observe) if observe.is_file() else None, os.path.relpath(args.presets, out.parent))
         pixels = Path(args.presets) / "pixels.json"  # the pixels study's (make pixels)
         latency = Path(args.pixels_latency)  # its controllers' planning time, one episode alone (benchmarks/pixels_latency.py)
+        by_start = Path(args.pixels_horizon)  # its valid horizons by start set (benchmarks/pixels_horizon.py)
         from_pixels = report_pixels.section(read_metrics(pixels) if pixels.is_file() else None, os.path.relpath(args.presets, out.parent),
                                             read_metrics(latency) if latency.is_file() else None, os.path.relpath(latency.parent, out.parent),
                                             {m: horizon[m] for m in params.models if m in horizon},
-                                            read_metrics(observe) if observe.is_file() else None, DT, params.horizon.steps)
+                                            read_metrics(observe) if observe.is_file() else None, DT, params.horizon.steps,
+                                            read_metrics(by_start) if by_start.is_file() else None)
         text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section,
                       continuous=[*continuous, *suite, *data, *hidden, *from_pixels])
         write_text(out, text)
@@ -91,6 +93,7 @@ if __name__ == "__main__":
     parser.add_argument("--presets", default="presets/results", help="exported preset experiments")
     parser.add_argument("--presets-spec", default="presets/ablation.yaml")
     parser.add_argument("--mbrl", default="metrics/mbrl.json", help="the model-based RL loop's results (python -m nodempc.studies.mbrl)")
+    parser.add_argument("--pixels-horizon", default="benchmarks/pixels_horizon.json", help="the pixels models' horizons by start set")
     parser.add_argument("--pixels-latency", default="benchmarks/pixels_latency.json", help="the pixels controllers' planning time alone")
     parser.add_argument("--dqn", default="benchmarks/dqn.json", help="the model-free peers' (python benchmarks/dqn.py)")
     run_stage("report", main, parser)

@@ -45,7 +45,8 @@ PIXELS_PIPELINE = "stages/pixels/dvc.yaml"  # the frames stage, left out of the 
 # What a pipeline run needs of the project; copied into a temporary git repo.
 PIPELINE_FILES = ["dvc.yaml", "params.yaml", "stages", "src", "presets", ".dvc/config", ".dvcignore", ".gitignore", "pyproject.toml",
                   "metrics/mbrl.json", "benchmarks/dqn.json",  # results of runs outside the pipeline that the report reads
-                  "benchmarks/dqn.py", "benchmarks/pixels_latency.json", "benchmarks/pixels_latency.py"]  # and code it judges them by
+                  "benchmarks/dqn.py", "benchmarks/pixels_latency.json", "benchmarks/pixels_latency.py",
+                 "benchmarks/pixels_horizon.json", "benchmarks/pixels_horizon.py"]  # and code it judges them by
 
 
 @pytest.fixture(autouse=True)

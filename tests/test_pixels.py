@@ -228,6 +228,12 @@ def test_report_section_reads_the_summary_and_says_what_falls_short():
     observe = {"angles": {"latent_ode": {"valid_horizon_s": 2.5}}}
     text = "\n".join(section(summary, "x", horizon=horizon, observe=observe, dt=0.2, cap_steps=100))
     assert "reach 20.0 s from `reset` starts and 5.8-7.2 s from `energy_bounded` starts" in text and "latent ODE 2.5 s" in text
+    by_start = {"cap_s": 12.0, "by_start": {"energy_bounded": {
+        "latent_ode": {"valid_horizon_s": 0.2, "censored": 0.0, "paired_vs": {"gru": {"verdict": "no detectable difference",
+                                                                                     "seed_level": {"mean_diff": -0.5, "ci95": [-1.0, 0.1]}}}},
+        "gru": {"valid_horizon_s": 0.28, "censored": 0.0}}}}
+    text = "\n".join(section(summary, "x", horizon=horizon, dt=0.2, by_start=by_start))
+    assert "| `energy_bounded` | 0.20 s | 0.28 s | - | no detectable difference: -0.5 steps [-1.0, +0.1] | - | 5.8-7.2 s |" in text
 
 
 def test_each_model_is_compared_with_the_latent_ode_over_model_seeds_on_the_same_episodes():

@@ -119,16 +119,37 @@ def state_models(horizon: Mapping[str, Any] | None, observe: Mapping[str, Any] |
     if "valid_horizon_s" in angles:
         text += (("; f" if text else "F") + f"rom the angles alone, the hidden-state study's latent ODE {angles['valid_horizon_s']:.1f} s "
                  "(`energy_bounded` starts, `observe.json`)")
-    return (text + ". The pixels study's starts mix both start sets, so its horizon lies between; it is not yet measured by set.") if text else ""
+    return text + "." if text else ""
+
+
+def by_start_table(by_start: Mapping[str, Any] | None, horizon: Mapping[str, Any] | None, dt: float) -> list[str]:
+    """The pixels models' valid horizons per start set (benchmarks/pixels_horizon.json) beside the state models' of the
+    same set (metrics/horizon.json); the latent ODE against each other model per set at seed level."""
+    sets = (by_start or {}).get("by_start", {})
+    if not sets:
+        return []
+    rows = []
+    for k, by in sets.items():
+        vs = by.get("latent_ode", {}).get("paired_vs", {})
+        cells = [f"{by[m]['valid_horizon_s']:.2f} s" + (f" ({by[m]['censored']:.0%} at the cap)" if by[m].get("censored") else "")
+                 if m in by else "-" for m in MODELS]
+        state = [h[k]["valid_horizon"] * dt for h in (horizon or {}).values() if isinstance(h, Mapping) and "valid_horizon" in h.get(k, {})]
+        rows.append([f"`{k}`", *cells, *[_verdict(vs.get(m), "steps") for m in MODELS[1:]],
+                     f"{min(state):.1f}-{max(state):.1f} s" if state else "-"])
+    stale = is_stale(by_start.get("provenance"))
+    return ["**By start set** (`benchmarks/pixels_horizon.py`: the study's own scoring split by each held-out episode's start "
+            f"distribution, capped at {by_start.get('cap_s', float('nan')):g} s; {'**stale**: ' + stale if stale else 'current'}), beside the "
+            "state models' horizon of the same set (`metrics/horizon.json`, the pipeline's models from the true state):", "",
+            table(["start set", *[LABELS[m] for m in MODELS], *[f"latent ODE vs {LABELS[m]}" for m in MODELS[1:]], "state models"], rows), ""]
 
 
 def section(pixels: Mapping[str, Any] | None, figures: str, latency: Mapping[str, Any] | None = None, bench: str = "",
             horizon: Mapping[str, Any] | None = None, observe: Mapping[str, Any] | None = None, dt: float = 0.2,
-            cap_steps: int | None = None) -> list[str]:
+            cap_steps: int | None = None, by_start: Mapping[str, Any] | None = None) -> list[str]:
     """Markdown lines of the section (empty when the study has not been run); ``figures``: its folder (presets/results)
     relative to the report; ``latency``: benchmarks/pixels_latency.json (each controller planning one episode alone),
     at ``bench`` relative to the report; ``horizon`` (metrics/horizon.json) and ``observe`` (observe.json): the state
-    and angle models' horizons beside, ``cap_steps`` the pipeline's horizon.steps."""
+    and angle models' horizons beside, ``cap_steps`` the pipeline's horizon.steps; ``by_start``: benchmarks/pixels_horizon.json."""
     if not pixels:
         return []
     frames, ae, heads, sec = pixels.get("frames", {}), pixels.get("autoencoder", {}), pixels.get("heads", {}), pixels.get("seconds", {})
@@ -171,8 +192,9 @@ def section(pixels: Mapping[str, Any] | None, figures: str, latency: Mapping[str
                   table(["model", "valid horizon", *[k.replace("step", "step ") for k in steps], "latent ODE vs it"], rows), ""]
         scale = state_models(horizon, observe, dt, cap_steps)
         if scale:
-            lines += [f"The cap here is {pixels.get('provenance', {}).get('params', {}).get('study', {}).get('predict_steps', '?')} steps. "
-                      + scale, ""]
+            lines += [f"The cap here is {pixels.get('provenance', {}).get('params', {}).get('study', {}).get('predict_steps', '?')} steps, "
+                      "over held-out starts of both start sets. " + scale, ""]
+        lines += by_start_table(by_start, horizon, dt)
     keys = controllers(pixels)
     if keys:
         alone = (latency or {}).get("alone", {})
