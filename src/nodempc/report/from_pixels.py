@@ -135,7 +135,7 @@ def by_start_table(by_start: Mapping[str, Any] | None, horizon: Mapping[str, Any
                  if m in by else "-" for m in MODELS]
         state = [h[k]["valid_horizon"] * dt for h in (horizon or {}).values() if isinstance(h, Mapping) and "valid_horizon" in h.get(k, {})]
         rows.append([f"`{k}`", *cells, *[_verdict(vs.get(m), "steps") for m in MODELS[1:]],
-                     f"{min(state):.1f}-{max(state):.1f} s" if state else "-"])
+                     (f"{min(state):.1f}" + (f"-{max(state):.1f}" if max(state) > min(state) else "") + " s") if state else "-"])
     stale = is_stale(by_start.get("provenance"))
     return ["**By start set** (`benchmarks/pixels_horizon.py`: the study's own scoring split by each held-out episode's start "
             f"distribution, capped at {by_start.get('cap_s', float('nan')):g} s; {'**stale**: ' + stale if stale else 'current'}), beside the "
