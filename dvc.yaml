@@ -547,6 +547,7 @@ stages:
       - src/nodempc/pixels
       - src/nodempc/studies/pixels.py
       - src/nodempc/studies/pixels_pyfunc.py
+      - src/nodempc/studies/pixels_cache.py
       - src/nodempc/report/tasks.py
       - src/nodempc/studies/__init__.py
       - src/nodempc/studies/mbrl.py

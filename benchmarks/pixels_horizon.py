@@ -13,14 +13,12 @@ study (it loads its cached models, probe and latents from ``data/pixels/``):
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from nodempc import provenance
-from nodempc.config import load_params
 from nodempc.data import read_table
 from nodempc.evaluation.horizon import compare_models, valid_horizon
 from nodempc.io import write_json
@@ -28,6 +26,7 @@ from nodempc.pixels import frames as F
 from nodempc.pixels.latent import AngleProbe
 from nodempc.plants import acrobot
 from nodempc.studies import pixels as study
+from nodempc.studies.pixels_cache import open_cache
 
 ENTRY = "benchmarks/pixels_horizon.py"
 OUT = Path("benchmarks/pixels_horizon.json")
@@ -40,18 +39,12 @@ def main() -> None:
     parser.add_argument("--split", type=Path, default=Path("data/split/test.parquet"), help="the held-out episodes' start distributions")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    params = load_params("params.yaml").model_dump(mode="json")
-    summary = json.loads(args.summary.read_text())
-    cfg = study.load_config()
-    up = study.digest([summary["provenance"]["params"]["frames"], summary["autoencoder"]["path"]])  # the study's own cache keys
-    heads, latents = study.CACHE / "heads" / f"control-{up}.pt", study.CACHE / "latents" / f"z-{up}.npz"
-    for path in (heads, latents):
-        if not path.is_file():
-            raise SystemExit(f"{path}: missing; run the study first (make pixels)")
+    cache = open_cache(args.summary)
+    params, summary, cfg = cache.params, cache.summary, cache.cfg
     probe = AngleProbe(summary["autoencoder"].get("latent", cfg.latent))
-    probe.load_state_dict(torch.load(heads, map_location="cpu", weights_only=True)["probe"])
+    probe.load_state_dict(torch.load(cache.heads, map_location="cpu", weights_only=True)["probe"])
     probe.eval()
-    z_test = np.load(latents)["z_test"]
+    z_test = np.load(cache.latents)["z_test"]
     test = F.read_frames(study.FRAMES / "test.parquet")
     table = read_table(args.split)
     start = dict(zip(table["episode"].to_pylist(), table["start"].to_pylist(), strict=True))
@@ -65,7 +58,7 @@ def main() -> None:
         for name in cfg.models:
             rows = []
             for seed in range(cfg.seeds):
-                model = study.load_sequence(study._model_path(cfg, name, seed, up))
+                model = study.load_sequence(cache.model(name, seed))
                 err = study.predict_errors(model, probe, z_test, test.actions, test.states, context, cfg.predict_steps, cfg.predict_every)
                 rows.append(valid_horizon(err, threshold))
             vh = np.stack(rows)  # (S, N starts)

@@ -14,7 +14,6 @@ under each cost of the study; each episode's median over its planned actions, th
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 from pathlib import Path
@@ -23,9 +22,9 @@ import numpy as np
 import torch
 
 from nodempc import provenance
-from nodempc.config import load_params
 from nodempc.io import write_json
 from nodempc.studies import pixels as study
+from nodempc.studies.pixels_cache import open_cache
 
 ENTRY = "benchmarks/pixels_latency.py"
 OUT = Path("benchmarks/pixels_latency.json")
@@ -38,22 +37,15 @@ def main() -> None:
     parser.add_argument("--summary", type=Path, default=study.SUMMARY, help="the study's summary (its settings and the models it trained)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    params = load_params("params.yaml").model_dump(mode="json")
-    summary = json.loads(args.summary.read_text())
-    cfg = study.load_config()
-    up = study.digest([summary["provenance"]["params"]["frames"], summary["autoencoder"]["path"]])  # the study's own cache keys
-    heads = study.CACHE / "heads" / f"control-{up}.pt"
-    if not heads.is_file():
-        raise SystemExit(f"{heads}: missing; run the study first (make pixels)")
+    cache = open_cache(args.summary)
+    params, summary, cfg = cache.params, cache.summary, cache.cfg
     mpc = params["mpc"]
     seeds = [mpc["tuning_seed"] + i for i in range(args.episodes)]
     out: dict[str, dict[str, float]] = {}
     for cost in cfg.costs:
         for name in cfg.models:
-            model = study._model_path(cfg, name, 0, up)
-            if not model.is_file():
-                raise SystemExit(f"{model}: missing; run the study first (make pixels)")
-            runs = [study._control_one((cfg, name, 1, cost, str(model), str(heads), mpc["planner"], [s])) for s in seeds]
+            model = cache.model(name, 0)
+            runs = [study._control_one((cfg, name, 1, cost, str(model), str(cache.heads), mpc["planner"], [s])) for s in seeds]
             key = name if cost == "steps_to_go" else f"{name}@{cost}"
             out[key] = {"ms_per_action": float(np.median([r["ms_per_action"] for r in runs])),  # median over episodes of each one's median
                         "ms_per_action_per_episode": [r["ms_per_action"] for r in runs],
