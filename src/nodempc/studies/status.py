@@ -35,12 +35,14 @@ RECORDED = {
     "benchmarks/planners.json": False,
     "presets/results/observe.json": False,
     "presets/results/pixels.json": False,
+    "benchmarks/pixels_latency.json": False,
+    "benchmarks/pixels_horizon.json": False,
     "benchmarks/observe_lr.json": False,
 }
 # The entry points those records name: the report's stage depends on their code (it says which results are stale).
 ENTRIES = ("nodempc.studies.mbrl", "benchmarks/dqn.py", "benchmarks/loop_tuning.py", "nodempc.studies.datasize",
            "benchmarks/planners.py", "nodempc.studies.observe", "nodempc.studies.pixels",
-           "benchmarks/observe_lr.py")
+           "benchmarks/observe_lr.py", "benchmarks/pixels_latency.py", "benchmarks/pixels_horizon.py")
 EXPORTS = Path("presets/results")
 
 
