@@ -20,10 +20,11 @@ import torch
 
 from nodempc import provenance
 from nodempc.data import read_table
+from nodempc.evaluation.belief_horizon import start_kinds
 from nodempc.evaluation.horizon import compare_models, valid_horizon
 from nodempc.io import write_json
 from nodempc.pixels import frames as F
-from nodempc.pixels.latent import AngleProbe
+from nodempc.pixels.latent import AngleProbe, LatentCodec
 from nodempc.plants import acrobot
 from nodempc.studies import pixels as study
 from nodempc.studies.pixels_cache import open_cache
@@ -41,13 +42,14 @@ def main() -> None:
     torch.set_num_threads(1)
     cache = open_cache(args.summary)
     params, summary, cfg = cache.params, cache.summary, cache.cfg
-    probe = AngleProbe(summary["autoencoder"].get("latent", cfg.latent))
-    probe.load_state_dict(torch.load(cache.heads, map_location="cpu", weights_only=True)["probe"])
+    heads = torch.load(cache.heads, map_location="cpu", weights_only=True)
+    probe = AngleProbe(LatentCodec.from_state(heads).dim)  # the latent size the probe was trained on, from its own checkpoint
+    probe.load_state_dict(heads["probe"])
     probe.eval()
     z_test = np.load(cache.latents)["z_test"]
     test = F.read_frames(study.FRAMES / "test.parquet")
     table = read_table(args.split)
-    start = dict(zip(table["episode"].to_pylist(), table["start"].to_pylist(), strict=True))
+    start = dict(zip(np.unique(table["episode"].to_numpy()).tolist(), start_kinds(table), strict=True))
     context = max(int(a.get("context", 1)) for a in cfg.arch.values())
     starts = study.prediction_starts([(s, a) for s, a in zip(test.states, test.actions, strict=True)], context, cfg.predict_steps,
                                      cfg.predict_every)
