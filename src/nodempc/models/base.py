@@ -56,6 +56,8 @@ class TransitionModel(nn.Module):
     def __init__(self, codec: Codec) -> None:
         super().__init__()
         self.codec = codec
+        if codec.plant is not acrobot:
+            self.dt = codec.plant.DT  # (the class's dt is Acrobot-v1's: the root pipeline's irregular-data test reads it)
 
     def answers_at(self, dt: float) -> bool:
         """Whether the model predicts over a step of ``dt`` [s] (never composed of steps of another)."""

@@ -30,6 +30,7 @@ class CodecConfig:
     action_input: str = "onehot"
     wrap_outputs: bool = True
     dt_input: bool = False  # set by fit_seeds for a discrete-time model on irregular data
+    plant: str = "acrobot"
 
 
 @dataclass

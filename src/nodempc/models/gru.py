@@ -9,7 +9,6 @@ from torch import nn
 
 from nodempc.data.codec import Codec
 from nodempc.models.base import Hidden, Step, TransitionModel, mlp
-from nodempc.plants import acrobot
 
 
 class GRUModel(TransitionModel):
@@ -35,7 +34,7 @@ class GRUModel(TransitionModel):
         super().__init__(codec)
         self.hidden_size, self.window = hidden_size, window
         self.gru = nn.GRU(codec.input_dim, hidden_size, batch_first=True)
-        self.head = mlp(hidden_size + codec.input_dim, head, acrobot.STATE_DIM, activation)
+        self.head = mlp(hidden_size + codec.input_dim, head, codec.state_dim, activation)
 
     @property
     def context(self) -> int:

@@ -8,7 +8,6 @@ import torch
 
 from nodempc.data.codec import Codec
 from nodempc.models.base import Hidden, Step, TransitionModel, mlp
-from nodempc.plants import acrobot
 
 
 class MLPModel(TransitionModel):
@@ -22,7 +21,7 @@ class MLPModel(TransitionModel):
 
     def __init__(self, codec: Codec, hidden: Sequence[int] = (192, 192, 192), activation: str = "silu") -> None:
         super().__init__(codec)
-        self.net = mlp(codec.input_dim, hidden, acrobot.STATE_DIM, activation)
+        self.net = mlp(codec.input_dim, hidden, codec.state_dim, activation)
 
     def forward_norm(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden, dt: Step = None) -> tuple[torch.Tensor, Hidden]:
         self.check_dt(dt)

@@ -13,9 +13,8 @@ from torchdiffeq import odeint
 from torchdiffeq._impl.rk_common import rk4_step_func
 from torchdiffeq._impl.solvers import FixedGridODESolver
 
-from nodempc.data.codec import Codec
+from nodempc.data.codec import Codec, wrap_angles
 from nodempc.models.base import Hidden, Step, TransitionModel, mlp
-from nodempc.plants import acrobot
 
 
 class ClassicRK4(FixedGridODESolver):
@@ -55,7 +54,11 @@ class VectorField(nn.Module):
     def __init__(self, codec: Codec, hidden: Sequence[int], activation: str, mechanical_prior: bool, dt: float) -> None:
         super().__init__()
         self.codec, self.mechanical_prior, self.dt = codec, mechanical_prior, dt
-        self.net = mlp(codec.input_dim, hidden, 2 if mechanical_prior else acrobot.STATE_DIM, activation)
+        plant = codec.plant
+        self.positions, self.velocities = list(plant.POSITIONS), list(plant.VELOCITIES)
+        # Positions first, then their velocities in the same order (Acrobot, Pendulum, MountainCar): slices suffice.
+        self.split = len(self.positions) if self.positions + self.velocities == list(range(plant.STATE_DIM)) else None
+        self.net = mlp(codec.input_dim, hidden, len(self.velocities) if mechanical_prior else codec.state_dim, activation)
         self.actions: torch.Tensor | None = None  # (B,) set for the duration of one integration
         self.nfe = 0  # function evaluations, for the solver-cost figures
 
@@ -63,9 +66,15 @@ class VectorField(nn.Module):
         self.nfe += 1
         out = self.net(self.codec.encode(y, self.actions))
         scale = self.codec.target_std / self.dt
-        if self.mechanical_prior:
-            return torch.cat([y[:, 2:], out * scale[2:]], -1)
-        return out * scale
+        if not self.mechanical_prior:
+            return out * scale
+        if self.split is not None:
+            n = self.split
+            return torch.cat([y[:, n:], out * scale[n:]], -1)
+        rate = torch.empty_like(y)  # (CartPole's interleaved [x, x_dot, theta, theta_dot])
+        rate[:, self.positions] = y[:, self.velocities]
+        rate[:, self.velocities] = out * scale[self.velocities]
+        return rate
 
 
 class ActionStateField(nn.Module):
@@ -74,12 +83,12 @@ class ActionStateField(nn.Module):
     def __init__(self, codec: Codec, hidden: Sequence[int], activation: str, dt: float) -> None:
         super().__init__()
         self.codec, self.dt = codec, dt
-        self.net = mlp(codec.input_dim, hidden, acrobot.STATE_DIM + 1, activation)
+        self.net = mlp(codec.input_dim, hidden, codec.state_dim + 1, activation)
         self.nfe = 0
 
     def forward(self, t: torch.Tensor, y: torch.Tensor) -> torch.Tensor:  # noqa: ARG002
         self.nfe += 1
-        return self.net(self.codec.encode(y[:, :4], y[:, 4]))
+        return self.net(self.codec.encode(y[:, :-1], y[:, -1]))
 
 
 class _TimeScaled(nn.Module):
@@ -113,7 +122,7 @@ class NODEModel(TransitionModel):
         mechanical_prior: d(angle)/dt = velocity exactly; learn only the accelerations.
         action: ``zoh`` holds the action constant over the step (zero-order hold); ``state`` makes it a
             5th ODE state, as the report's code did.
-        dt: the control step [s].
+        dt: the control step [s] (default: the plant's).
         wrap_end: with ``target: next``, wrap the end state's angles before comparing it with the data's
             (wrapped) next state. Without it, ~9% of energy-bounded transitions that cross +-pi get targets
             2 pi off, as in the report's own code (the ``as-reported`` preset keeps that flaw).
@@ -132,10 +141,11 @@ class NODEModel(TransitionModel):
         atol: float = 1e-9,
         mechanical_prior: bool = True,
         action: ActionMode = "zoh",
-        dt: float = acrobot.DT,
+        dt: float | None = None,
         wrap_end: bool = True,
     ) -> None:
         super().__init__(codec)
+        dt = codec.plant.DT if dt is None else dt
         if method not in FIXED_STEP_METHODS + ADAPTIVE_METHODS:
             raise ValueError(f"unknown ODE method {method!r}; choose one of {FIXED_STEP_METHODS + ADAPTIVE_METHODS}")
         self.method, self.step_size, self.rtol, self.atol, self.dt, self.action = method, step_size, rtol, atol, dt, action
@@ -197,7 +207,7 @@ class NODEModel(TransitionModel):
             finally:
                 self.field.actions = None
         y0 = torch.cat([states, actions.to(states.dtype)[:, None]], -1)
-        return odeint(_TimeScaled(self.field, dts.to(states.dtype)), y0, times, **options)[-1, :, :4]
+        return odeint(_TimeScaled(self.field, dts.to(states.dtype)), y0, times, **options)[-1, :, :-1]
 
     def integrate(self, states: torch.Tensor, actions: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
         """Integrate from ``states`` (B, 4) under constant ``actions`` (B,) over ``times`` (T,) [s].
@@ -211,7 +221,7 @@ class NODEModel(TransitionModel):
             finally:
                 self.field.actions = None
         y0 = torch.cat([states, actions.to(states.dtype)[:, None]], -1)  # (B, 5)
-        return odeint(self.field, y0, times, **self._grid_options(times))[..., :4]
+        return odeint(self.field, y0, times, **self._grid_options(times))[..., :-1]
 
     def _grid_options(self, times: torch.Tensor) -> dict:
         return self._options(times, [self.substeps(float(t1 - t0)) for t0, t1 in zip(times[:-1], times[1:], strict=True)])
@@ -261,5 +271,5 @@ class NODEModel(TransitionModel):
         if self.wrap_end and self.codec.target == "next":
             # The data's next state is wrapped; the ODE's end state is not. (With a delta target the
             # codec already wraps the difference.)
-            end = torch.cat([acrobot.wrap_angle(end[:, :2]), end[:, 2:]], -1)
+            end = wrap_angles(end, self.codec.plant)
         return self.codec.target_norm(states, end), None

@@ -206,7 +206,8 @@ def save_checkpoint(path: str | Path, name: str, model: TransitionModel, arch: d
         "name": name,
         "arch": arch,
         "codec": {"features": codec.features, "target": codec.target, "action_input": codec.action_input, "wrap_outputs": codec.wrap_outputs,
-                  **({"dt_input": True} if codec.dt_input else {})},  # (a fixed-step model's file stays as it was)
+                  **({"dt_input": True} if codec.dt_input else {}),  # (a fixed-step model's file stays as it was)
+                  **({"plant": codec.plant.NAME} if codec.plant.NAME != "acrobot" else {})},  # (and an Acrobot model's)
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "meta": meta,
     }

@@ -7,6 +7,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import ModuleType
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -31,8 +32,8 @@ class Controller(Protocol):
 @dataclass
 class Episode:
     seed: int
-    states: np.ndarray  # (T + 1, 4) internal states of the plant
-    actions: np.ndarray  # (T,)
+    states: np.ndarray  # (T + 1, D) internal states of the plant
+    actions: np.ndarray  # (T,) action indices (int64), or torques (float64) for a continuous plant
     ret: float  # sum of Gymnasium's rewards
     terminated: bool  # reached the line (at some step, where the line does not end the episode)
     seconds_per_action: list[float] = field(default_factory=list)  # planning time of each step (shared by the batch)
@@ -53,11 +54,11 @@ Start = str | Callable[[int], np.ndarray]  # "reset", "box", or the episode's se
 Until = Callable[[np.ndarray], np.ndarray]  # (n, 4) plant states -> (n,) bool: the episode's goal is met
 
 
-def _start(env: gym.Env, seed: int, start: Start) -> np.ndarray:
+def _start(env: gym.Env, seed: int, start: Start, plant: ModuleType = acrobot) -> np.ndarray:
     obs, _ = env.reset(seed=seed)
     if start == "box":
         rng = np.random.default_rng(seed)
-        env.unwrapped.state = rng.uniform(-acrobot.STATE_HIGH, acrobot.STATE_HIGH)
+        env.unwrapped.state = rng.uniform(plant.STATE_LOW, plant.STATE_HIGH)
         obs = env.unwrapped._get_ob()
     elif callable(start):
         env.unwrapped.state = np.asarray(start(seed), dtype=np.float64)
@@ -69,9 +70,9 @@ def _start(env: gym.Env, seed: int, start: Start) -> np.ndarray:
 
 def run_episodes(
     controller: Controller, seeds: Sequence[int], max_steps: int = acrobot.MAX_EPISODE_STEPS, start: Start = "reset", dt: float = acrobot.DT,
-    until: Until | None = None, line_ends: bool = True,
+    until: Until | None = None, line_ends: bool = True, plant: ModuleType = acrobot,
 ) -> list[Episode]:
-    """Run one episode of Acrobot-v1 per seed under ``controller``, all planned together.
+    """Run one episode of Acrobot-v1 (or another ``plant``'s environment) per seed under ``controller``, all planned together.
 
     ``dt`` [s] sets the plant's step (``env.unwrapped.dt``, as Gymnasium documents); the TimeLimit becomes
     ``max_steps`` steps of that dt (pass the cap in steps of dt: 1,000 at 0.1 s is Acrobot-v1's 100 s).
@@ -86,30 +87,38 @@ def run_episodes(
     state that meets it (``Episode.reached``), and ``line_ends=False`` runs the plant through the line:
     the same Gymnasium environment, stepped on after its ``terminated`` (Acrobot-v1's step is a function
     of the state alone, so it goes on with the same equations: tests/test_tasks.py), up to its TimeLimit.
+
+    ``plant``: another plant of ``nodempc.plants`` runs its own environment at its own step (``dt`` is Acrobot's
+    only); a continuous action goes to the environment as a (1,) float32 torque, as its action space takes it.
     """
-    envs = [gym.make(ENV_ID, max_episode_steps=max_steps) for _ in seeds]
-    for env in envs:
-        env.unwrapped.dt = dt
+    continuous = plant.ACTION_KIND == "continuous"
+    envs = [gym.make(plant.ENV_ID, max_episode_steps=max_steps) for _ in seeds]
+    if plant is acrobot:
+        for env in envs:
+            env.unwrapped.dt = dt
+    else:
+        dt = plant.DT
     try:
-        obs = [_start(env, s, start) for env, s in zip(envs, seeds, strict=True)]
+        obs = [_start(env, s, start, plant) for env, s in zip(envs, seeds, strict=True)]
         controller.reset(list(seeds))
         states = [[np.asarray(env.unwrapped.state, dtype=np.float64)] for env in envs]
-        actions: list[list[int]] = [[] for _ in seeds]
+        actions: list[list[float]] = [[] for _ in seeds]
         timings: list[list[float]] = [[] for _ in seeds]
         ret, terminated, reached = [0.0] * len(seeds), [False] * len(seeds), [False] * len(seeds)
         active = list(range(len(seeds)))
         for _ in range(max_steps):
-            observed = acrobot.state_from_observation(np.stack([obs[i] for i in active]))  # (n, 4)
+            observed = plant.state_from_observation(np.stack([obs[i] for i in active]))  # (n, D)
             tic = time.perf_counter()
             acts = controller.act(observed, active)
             elapsed = time.perf_counter() - tic
             controller.observe(observed, acts, active)
             still = []
             for i, a in zip(active, acts, strict=True):
-                obs[i], reward, line, truncated, _ = envs[i].step(int(a))
+                act = np.array([a], dtype=np.float32) if continuous else int(a)
+                obs[i], reward, line, truncated, _ = envs[i].step(act)
                 terminated[i] = terminated[i] or line
                 states[i].append(np.asarray(envs[i].unwrapped.state, dtype=np.float64))
-                actions[i].append(int(a))
+                actions[i].append(float(act[0]) if continuous else act)
                 timings[i].append(elapsed)
                 ret[i] += float(reward)
                 reached[i] = until is not None and bool(until(states[i][-1][None])[0])
@@ -118,7 +127,8 @@ def run_episodes(
             active = still
             if not active:
                 break
-        return [Episode(s, np.array(states[i]), np.array(actions[i], dtype=np.int64), ret[i], bool(terminated[i]), timings[i], dt, reached[i])
+        adtype = np.float64 if continuous else np.int64
+        return [Episode(s, np.array(states[i]), np.array(actions[i], dtype=adtype), ret[i], bool(terminated[i]), timings[i], dt, reached[i])
                 for i, s in enumerate(seeds)]
     finally:
         for env in envs:

@@ -263,11 +263,12 @@ def fused_rollout(model: TransitionModel, dt: float | None = None) -> FusedRollo
 
     Covered: every MLP; the NODE with the zero-order-hold, mechanical-prior field, one step of classic RK4
     or the 3/8 rule per step and wrapped outputs (the defaults); every GRU. A dt-input model's dt column
-    folds into its first layer. Only on the CPU, where its point (fewer operations) holds.
+    folds into its first layer. Only on the CPU, where its point (fewer operations) holds, and only for Acrobot
+    models: the other plants' models plan through ``model.rollout`` (the fused forms hold Acrobot's layout).
     """
     model.check_dt(dt)
     span = model.dt if dt is None else float(dt)
-    if model.codec.feat_mean.device.type != "cpu":
+    if model.codec.feat_mean.device.type != "cpu" or model.codec.plant is not acrobot:
         return None
     if isinstance(model, MLPModel):
         return FusedMLP(model, span)

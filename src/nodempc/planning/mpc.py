@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Sequence
+from types import ModuleType
 from typing import Protocol
 
 import numpy as np
@@ -69,6 +70,33 @@ class TrueDynamics:
         preds = []
         for t in range(actions.shape[1]):
             states = acrobot.wrap_and_clip(acrobot.rk4_step(states, self._torques[actions[:, t]], self.dt))
+            preds.append(states)
+        return torch.stack(preds, 1)
+
+
+class PlantDynamics:
+    """The exact dynamics of any plant of ``nodempc.plants`` in torch (float64): its ``step``, then its
+    ``wrap_and_clip`` (Pendulum's step leaves theta unwrapped; its dynamics read it only through sin). The
+    cross-plant study's ``oracle``; Acrobot's own oracle is ``TrueDynamics`` (the same arithmetic, faster)."""
+
+    recurrent = False
+    dense_below = 0
+
+    def __init__(self, plant: ModuleType, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float64) -> None:
+        self.plant, self.device, self.dtype = plant, torch.device(device), dtype
+        self.predictions = 0
+
+    def context(self, states: torch.Tensor, actions: torch.Tensor) -> Hidden:
+        return None
+
+    def step(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> tuple[torch.Tensor, Hidden]:
+        self.predictions += actions.numel()
+        return self.plant.wrap_and_clip(self.plant.step(states, actions.to(self.dtype) if actions.is_floating_point() else actions)), None
+
+    def rollout(self, states: torch.Tensor, actions: torch.Tensor, hidden: Hidden = None) -> torch.Tensor:
+        preds = []
+        for t in range(actions.shape[1]):
+            states, _ = self.step(states, actions[:, t])
             preds.append(states)
         return torch.stack(preds, 1)
 
@@ -196,6 +224,9 @@ class MPCController:
         seed: sampling seed of the one episode the controller starts with; ``reset(seeds)`` starts a batch.
         share_prefixes: predict each distinct action prefix of an episode's samples once
             (``prefix_tree_rollout``); the same predictions up to float32 rounding, ~1/4 of the model calls.
+            Discrete actions only (real torques share no prefixes).
+        n_actions: the plant's number of actions (a categorical optimiser's distribution); an optimiser with its
+            own ``initial`` distribution (``GaussianCEM``, for a continuous action) ignores it.
     """
 
     def __init__(
@@ -211,33 +242,43 @@ class MPCController:
         seed: int = 0,
         device: torch.device | str = "cpu",
         share_prefixes: bool = True,
+        n_actions: int = acrobot.N_ACTIONS,
     ) -> None:
         self.dynamics, self.cost, self.optimizer, self.horizon = dynamics, cost, optimizer, horizon
+        self.n_actions = n_actions
+        self.action_dtype = getattr(optimizer, "action_dtype", torch.int64)
         self.share_prefixes = share_prefixes
         self.warm_start, self.keep_best, self.stale_best = warm_start, keep_best, stale_best
         self.device, self._context = torch.device(device), max(context, 0)
         self.reset([seed])
 
     def _uniform(self, n: int, steps: int) -> torch.Tensor:
-        return torch.full((n, steps, acrobot.N_ACTIONS), 1.0 / acrobot.N_ACTIONS, dtype=torch.float64, device=self.device)
+        """The optimiser's starting distribution of ``n`` episodes over ``steps`` steps: uniform categoricals (E, H, A),
+        or the optimiser's own (``initial``)."""
+        initial = getattr(self.optimizer, "initial", None)
+        if initial is not None:
+            return initial(n, steps, self.device)
+        return torch.full((n, steps, self.n_actions), 1.0 / self.n_actions, dtype=torch.float64, device=self.device)
 
     def reset(self, seeds: Sequence[int]) -> None:
         """Start one episode per seed; each samples from its own generator seeded with it, so it replays alone."""
         n = len(seeds)
         self.generators = [torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
         self.probs = self._uniform(n, self.horizon)  # (E, H, A)
-        self.best = torch.zeros(n, self.horizon, dtype=torch.int64, device=self.device)  # (E, H)
+        self.best = torch.zeros(n, self.horizon, dtype=self.action_dtype, device=self.device)  # (E, H)
         self.best_cost = torch.full((n,), float("inf"), dtype=torch.float64, device=self.device)
         self._planned = np.zeros(n, dtype=bool)  # whether an episode has a best plan yet
         self.elites: torch.Tensor | None = None  # (E, k, H) each episode's kept elites of its last plan (ICEM)
         self._history: list[deque[tuple[np.ndarray, int]]] = [deque(maxlen=self._context) for _ in range(n)]
+        self._state_dim = acrobot.STATE_DIM  # (set by ``observe`` from the states it records)
 
     def observe(self, states: np.ndarray, actions: np.ndarray, idx: Sequence[int] | None = None) -> None:
-        """Record executed (n, 4) states and (n,) actions of episodes ``idx`` for a recurrent model's context."""
+        """Record executed (n, D) states and (n,) actions of episodes ``idx`` for a recurrent model's context."""
         if not self._context:
             return
+        self._state_dim = np.shape(states)[-1]
         for i, s, a in zip(self._rows(idx, len(states)), states, actions, strict=True):
-            self._history[i].append((np.asarray(s, dtype=np.float64), int(a)))
+            self._history[i].append((np.asarray(s, dtype=np.float64), a.item() if isinstance(a, np.generic | np.ndarray) else a))
 
     def _rows(self, idx: Sequence[int] | None, n: int) -> np.ndarray:
         return np.arange(n) if idx is None else np.asarray(idx, dtype=np.int64)
@@ -251,8 +292,8 @@ class MPCController:
         for length in np.unique(lengths):
             sel = np.flatnonzero(lengths == length)
             hist = [self._history[rows[j]] for j in sel]
-            s = torch.tensor(np.array([[x for x, _ in h] for h in hist]).reshape(len(sel), length, 4), dtype=self.dynamics.dtype, device=self.device)
-            a = torch.tensor(np.array([[u for _, u in h] for h in hist], dtype=np.int64).reshape(len(sel), length), device=self.device)
+            s = torch.tensor(np.array([[x for x, _ in h] for h in hist]).reshape(len(sel), length, self._state_dim), dtype=self.dynamics.dtype, device=self.device)
+            a = torch.tensor(np.array([[u for _, u in h] for h in hist]).reshape(len(sel), length), dtype=self.action_dtype, device=self.device)
             h = self.dynamics.context(s, a)  # (k, hidden)
             out = h.new_zeros((len(rows), *h.shape[1:])) if out is None else out
             out[torch.as_tensor(sel, device=self.device)] = h
@@ -274,10 +315,10 @@ class MPCController:
         def costs(dynamics: Dynamics, seqs: torch.Tensor) -> torch.Tensor:
             n, m, h = seqs.shape
             # (on an accelerator the tree's per-step nonzero() would sync with the host: plan densely there)
-            if self.share_prefixes and self.device.type == "cpu" and n * m >= getattr(dynamics, "dense_below", 0):
+            if self.share_prefixes and not seqs.is_floating_point() and self.device.type == "cpu" and n * m >= getattr(dynamics, "dense_below", 0):
                 preds = prefix_tree_rollout(dynamics.step, x0, seqs, hidden, min_rows=MIN_ROWS).reshape(n * m, h, -1)
             else:
-                starts = x0[:, None].expand(n, m, 4).reshape(n * m, 4)
+                starts = x0[:, None].expand(n, m, x0.shape[-1]).reshape(n * m, x0.shape[-1])
                 hid = None if hidden is None else hidden[:, None].expand(n, m, *hidden.shape[1:]).reshape(n * m, *hidden.shape[1:])
                 preds = dynamics.rollout(starts, seqs.reshape(n * m, h), hid)
             return self.cost(preds, seqs.reshape(n * m, h)).to(torch.float64).reshape(n, m)
@@ -309,7 +350,7 @@ class MPCController:
         self.probs[r] = result.probs
         if result.elites is not None:
             if self.elites is None:
-                self.elites = torch.zeros(len(self.generators), *result.elites.shape[1:], dtype=torch.int64, device=self.device)
+                self.elites = torch.zeros(len(self.generators), *result.elites.shape[1:], dtype=self.action_dtype, device=self.device)
             self.elites[r] = result.elites
         replace = torch.ones_like(result.best_cost, dtype=torch.bool)
         if self.stale_best:

@@ -1,8 +1,9 @@
-"""Sampling optimisers over discrete action sequences, batched over independent problems. They know nothing about models.
+"""Sampling optimisers over action sequences, batched over independent problems. They know nothing about models.
 
-An objective maps action sequences (E, M, H) (int64) of E independent problems (episodes) to costs
-(E, M); lower is better. Each problem draws from its own generator, so its result does not depend on
-which other problems share the batch.
+An objective maps action sequences (E, M, H) of E independent problems (episodes) to costs (E, M); lower is
+better. The sequences are int64 action indices for the categorical optimisers (``CEM``, ``ICEM``,
+``RandomShooting``) and float64 torques for ``GaussianCEM`` (a continuous action, Pendulum's). Each problem
+draws from its own generator, so its result does not depend on which other problems share the batch.
 """
 
 from __future__ import annotations
@@ -184,6 +185,104 @@ class RandomShooting:
         uniform = torch.full_like(probs, 1.0 / probs.shape[-1])
         seqs = with_candidates(sample_batch(uniform, self.samples * self.iterations, generators), candidates)  # (E, M x it, H)
         return _keep_better(None, seqs, objective(seqs), uniform)
+
+
+def colored_noise(beta: float, n: int, horizon: int, generator: torch.Generator, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """(n, horizon) Gaussian noise of unit variance whose power falls as 1 / f^beta along the horizon (iCEM's
+    coloured noise, Pinneri et al. 2020): beta 0 is white; beta 2 wanders slowly, as a torque held for a while does.
+
+    Drawn in the frequency domain (amplitudes f^(-beta / 2), the lowest frequency standing in for f = 0), then
+    scaled by the series' standard deviation implied by those amplitudes.
+    """
+    if beta == 0 or horizon < 2:
+        return torch.randn(n, horizon, generator=generator, dtype=dtype)
+    f = torch.fft.rfftfreq(horizon, dtype=dtype)
+    f[0] = f[1]
+    amp = f ** (-beta / 2)
+    real = torch.randn(n, amp.numel(), generator=generator, dtype=dtype) * amp
+    imag = torch.randn(n, amp.numel(), generator=generator, dtype=dtype) * amp
+    imag[:, 0] = 0.0
+    real[:, 0] *= 2**0.5
+    if horizon % 2 == 0:  # the Nyquist bin is real
+        imag[:, -1] = 0.0
+        real[:, -1] *= 2**0.5
+    power = amp.clone()
+    power[-1] *= (1 + horizon % 2) / 2
+    sigma = 2 * torch.sqrt((power**2).sum()) / horizon
+    return torch.fft.irfft(torch.complex(real, imag), n=horizon) / sigma
+
+
+class GaussianCEM:
+    """The cross-entropy method over a continuous action: an independent Gaussian per time step, clipped to the
+    action box [low, high]. With its defaults it is plain CEM; ``population_decay``, ``keep_elites`` and ``beta``
+    (coloured noise) make it iCEM (Pinneri et al. 2020; mbrl-lib's ``ICEMOptimizer`` has the same three).
+
+    Its distribution, as the controller warm-starts and shifts it, is an (E, H, 2) tensor of [mean, std] per step;
+    ``initial`` gives the starting one (mean mid-box, std ``init_std``). Each iteration draws ``population(i)``
+    sequences (plus candidates on the first), keeps the ``elite_fraction`` best, and moves mean and std towards
+    theirs by ``smoothing``; the std never falls below ``min_std``. The last iteration also scores the mean.
+    """
+
+    action_dtype = torch.float64
+
+    def __init__(self, samples: int, iterations: int, elite_fraction: float, smoothing: float, low: float, high: float,
+                 init_std: float | None = None, min_std: float = 0.0, population_decay: float = 1.0, keep_elites: float = 0.0,
+                 beta: float = 0.0) -> None:
+        if not high > low:
+            raise ValueError(f"the action box needs low < high, got [{low}, {high}]")
+        if population_decay < 1:
+            raise ValueError(f"population_decay must be >= 1, got {population_decay}")
+        self.samples, self.iterations, self.smoothing = samples, iterations, smoothing
+        self.n_elite = max(1, round(elite_fraction * samples))
+        self.low, self.high = float(low), float(high)
+        self.init_std = (self.high - self.low) / 2 if init_std is None else float(init_std)
+        self.min_std, self.population_decay, self.beta = float(min_std), population_decay, beta
+        self.n_keep = round(keep_elites * self.n_elite)
+
+    def initial(self, n: int, steps: int, device: torch.device | str = "cpu") -> torch.Tensor:
+        """(n, steps, 2) [mean, std]: the middle of the box, ``init_std``."""
+        out = torch.empty(n, steps, 2, dtype=torch.float64, device=device)
+        out[..., 0], out[..., 1] = (self.low + self.high) / 2, self.init_std
+        return out
+
+    def population(self, i: int) -> int:
+        return max(2 * self.n_elite, round(self.samples / self.population_decay**i))
+
+    def rollouts(self) -> int:
+        """Sequences scored per plan (without the candidates)."""
+        return sum(self.population(i) for i in range(self.iterations))
+
+    def _sample(self, dist: torch.Tensor, m: int, generators: Sequence[torch.Generator]) -> torch.Tensor:
+        noise = torch.stack([colored_noise(self.beta, m, dist.shape[1], g) for g in generators])  # (E, m, H)
+        return (dist[:, None, :, 0] + dist[:, None, :, 1] * noise).clamp(self.low, self.high)
+
+    def optimize(
+        self, objective: Objective, dist: torch.Tensor, generators: Sequence[torch.Generator], candidates: torch.Tensor | None = None
+    ) -> OptimResult:
+        """Minimise ``objective`` from ``dist`` (E, H, 2); ``candidates`` (E, k, H) join each problem's first draw."""
+        best, kept, kept_cost = None, None, None
+        for i in range(self.iterations):
+            seqs = self._sample(dist, self.population(i), generators)
+            if i == 0:
+                seqs = with_candidates(seqs, candidates)
+            if i == self.iterations - 1:
+                at = candidates.shape[1] if i == 0 and candidates is not None else 0
+                if at < seqs.shape[1]:
+                    seqs = torch.cat([seqs[:, :at], dist[:, None, :, 0].clamp(self.low, self.high), seqs[:, at + 1 :]], 1)
+            costs = objective(seqs)
+            if kept is not None:
+                seqs, costs = torch.cat([kept, seqs], 1), torch.cat([kept_cost, costs], 1)
+            best = _keep_better(best, seqs, costs, dist)
+            elites, elite_cost = _elites(seqs, costs, self.n_elite)
+            mean = (1 - self.smoothing) * dist[..., 0] + self.smoothing * elites.mean(1)
+            std = (1 - self.smoothing) * dist[..., 1] + self.smoothing * (elites.std(1) if elites.shape[1] > 1 else torch.zeros_like(mean))
+            dist = torch.stack([mean, std.clamp_min(self.min_std)], -1)
+            if self.n_keep:
+                kept, kept_cost = elites[:, : self.n_keep], elite_cost[:, : self.n_keep]
+        assert best is not None
+        best.probs = dist
+        best.elites = kept
+        return best
 
 
 def make_optimizer(planner: Any) -> CEM | ICEM | RandomShooting:

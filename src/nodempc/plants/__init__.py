@@ -1,8 +1,9 @@
-"""Plants: the systems nodempc controls, each a module of batched dynamics, energy, termination and its
-Gymnasium id that satisfies ``Plant``. A plant imports nothing else of nodempc.
+"""Plants: the systems nodempc controls, each a module of batched dynamics, termination and its Gymnasium id that
+satisfies ``Plant``. A plant imports nothing else of nodempc.
 
-Today there is one, ``acrobot`` (Gymnasium's Acrobot-v1). Another plant is a module beside it that
-provides the same names, registered in ``PLANTS``.
+``acrobot`` (Acrobot-v1) is the plant of the root pipeline; ``pendulum`` (Pendulum-v1), ``cartpole`` (CartPole-v1)
+and ``mountain_car`` (MountainCar-v0) are the plants of the cross-plant study (``nodempc.studies.plants``). Each
+mirrors its Gymnasium environment's ``step`` to ~1e-12 (tests/test_acrobot.py, tests/test_plants.py).
 """
 
 from __future__ import annotations
@@ -10,20 +11,28 @@ from __future__ import annotations
 from types import ModuleType
 from typing import Any, Protocol, runtime_checkable
 
-from nodempc.plants import acrobot
+from nodempc.plants import acrobot, cartpole, mountain_car, pendulum
 
 
 @runtime_checkable
 class Plant(Protocol):
-    """What the data, planning and evaluation wings read of a plant (numpy arrays or torch tensors, batched on the
-    leading axes; states are (..., STATE_DIM), actions integer indices in 0..N_ACTIONS-1)."""
+    """What the data, model, planning and evaluation wings read of a plant (numpy arrays or torch tensors, batched on
+    the leading axes; states are (..., STATE_DIM); actions integer indices in 0..N_ACTIONS-1 where ``ACTION_KIND`` is
+    ``discrete``, real torques in [ACTION_LOW, ACTION_HIGH] where it is ``continuous``)."""
 
     NAME: str
     ENV_ID: str  # Gymnasium id of the real environment the episodes run on
-    DT: float  # [s] control period
+    DT: float  # [s] control period (MountainCar's map has no physical step: 1)
     STATE_DIM: int
-    N_ACTIONS: int
-    STATE_HIGH: Any  # (STATE_DIM,) bound of the valid state box
+    STATE_NAMES: tuple[str, ...]
+    ACTION_KIND: str  # discrete | continuous
+    N_ACTIONS: int  # 0 for a continuous action
+    POSITIONS: tuple[int, ...]  # the state's positions and their velocities, pairwise: d(POSITIONS[i])/dt = VELOCITIES[i]
+    VELOCITIES: tuple[int, ...]
+    ANGLES: tuple[int, ...]  # the positions that wrap at +-pi
+    STATE_LOW: Any  # (STATE_DIM,) bounds of the valid state box
+    STATE_HIGH: Any
+    MAX_EPISODE_STEPS: int  # the environment's TimeLimit
 
     def step(self, state: Any, action: Any, dt: Any = ...) -> Any:
         """(..., STATE_DIM) states one control period later under ``action``, as the real environment steps."""
@@ -35,13 +44,13 @@ class Plant(Protocol):
         """(...,) whether each state ends an episode."""
 
     def energy(self, state: Any) -> Any:
-        """(...,) mechanical energy [J] of each state."""
+        """(...,) mechanical energy (or its analogue) of each state."""
 
     def state_from_observation(self, obs: Any) -> Any:
         """The state behind one observation of the real environment."""
 
 
-PLANTS: dict[str, ModuleType] = {acrobot.NAME: acrobot}
+PLANTS: dict[str, ModuleType] = {p.NAME: p for p in (acrobot, pendulum, cartpole, mountain_car)}
 
 
 def get_plant(name: str) -> ModuleType:
@@ -51,4 +60,4 @@ def get_plant(name: str) -> ModuleType:
     return PLANTS[name]
 
 
-__all__ = ["PLANTS", "Plant", "acrobot", "get_plant"]
+__all__ = ["PLANTS", "Plant", "acrobot", "cartpole", "get_plant", "mountain_car", "pendulum"]

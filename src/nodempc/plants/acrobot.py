@@ -46,8 +46,14 @@ MAX_VEL_2 = 9 * np.pi  # [rad/s]
 TORQUES = (-1.0, 0.0, 1.0)  # [N m] for actions 0, 1, 2
 N_ACTIONS = 3
 STATE_DIM = 4
+STATE_NAMES = ("th1", "th2", "dth1", "dth2")
+ACTION_KIND = "discrete"
+# The state's layout, read by the codec and the NODE's mechanical prior: d(position)/dt = velocity, pairwise.
+POSITIONS, VELOCITIES = (0, 1), (2, 3)
+ANGLES = (0, 1)  # positions that wrap at +-pi (cos/sin features, wrapped differences)
 MAX_EPISODE_STEPS = 500  # Acrobot-v1's TimeLimit
 STATE_HIGH = np.array([np.pi, np.pi, MAX_VEL_1, MAX_VEL_2])  # the valid state box
+STATE_LOW = -STATE_HIGH
 # Mechanical energy at rest upright (th1 = pi, th2 = 0): the swing-up target.
 UPRIGHT_ENERGY = GRAVITY * (LINK_MASS_1 * LINK_COM_POS_1 + LINK_MASS_2 * (LINK_LENGTH_1 + LINK_COM_POS_2))  # [J]
 

@@ -50,6 +50,9 @@ FORCE_MAG = 10.0  # [N]
 FORCES = (-FORCE_MAG, FORCE_MAG)  # [N] for actions 0, 1
 N_ACTIONS = 2
 STATE_DIM = 4
+STATE_NAMES = ("x", "x_dot", "theta", "theta_dot")
+POSITIONS, VELOCITIES = (0, 2), (1, 3)  # d(x)/dt = x_dot, d(theta)/dt = theta_dot
+ANGLES = ()  # theta never goes round before termination: no wrapping
 MAX_EPISODE_STEPS = 500  # CartPole-v1's TimeLimit
 X_THRESHOLD = 2.4  # [m]
 THETA_THRESHOLD = 12 * 2 * math.pi / 360  # [rad] 12 degrees, in Gymnasium's order of operations

@@ -45,6 +45,9 @@ GRAVITY = 0.0025  # [1/step^2]
 FORCES = (-FORCE, 0.0, FORCE)
 N_ACTIONS = 3
 STATE_DIM = 2
+STATE_NAMES = ("position", "velocity")
+POSITIONS, VELOCITIES = (0,), (1,)
+ANGLES = ()
 MAX_EPISODE_STEPS = 200  # MountainCar-v0's TimeLimit
 # The valid box is not symmetric: position in [STATE_LOW[0], STATE_HIGH[0]].
 STATE_LOW = np.array([MIN_POSITION, -MAX_SPEED])

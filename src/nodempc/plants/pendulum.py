@@ -40,6 +40,9 @@ MAX_TORQUE = 2.0  # [N m]
 ACTION_LOW, ACTION_HIGH = -MAX_TORQUE, MAX_TORQUE  # [N m] the torque box
 N_ACTIONS = 0  # continuous: no action indices
 STATE_DIM = 2
+STATE_NAMES = ("theta", "thetadot")
+POSITIONS, VELOCITIES = (0,), (1,)
+ANGLES = (0,)
 MAX_EPISODE_STEPS = 200  # Pendulum-v1's TimeLimit
 # Gymnasium's theta is unbounded; the valid box takes it modulo 2 pi into [-pi, pi] (where resets start).
 STATE_HIGH = np.array([np.pi, float(MAX_SPEED)])
