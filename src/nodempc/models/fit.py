@@ -158,12 +158,37 @@ def fit_seeds(
         # Irregular steps: a discrete-time model takes each transition's dt as an input (the NODE integrates over it).
         codec_cfg = replace(codec_cfg, dt_input=True)
         log.info("%s: the training data hold irregular steps: dt is an input", name)
+    return fit_windows(name, arch, codec_cfg, cfg, _windows(fit_part, length, "train split"), _windows(val_part, length, "validation split"),
+                       _test_windows(test_table, length), one_step[0], one_step[2][:, 0], seeds, out_dir, device, workers, progress,
+                       init=init, resample=resample)
+
+
+def fit_windows(
+    name: str,
+    arch: dict[str, Any],
+    codec_cfg: CodecConfig,
+    cfg: TrainConfig,
+    train_w: tuple[np.ndarray, np.ndarray, np.ndarray],
+    val_w: tuple[np.ndarray, np.ndarray, np.ndarray],
+    test_w: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    one_step: np.ndarray,
+    one_step_dt: np.ndarray,
+    seeds: list[int],
+    out_dir: str | Path,
+    device: torch.device,
+    workers: int = 1,
+    progress: bool = True,
+    *,
+    init: list[dict[str, torch.Tensor]] | None = None,
+    resample: bool = False,
+) -> list[SeedResult]:
+    """``fit_seeds`` from windows already cut: (states (N, L + 1, D), actions (N, L), steps (N, L)) for training and
+    validation, test windows by start distribution, and the (N, 2, D) one-step pairs (with their (N,) steps) whose
+    statistics normalise the codec. The cross-plant study cuts its own (nodempc.studies.plants)."""
     common = {
-        "name": name, "arch": arch, "codec_cfg": codec_cfg, "cfg": cfg,
-        "train_w": _windows(fit_part, length, "train split"), "val_w": _windows(val_part, length, "validation split"),
-        "test_w": _test_windows(test_table, length),
-        "one_step": one_step[0],  # (N, 2, 4): normalisation statistics from training data only
-        "one_step_dt": one_step[2][:, 0],
+        "name": name, "arch": arch, "codec_cfg": codec_cfg, "cfg": cfg, "train_w": train_w, "val_w": val_w, "test_w": test_w,
+        "one_step": one_step,  # (N, 2, D): normalisation statistics from training data only
+        "one_step_dt": one_step_dt,
         "out_dir": Path(out_dir), "device": str(device),
     }
     Path(out_dir).mkdir(parents=True, exist_ok=True)

@@ -177,7 +177,10 @@ def summarize(episodes: list[Episode]) -> dict[str, Any]:
     return summarize_seeds([episodes])
 
 
-def summarize_seeds(by_seed: Sequence[list[Episode]], seeds: Sequence[int] | None = None) -> dict[str, Any]:
+Success = Callable[[Episode], bool]  # an episode -> whether it met its plant's goal (default: ``terminated``, Acrobot's line)
+
+
+def summarize_seeds(by_seed: Sequence[list[Episode]], seeds: Sequence[int] | None = None, success: Success | None = None) -> dict[str, Any]:
     """The mpc.json entry of a controller, a learned one with its model ``seeds`` on the same episode seeds.
 
     Each episode is averaged over the model seeds first, so ``episodes`` is the number of episode seeds and the
@@ -185,12 +188,18 @@ def summarize_seeds(by_seed: Sequence[list[Episode]], seeds: Sequence[int] | Non
     seed's own success rate, mean steps and return, with their standard deviations over seeds; ``outcomes`` every
     episode. Episodes that never reach the line count the steps they ran (the cap). The comparisons with the
     oracle and between architectures are added by ``compare_entries``.
+
+    ``success``: another plant's goal (``outcomes`` then holds it as ``success``, beside ``terminated``).
     """
     out = outcomes(by_seed, seeds)
-    arrays = {k: np.array(out[k], dtype=np.float64) for k in ("steps", "terminated", "return")}
-    summary: dict[str, Any] = {**_summary(arrays["steps"], arrays["terminated"], arrays["return"]), "model_seeds": len(by_seed)}
+    hit = success or (lambda e: bool(e.terminated))
+    if success is not None:
+        out["success"] = [[bool(success(e)) for e in eps] for eps in by_seed]
+    arrays = {k: np.array(out[k], dtype=np.float64) for k in ("steps", "terminated", "return", *(["success"] if success else []))}
+    summary: dict[str, Any] = {**_summary(arrays["steps"], arrays["success" if success else "terminated"], arrays["return"]),
+                               "model_seeds": len(by_seed)}
     if seeds is not None:
-        per_seed = [{"seed": int(k), "episodes": len(eps), "success_rate": float(np.mean([e.terminated for e in eps])),
+        per_seed = [{"seed": int(k), "episodes": len(eps), "success_rate": float(np.mean([hit(e) for e in eps])),
                      "mean_steps": float(np.mean([e.steps for e in eps])), "mean_return": float(np.mean([e.ret for e in eps]))}
                     for k, eps in zip(seeds, by_seed, strict=True)]
         summary["per_seed"] = per_seed

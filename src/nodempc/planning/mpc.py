@@ -292,7 +292,8 @@ class MPCController:
         for length in np.unique(lengths):
             sel = np.flatnonzero(lengths == length)
             hist = [self._history[rows[j]] for j in sel]
-            s = torch.tensor(np.array([[x for x, _ in h] for h in hist]).reshape(len(sel), length, self._state_dim), dtype=self.dynamics.dtype, device=self.device)
+            s = np.array([[x for x, _ in h] for h in hist]).reshape(len(sel), length, self._state_dim)
+            s = torch.tensor(s, dtype=self.dynamics.dtype, device=self.device)
             a = torch.tensor(np.array([[u for _, u in h] for h in hist]).reshape(len(sel), length), dtype=self.action_dtype, device=self.device)
             h = self.dynamics.context(s, a)  # (k, hidden)
             out = h.new_zeros((len(rows), *h.shape[1:])) if out is None else out

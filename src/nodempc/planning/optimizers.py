@@ -192,7 +192,7 @@ def colored_noise(beta: float, n: int, horizon: int, generator: torch.Generator,
     coloured noise, Pinneri et al. 2020): beta 0 is white; beta 2 wanders slowly, as a torque held for a while does.
 
     Drawn in the frequency domain (amplitudes f^(-beta / 2), the lowest frequency standing in for f = 0), then
-    scaled by the series' standard deviation implied by those amplitudes.
+    divided by the standard deviation those amplitudes give each step (exactly: tests/test_plant_study.py).
     """
     if beta == 0 or horizon < 2:
         return torch.randn(n, horizon, generator=generator, dtype=dtype)
@@ -206,9 +206,12 @@ def colored_noise(beta: float, n: int, horizon: int, generator: torch.Generator,
     if horizon % 2 == 0:  # the Nyquist bin is real
         imag[:, -1] = 0.0
         real[:, -1] *= 2**0.5
-    power = amp.clone()
-    power[-1] *= (1 + horizon % 2) / 2
-    sigma = 2 * torch.sqrt((power**2).sum()) / horizon
+    # Each step's variance after irfft: (2 a_0^2 + 4 sum of the complex bins' a_k^2 + 2 a_Nyquist^2) / horizon^2.
+    weight = torch.full_like(amp, 4.0)
+    weight[0] = 2.0
+    if horizon % 2 == 0:
+        weight[-1] = 2.0
+    sigma = torch.sqrt((weight * amp**2).sum()) / horizon
     return torch.fft.irfft(torch.complex(real, imag), n=horizon) / sigma
 
 
