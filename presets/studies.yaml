@@ -38,3 +38,8 @@ pixels:
     train_episodes: 400             # the frames stage renders these (its DVC params): dvc repro frames
     test_episodes: 100
     seeds: 3
+plants:
+  doc: "More plants: Pendulum-v1 (continuous torque, GaussianCEM), CartPole-v1 and MountainCar-v0 through the pipeline's collect, split, train (GRU, MLP, NODE with the mechanical prior; 3 seeds), MPC on the real environments (oracle and every model seed, paired episodes) and the valid horizon along the oracle's trajectories; Acrobot's row is the root pipeline's own"
+  module: nodempc.studies.plants    # not a DVC experiment: `python -m nodempc.studies.plants run` (make plants)
+  study:                            # overrides of nodempc.studies.plants.StudyConfig; a plant's name holds its PlantSettings overrides
+    seeds: 3
