@@ -7,7 +7,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := 1
 
-.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl status planners server push pull observe pixels
+.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl status planners server push pull observe pixels plants
 
 venv: $(STAMP)
 
@@ -138,4 +138,10 @@ pixels: venv
 	$(RUN) python -m nodempc.studies.pixels run --jobs 2
 	$(RUN) python benchmarks/pixels_latency.py
 	$(RUN) python benchmarks/pixels_horizon.py
+	$(RUN) dvc repro report
+
+# The cross-plant study (presets/studies.yaml, entry plants): Pendulum-v1, CartPole-v1 and MountainCar-v0 through the same
+# models, trainer and planner (3 seeds each), into presets/results/plants.json; the report shows it beside Acrobot's row.
+plants: venv
+	$(RUN) python -m nodempc.studies.plants run --jobs 2
 	$(RUN) dvc repro report

@@ -548,6 +548,8 @@ stages:
       - src/nodempc/studies/pixels.py
       - src/nodempc/studies/pixels_pyfunc.py
       - src/nodempc/studies/pixels_cache.py
+      - src/nodempc/report/from_plants.py
+      - src/nodempc/studies/plants.py
       - src/nodempc/report/tasks.py
       - src/nodempc/studies/__init__.py
       - src/nodempc/studies/mbrl.py

@@ -19,6 +19,7 @@ from nodempc.plants.acrobot import DT
 from nodempc.report import continuous as report_continuous
 from nodempc.report import datasize as report_data
 from nodempc.report import from_pixels as report_pixels
+from nodempc.report import from_plants as report_plants
 from nodempc.report import hidden as report_hidden
 from nodempc.report import loop as report_loop
 from nodempc.report import observe as report_observe
@@ -77,8 +78,10 @@ def main(params: Params, args: argparse.Namespace) -> None:
                                             {m: horizon[m] for m in params.models if m in horizon},
                                             read_metrics(observe) if observe.is_file() else None, DT, params.horizon.steps,
                                             read_metrics(by_start) if by_start.is_file() else None)
+        plants = Path(args.presets) / "plants.json"  # the cross-plant study's (make plants)
+        more_plants = report_plants.section(read_metrics(plants) if plants.is_file() else None, os.path.relpath(args.presets, out.parent))
         text = render(params.model_dump(), train, horizon, mpc, figures=figures, presets=section,
-                      continuous=[*continuous, *suite, *data, *hidden, *from_pixels])
+                      continuous=[*continuous, *suite, *data, *hidden, *from_pixels, *more_plants])
         write_text(out, text)
         run.log_artifact(out)
         run.log_artifact(out.parent / "figures" / "learning_curves.png", "figures")

@@ -9,7 +9,7 @@ import yaml
 from nodempc.data.codec import Codec, state_features
 from nodempc.models import build_model
 from nodempc.models.training import load_checkpoint, save_checkpoint
-from nodempc.planning.episodes import run_episodes
+from nodempc.planning.episodes import Episode, run_episodes, summarize_seeds
 from nodempc.planning.mpc import MPCController, PlantDynamics
 from nodempc.planning.optimizers import CEM, GaussianCEM, colored_noise
 from nodempc.planning.plant_goals import COSTS, SUCCESS
@@ -87,7 +87,7 @@ def test_colored_noise_has_unit_variance_and_red_spectrum():
     assert lag1(red) > 0.7 > 0.1 > abs(lag1(white))
 
 
-@pytest.mark.parametrize("plant", [pendulum, mountain_car], ids=lambda p: p.NAME)
+@pytest.mark.parametrize("plant", PLANTS, ids=lambda p: p.NAME)
 def test_the_oracle_runs_the_real_environment(plant):
     """run_episodes steps the plant's Gymnasium env; its recorded states are the plant's own steps of the actions it took."""
     opt = GaussianCEM(16, 2, 0.25, 0.7, -2, 2) if plant is pendulum else CEM(16, 2, 0.25, 0.7, 0.05)
@@ -133,3 +133,15 @@ def test_config_errors_name_the_key(tmp_path):
     cfg = study.load_config(f)
     assert cfg.seeds == 2 and cfg.settings["mountain_car"].planner["horizon"] == 9
     assert cfg.settings["mountain_car"].planner["samples"] == study.DEFAULTS["mountain_car"].planner["samples"]
+
+
+def test_a_plants_own_success_test_counts_in_the_summary():
+    def ep(seed, steps, terminated):
+        return Episode(seed, np.zeros((steps + 1, 2)), np.zeros(steps, dtype=np.int64), float(steps), terminated)
+
+    by_seed = [[ep(0, 500, False), ep(1, 20, True)], [ep(0, 500, False), ep(1, 500, False)]]
+    balanced = lambda e: e.steps >= 500 and not e.terminated  # noqa: E731 (CartPole's test)
+    s = summarize_seeds(by_seed, [0, 1], success=balanced)
+    assert s["outcomes"]["success"] == [[True, False], [True, True]] and s["outcomes"]["terminated"] == [[False, True], [False, False]]
+    assert s["success_rate"] == 0.75 and [d["success_rate"] for d in s["per_seed"]] == [0.5, 1.0]
+    assert summarize_seeds(by_seed, [0, 1])["success_rate"] == 0.25  # Acrobot's: terminated

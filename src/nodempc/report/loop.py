@@ -24,7 +24,7 @@ from nodempc.report.tables import table
 
 # The entry points of the results this report judges current or stale (its stage depends on their code: dvc.yaml).
 JUDGED = ("nodempc.studies.mbrl", "benchmarks/dqn.py", "nodempc.studies.observe", "nodempc.studies.pixels",
-          "benchmarks/pixels_latency.py", "benchmarks/pixels_horizon.py", PIPELINE)
+          "benchmarks/pixels_latency.py", "benchmarks/pixels_horizon.py", "nodempc.studies.plants", PIPELINE)
 BUDGETS = (250, 500, 1000, 2000, 5000, 10_000)  # training transitions at which the curves are read
 VERSUS_BUDGETS = (500, 1000, 2000)
 MAX_STEPS = 500  # Acrobot-v1's episode cap: returns lie in [-500, 0]  # where the loop is held against the low-budget model-free agents

@@ -38,11 +38,12 @@ RECORDED = {
     "benchmarks/pixels_latency.json": False,
     "benchmarks/pixels_horizon.json": False,
     "benchmarks/observe_lr.json": False,
+    "presets/results/plants.json": False,
 }
 # The entry points those records name: the report's stage depends on their code (it says which results are stale).
 ENTRIES = ("nodempc.studies.mbrl", "benchmarks/dqn.py", "benchmarks/loop_tuning.py", "nodempc.studies.datasize",
            "benchmarks/planners.py", "nodempc.studies.observe", "nodempc.studies.pixels",
-           "benchmarks/observe_lr.py", "benchmarks/pixels_latency.py", "benchmarks/pixels_horizon.py")
+           "benchmarks/observe_lr.py", "benchmarks/pixels_latency.py", "benchmarks/pixels_horizon.py", "nodempc.studies.plants")
 EXPORTS = Path("presets/results")
 
 
