@@ -20,6 +20,7 @@ PLANTS = ("acrobot", "pendulum", "cartpole", "mountain_car")
 TITLES = {"acrobot": "Acrobot-v1", "pendulum": "Pendulum-v1", "cartpole": "CartPole-v1", "mountain_car": "MountainCar-v0"}
 CONTROLLERS = ("oracle", "gru", "mlp", "node")
 LABELS = {"oracle": "oracle", "gru": "GRU", "mlp": "MLP", "node": "NODE"}
+DT = {"acrobot": 0.2, "pendulum": 0.05, "cartpole": 0.02, "mountain_car": None}  # [s] a step; MountainCar's map has no time unit
 SUCCESS = {"acrobot": "the tip above the line within 500 steps", "pendulum": "within 0.1 rad of upright for the last 50 of 200 steps",
            "cartpole": "500 steps balanced", "mountain_car": "the goal within 200 steps"}
 
@@ -28,15 +29,26 @@ def _f(x: Any, fmt: str) -> str:
     return "-" if x is None else f"{x:{fmt}}"
 
 
-def _verdict(d: Mapping[str, Any] | None, unit: str, fmt: str = "+.1f") -> str:
-    """A seed-level comparison: its verdict, the difference and the seed-level 95% CI."""
+def _verdict(d: Mapping[str, Any] | None, unit: str, scale: float = 1.0, fmt: str = "+.1f") -> str:
+    """A seed-level comparison: its verdict, the difference and the seed-level 95% CI, each times ``scale`` (a negative
+    scale turns a difference of minus the return into one of the return, its interval's ends swapped)."""
     if not d or "verdict" not in d:
         return "-"
     seed = d.get("seed_level", {})
     diff = seed.get("mean_diff", d.get("mean_diff", d.get("mean_diff_steps")))
-    lo, hi = seed.get("ci95") or (None, None)
+    lo, hi = sorted(scale * x for x in seed["ci95"]) if seed.get("ci95") else (None, None)
     ci = f" [{lo:{fmt}}, {hi:{fmt}}]" if lo is not None else ""
-    return f"{d['verdict']}: {diff:{fmt}} {unit}{ci}" if diff is not None else d["verdict"]
+    return f"{d['verdict']}: {scale * diff:{fmt}} {unit}{ci}" if diff is not None else d["verdict"]
+
+
+def _horizon(plant: str, h: Mapping[str, Any]) -> str:
+    """A valid horizon in seconds (in steps for MountainCar, whose map has no time unit), with the share of starts at the cap."""
+    if not h:
+        return "-"
+    cens = f", {h['censored']:.0%} at the cap" if h.get("censored") else ""
+    if DT.get(plant) is None:
+        return f"{h.get('valid_horizon_steps', h['valid_horizon_s']):.0f} steps{cens}"
+    return f"{h['valid_horizon_s']:.2f} s{cens}"
 
 
 def _zoo(plants: Mapping[str, Any], plant: str) -> str:
@@ -56,7 +68,7 @@ def _rows(plants: Mapping[str, Any], plant: str) -> list[list[str]]:
         h = horizon.get(model, {})
         label = LABELS[model] + (f" ({cost})" if cost else "")
         out.append([TITLES[plant] if not out else "", label, e.get("knows", "-"), ci_cell(e, "success_rate", ".0%"),
-                    ci_cell(e, "mean_return", ".1f"), _f(e.get("mean_steps"), ".1f"), _f(h.get("valid_horizon_s"), ".2f"),
+                    ci_cell(e, "mean_return", ".1f"), _f(e.get("mean_steps"), ".1f"), _horizon(plant, h),
                     f"{e.get('seeds', 1)} x {e.get('episodes', '?')}", _zoo(plants, plant) if not out else ""])
     return out
 
@@ -66,10 +78,11 @@ def prior(plants: Mapping[str, Any], plant: str) -> str:
     node = plants.get(plant, {}).get("node", {})
     control = node.get("paired_vs", {})
     horizon = plants.get("horizon_vs_node", {}).get(plant, {})
+    dt = DT.get(plant)
     parts = []
     for other in ("mlp", "gru"):
-        c = _verdict(control.get(other), "in minus the return")
-        h = _verdict(horizon.get(other), "steps of valid horizon")
+        c = _verdict(control.get(other), "in return", -1.0)  # the comparison is of minus the return: lower is better
+        h = _verdict(horizon.get(other), "s of valid horizon", dt, "+.2f") if dt else _verdict(horizon.get(other), "steps of valid horizon")
         parts.append(f"vs the {LABELS[other]}: control {c}; prediction {h}")
     return f"**{TITLES[plant]}**, the NODE " + "; ".join(parts) + "."
 
@@ -113,14 +126,15 @@ def section(plants: Mapping[str, Any] | None, folder: str) -> list[str]:
              + "). The valid horizon: open-loop prediction along the oracle's evaluation trajectories until the largest position "
              "error passes 8% of its range (Acrobot's: the energy-bounded set, 0.5 rad). \"knows\": what the cost reads beyond "
              "the reward (physics: the true dynamics or its energy).", "",
-             table(["plant", "controller", "knows", "success", "mean return", "mean steps", "valid horizon [s]", "seeds x episodes",
+             table(["plant", "controller", "knows", "success", "mean return", "mean steps", "valid horizon", "seeds x episodes",
                     "RL Zoo (return, transitions)"], [r for p in present for r in _rows(plants, p)]), ""]
     if data:
         lines += ["Transitions each learned model trained on (random actions, 80/20 split by episode): "
                   + ", ".join(f"{TITLES[p]} {d['train_transitions']:,} of {d['transitions']:,}" for p, d in data.items()) + ".", ""]
-    lines += ["**Where the NODE's prior pays** (its figure minus the other model's over model seeds, [95% CI], Holm over each "
-              "plant's family; \"better\": the NODE plans to a higher return or predicts longer):", ""]
-    lines += [prior(plants, p) for p in present if p != "acrobot"] + [""]
+    lines += ["**Where the NODE's prior pays** (the NODE's return or valid horizon minus the other model's, over model seeds, "
+              "[95% CI], Holm over each plant's family; \"better\": the NODE plans to a higher return or predicts longer; a horizon at "
+              "the cap is censored, so two models both there compare as equal without saying how far either would go):", ""]
+    lines += [f"- {prior(plants, p)}" for p in present if p != "acrobot"] + [""]
     met = targets(plants)
     if met:
         lines += ["**Targets** (issue 29):", "", *met, ""]
