@@ -5,9 +5,8 @@ For each plant (``nodempc.plants``), the same steps as the root pipeline runs fo
 * collect: episodes of random actions (uniform over the plant's actions or its torque box) from a mixture of
   Gymnasium's reset and a coverage box, through the plant's batched dynamics (``env.step`` to ~1e-12,
   tests/test_plants.py), each ended at the plant's termination; split by episode into training and held-out;
-* train: GRU, MLP and NODE (the mechanical prior: every plant here is mechanical), and the NODE without the prior
-  (``node_free``), once per model seed, with the pipeline's trainer (``models.fit.fit_windows``) on the plant's codec
-  (its angles, its actions);
+* train: GRU, MLP and NODE (the mechanical prior: every plant here is mechanical) once per model seed, with the
+  pipeline's trainer (``models.fit.fit_windows``) on the plant's codec (its angles, its actions);
 * mpc: the oracle (the plant's own dynamics, ``PlantDynamics``) and every learned model seed plan with the same
   sampling planner (categorical CEM, or ``GaussianCEM`` for Pendulum's torque) and cost (``planning.plant_goals``)
   on the same evaluation episodes of the real Gymnasium environment (paired); ``success_rate`` is the plant's own
@@ -16,7 +15,7 @@ For each plant (``nodempc.plants``), the same steps as the root pipeline runs fo
 * horizon: open-loop prediction along the oracle's evaluation trajectories (the states control visits), on their
   own actions, from every ``predict_every``-th step; the valid horizon is when the largest position error first
   passes ``threshold`` of that position's range (Acrobot's 0.5 rad is 0.08 of its 2 pi), compared at seed level
-  (``horizon.compare_models``, the NODE against each other model, the NODE without its prior included).
+  (``horizon.compare_models``, the NODE against each other model).
 
 Acrobot's row is the root pipeline's own (``metrics/mpc.json``, ``metrics/horizon.json``): the study reads it, it does
 not rerun it. Settings are ``PlantSettings`` per plant, overridden by ``presets/studies.yaml``'s ``plants.study`` (one
@@ -57,10 +56,7 @@ ENTRY = "src/nodempc/studies/plants.py"
 SUMMARY = Path("presets/results/plants.json")
 CACHE = Path("data/plants")
 PLANT_NAMES = ("pendulum", "cartpole", "mountain_car")
-MODELS = ("gru", "mlp", "node", "node_free")
-# A study model -> the registered architecture it trains (models.MODELS): ``node_free`` is the NODE without the mechanical
-# prior (its field outputs every rate), which separates the prior from the continuous-time integration.
-ARCHITECTURE = {"gru": "gru", "mlp": "mlp", "node": "node", "node_free": "node"}
+MODELS = ("gru", "mlp", "node")
 REFERENCE = "oracle"
 
 # Published scores of RL Baselines3 Zoo, as issue 29 quotes them: plant -> (agent, mean return, env transitions it
@@ -93,8 +89,7 @@ class PlantSettings:
     predict_every: int = 10  # [steps] between prediction starts along each oracle episode
     threshold: float = 0.08  # of each position's range: the valid horizon's error bound
     arch: dict[str, dict[str, Any]] = field(default_factory=lambda: {
-        "gru": {"hidden_size": 64, "head": [64]}, "mlp": {"hidden": [128, 128]}, "node": {"hidden": [128, 128]},
-        "node_free": {"hidden": [128, 128], "mechanical_prior": False}})
+        "gru": {"hidden_size": 64, "head": [64]}, "mlp": {"hidden": [128, 128]}, "node": {"hidden": [128, 128]}})
 
 
 _DISCRETE = {"samples": 50, "iterations": 3, "elite_fraction": 0.2, "smoothing": 0.7, "prob_floor": 0.02}
@@ -252,14 +247,14 @@ def _init_worker() -> None:
 
 
 def _window_length(name: str, s: PlantSettings) -> int:
-    return s.window if ARCHITECTURE[name] == "gru" else 1
+    return s.window if name == "gru" else 1
 
 
 def _arch(name: str, s: PlantSettings, plant: ModuleType) -> dict[str, Any]:
     arch = dict(s.arch.get(name, {}))
-    if ARCHITECTURE[name] == "gru":
+    if name == "gru":
         arch["window"] = s.window
-    if ARCHITECTURE[name] == "node":
+    if name == "node":
         arch["dt"] = plant.DT
     return arch
 
@@ -276,8 +271,8 @@ def train_plant(plant: ModuleType, cfg: StudyConfig, s: PlantSettings, train: Ep
         train_cfg = TrainConfig(iterations=s.iterations, batch_size=s.batch_size, lr=s.lr, eval_every=max(1, s.iterations // 10),
                                 log_every=max(1, s.iterations // 100))
         seeds = [cfg.data_seed + k for k in range(cfg.seeds)]
-        results = fit_windows(ARCHITECTURE[name], _arch(name, s, plant), codec_cfg, train_cfg, windows(kept, length, plant.DT),
-                              windows(val, length, plant.DT), {"all": windows(test, length, plant.DT)}, one[0], one[2][:, 0], seeds,
+        results = fit_windows(name, _arch(name, s, plant), codec_cfg, train_cfg, windows(kept, length, plant.DT), windows(val, length, plant.DT),
+                              {"all": windows(test, length, plant.DT)}, np.stack([one[0][:, 0], one[0][:, 1]], 1), one[2][:, 0], seeds,
                               out / name, torch.device("cpu"), workers=jobs, progress=False)
         records += [{"model": name, "seed": r.seed, "path": str(r.path), "best_iteration": r.result.best_iteration,
                      "best_val_loss": r.result.best_val_loss, "test_mse": r.test_mse["all"], "train_seconds": r.result.seconds,
@@ -426,10 +421,9 @@ def acrobot_row(metrics: Path = Path("metrics")) -> dict[str, Any]:
     control = {}
     for key, e in mpc.items():
         name, _, cost = key.partition("@")
-        if name in (REFERENCE, "gru", "mlp", "node") and cost in ("", "value"):
+        if name in (REFERENCE, *MODELS) and cost in ("", "value"):
             control[key] = {**{k: e[k] for k in keep if k in e}, "seeds": e.get("model_seeds", 1)}
-    horizon = {m: {"valid_horizon_s": hz[m]["energy_bounded"]["valid_horizon"] * 0.2, "set": "energy_bounded"} for m in ("gru", "mlp", "node")
-               if m in hz}
+    horizon = {m: {"valid_horizon_s": hz[m]["energy_bounded"]["valid_horizon"] * 0.2, "set": "energy_bounded"} for m in MODELS if m in hz}
     return {"control": control, "horizon": horizon, "source": ["metrics/mpc.json", "metrics/horizon.json"]}
 
 
