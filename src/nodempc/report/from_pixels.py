@@ -14,15 +14,12 @@ from typing import Any
 
 from nodempc.provenance import is_stale
 from nodempc.report.tables import ci_cell, table
+from nodempc.report.tables import fmt_or_dash as _f
+from nodempc.report.tables import verdict as _verdict
 
 MODELS = ("latent_ode", "gru", "mlp_stack")
 LABELS = {"latent_ode": "latent ODE", "gru": "GRU", "mlp_stack": "MLP on a frame stack"}
 SUCCESS_TARGET = 0.9  # swing-ups from pixels with the best model, no true state in the planner (issue 28)
-
-
-def _f(x: Any, fmt: str) -> str:
-    """``x`` formatted, or "-" where the file holds none (null, or NaN written as null)."""
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:{fmt}}"
 
 
 def _label(key: str) -> str:
@@ -33,17 +30,6 @@ def _label(key: str) -> str:
 def controllers(pixels: Mapping[str, Any]) -> list[str]:
     """The controller entries of pixels.json (``<model>`` for the headline cost, ``<model>@<cost>`` else), in the file's order."""
     return [k for k, v in pixels.items() if isinstance(v, Mapping) and "success_rate" in v]
-
-
-def _verdict(d: Mapping[str, Any] | None, unit: str, fmt: str = "+.1f") -> str:
-    """A seed-level comparison (``stats.between``/``stats.compare``): its verdict, the difference and its seed-level 95% CI."""
-    if not d or "verdict" not in d:
-        return "-"
-    seed = d.get("seed_level", {})
-    diff = seed.get("mean_diff", d.get("mean_diff", d.get("mean_diff_steps")))
-    lo, hi = seed.get("ci95") or (None, None)
-    ci = f" [{lo:{fmt}}, {hi:{fmt}}]" if lo is not None else ""
-    return f"{d['verdict']}: {diff:{fmt}} {unit}{ci}" if diff is not None else d["verdict"]
 
 
 def _source(pixels: Mapping[str, Any], folder: str) -> str:
@@ -182,7 +168,7 @@ def section(pixels: Mapping[str, Any] | None, figures: str, latency: Mapping[str
             spread = f" ({min(seeds):.1f}-{max(seeds):.1f})" if len(seeds) > 1 else ""
             cens = f", {p['censored']:.0%} at the cap" if p.get("censored") else ""
             rows.append([LABELS[m], f"{p['valid_horizon_s']:.1f} s{spread}{cens}", *[f"{p['angle_error_rad'][k]:.3f}" for k in steps],
-                         "reference" if m == "latent_ode" else _verdict(vs.get(m), "steps", "+.1f")])
+                         "reference" if m == "latent_ode" else _verdict(vs.get(m), "steps", fmt="+.1f")])
         threshold = pixels.get("provenance", {}).get("params", {}).get("threshold")
         lines += [f"**Prediction**, open loop from a history of frames, decoded to angles by the probe, on the held-out episodes: "
                   f"the valid horizon (until the mean angle error passes {threshold} rad; median over starts, mean over model seeds, "

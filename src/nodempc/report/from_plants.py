@@ -15,6 +15,8 @@ from typing import Any
 
 from nodempc.provenance import is_stale
 from nodempc.report.tables import ci_cell, table
+from nodempc.report.tables import fmt_or_dash as _f
+from nodempc.report.tables import verdict as _verdict
 
 PLANTS = ("acrobot", "pendulum", "cartpole", "mountain_car")
 TITLES = {"acrobot": "Acrobot-v1", "pendulum": "Pendulum-v1", "cartpole": "CartPole-v1", "mountain_car": "MountainCar-v0"}
@@ -23,22 +25,6 @@ LABELS = {"oracle": "oracle", "gru": "GRU", "mlp": "MLP", "node": "NODE"}
 DT = {"acrobot": 0.2, "pendulum": 0.05, "cartpole": 0.02, "mountain_car": None}  # [s] a step; MountainCar's map has no time unit
 SUCCESS = {"acrobot": "the tip above the line within 500 steps", "pendulum": "within 0.1 rad of upright for the last 50 of 200 steps",
            "cartpole": "500 steps balanced", "mountain_car": "the goal within 200 steps"}
-
-
-def _f(x: Any, fmt: str) -> str:
-    return "-" if x is None else f"{x:{fmt}}"
-
-
-def _verdict(d: Mapping[str, Any] | None, unit: str, scale: float = 1.0, fmt: str = "+.1f") -> str:
-    """A seed-level comparison: its verdict, the difference and the seed-level 95% CI, each times ``scale`` (a negative
-    scale turns a difference of minus the return into one of the return, its interval's ends swapped)."""
-    if not d or "verdict" not in d:
-        return "-"
-    seed = d.get("seed_level", {})
-    diff = seed.get("mean_diff", d.get("mean_diff", d.get("mean_diff_steps")))
-    lo, hi = sorted(scale * x for x in seed["ci95"]) if seed.get("ci95") else (None, None)
-    ci = f" [{lo:{fmt}}, {hi:{fmt}}]" if lo is not None else ""
-    return f"{d['verdict']}: {scale * diff:{fmt}} {unit}{ci}" if diff is not None else d["verdict"]
 
 
 def _horizon(plant: str, h: Mapping[str, Any]) -> str:
