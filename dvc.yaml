@@ -52,6 +52,8 @@ stages:
       - src/nodempc/tracking/timings.py
       - data/validated
     params:
+      - plant
+      - plants.${plant}
       - observe.kind
       - observe.noise
       - observe.drop
@@ -88,6 +90,8 @@ stages:
       - src/nodempc/tracking/timings.py
       - data/raw/transitions.parquet
     params:
+      - plant
+      - plants.${plant}
       - seed
       - split
     outs:
@@ -133,6 +137,8 @@ stages:
         - data/split/train.parquet
         - data/split/test.parquet
       params:
+        - plant
+        - plants.${plant}
         - seed
         - observe.kind
         - observe.noise
@@ -187,6 +193,7 @@ stages:
       - data/split/train.parquet
       - data/split/test.parquet
     params:
+      - plant
       - observe.kind
       - observe.noise
       - observe.drop
@@ -231,6 +238,7 @@ stages:
       - src/nodempc/data
       - src/nodempc/evaluation/__init__.py
       - src/nodempc/evaluation/horizon.py
+      - src/nodempc/evaluation/plant_horizon.py
       - src/nodempc/models/__init__.py
       - src/nodempc/models/base.py
       - src/nodempc/models/gru.py
@@ -243,6 +251,8 @@ stages:
       - src/nodempc/planning/fused.py
       - src/nodempc/planning/mpc.py
       - src/nodempc/planning/optimizers.py
+      - src/nodempc/planning/plant_control.py
+      - src/nodempc/planning/plant_goals.py
       - src/nodempc/plants
       - src/nodempc/report/__init__.py
       - src/nodempc/report/plotting.py
@@ -251,6 +261,8 @@ stages:
       - src/nodempc/tracking/timings.py
       - data/models
     params:
+      - plant
+      - plants.${plant}
       - observe.kind
       - observe.noise
       - observe.drop
@@ -365,6 +377,8 @@ stages:
       - src/nodempc/planning/knowledge.py
       - src/nodempc/planning/mpc.py
       - src/nodempc/planning/optimizers.py
+      - src/nodempc/planning/plant_control.py
+      - src/nodempc/planning/plant_goals.py
       - src/nodempc/plants
       - src/nodempc/report/__init__.py
       - src/nodempc/report/plotting.py
@@ -374,6 +388,8 @@ stages:
       - data/models
       - data/value
     params:
+      - plant
+      - plants.${plant}
       - observe.kind
       - observe.noise
       - observe.drop
@@ -589,6 +605,8 @@ stages:
       - metrics/figures/rates
       - metrics/figures/tasks
     params:
+      - plant
+      - plants.${plant}
       - stats
       - models
       - report

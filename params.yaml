@@ -2,6 +2,10 @@
 # an unknown key, a wrong type or an out-of-range value stops the run with one line naming it, outputs untouched.
 # Written in the form `dvc exp run -S` writes back (block lists, empty = null), so setting one key changes one line.
 seed: 0                      # shared seed: data, split, model init and batches (train uses seed, seed+1, ...)
+plant: acrobot               # acrobot (Acrobot-v1) | pendulum (Pendulum-v1) | cartpole (CartPole-v1) | mountain_car (MountainCar-v0).
+                             # Another plant runs collect, split, train, horizon and mpc on its settings (plants.<plant>) and its
+                             # own goal (mpc.cost.kind: goal); the Acrobot-only stages (value, horizon_dt, rates, tasks) are off.
+                             # `python -m nodempc.studies.presets run pendulum` sets it all (presets/studies.yaml; docs/plants.md)
 models:                      # transition models to train (stages train@<model>), evaluate and control with
 - gru
 - mlp
@@ -253,3 +257,8 @@ observe:                     # what the models and controllers are shown of the 
   speed_scale: 40.0          # [m/s^2] the shaping cost's weight of tip speed against height
 report:
   title: 'nodempc: learned-dynamics MPC on Acrobot-v1'
+plants:                      # another plant's settings: overrides of nodempc.plants.settings.DEFAULTS[<plant>], key by key
+  acrobot: {}                # (keys: episodes, episode_length, reset_fraction, cover, iterations, planner, predict_steps,
+  pendulum: {}               # test_fraction, val_fraction, batch_size, lr, window, predict_every, threshold, arch).
+  cartpole: {}               # Acrobot's settings are the sections above. Of the rest, another plant's stages read only
+  mountain_car: {}           # seed, models, train.common.seeds and workers, mpc.controllers, episodes, seed, threads and stats

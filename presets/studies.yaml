@@ -38,8 +38,42 @@ pixels:
     train_episodes: 400             # the frames stage renders these (its DVC params): dvc repro frames
     test_episodes: 100
     seeds: 3
+pendulum:
+  doc: "Pendulum-v1 through the root pipeline (plant: pendulum): collect, split, train (GRU, MLP, NODE with the mechanical prior; 3 seeds), the valid horizon along the oracle's episodes and MPC on the real environment with the plant's own goal, on its settings (params.yaml plants.pendulum); the Acrobot-only stages off. The plants study runs the same steps for every plant at once"
+  set:
+    plant: pendulum
+    mpc.controllers: [oracle, gru, mlp, node]
+    mpc.cost.kind: goal
+    mpc.extra_costs: []
+    mpc.rates: []
+    horizon.dts: []
+    tasks.suite: []
+    train.common.seeds: 3
+cartpole:
+  doc: "CartPole-v1 through the root pipeline (plant: cartpole): collect, split, train (GRU, MLP, NODE with the mechanical prior; 3 seeds), the valid horizon along the oracle's episodes and MPC on the real environment with the plant's own goal, on its settings (params.yaml plants.cartpole); the Acrobot-only stages off. The plants study runs the same steps for every plant at once"
+  set:
+    plant: cartpole
+    mpc.controllers: [oracle, gru, mlp, node]
+    mpc.cost.kind: goal
+    mpc.extra_costs: []
+    mpc.rates: []
+    horizon.dts: []
+    tasks.suite: []
+    train.common.seeds: 3
+mountain_car:
+  doc: "MountainCar-v0 through the root pipeline (plant: mountain_car): collect, split, train (GRU, MLP, NODE with the mechanical prior; 3 seeds), the valid horizon along the oracle's episodes and MPC on the real environment with the plant's own goal, on its settings (params.yaml plants.mountain_car); the Acrobot-only stages off. The plants study runs the same steps for every plant at once"
+  set:
+    plant: mountain_car
+    mpc.controllers: [oracle, gru, mlp, node]
+    mpc.cost.kind: goal
+    mpc.extra_costs: []
+    mpc.rates: []
+    horizon.dts: []
+    tasks.suite: []
+    train.common.seeds: 3
 plants:
   doc: "More plants: Pendulum-v1 (continuous torque, GaussianCEM), CartPole-v1 and MountainCar-v0 through the pipeline's collect, split, train (GRU, MLP, NODE with the mechanical prior; 3 seeds), MPC on the real environments (oracle and every model seed, paired episodes) and the valid horizon along the oracle's trajectories; Acrobot's row is the root pipeline's own"
   module: nodempc.studies.plants    # not a DVC experiment: `python -m nodempc.studies.plants run` (make plants)
-  study:                            # overrides of nodempc.studies.plants.StudyConfig; a plant's name holds its PlantSettings overrides
+  study:                            # overrides of nodempc.studies.plants.StudyConfig (plants, models, seeds, episodes, episode_seed,
+                                    # data_seed); a plant's settings are params.yaml's plants.<plant>, as the pipeline's
     seeds: 3

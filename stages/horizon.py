@@ -14,13 +14,13 @@ from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, flatten
 from nodempc.data import sample_starts
-from nodempc.evaluation import belief_horizon
+from nodempc.evaluation import belief_horizon, plant_horizon
 from nodempc.evaluation import horizon as evaluation
 from nodempc.io import write_json
 from nodempc.models.belief_fit import load_history_models
 from nodempc.models.belief_training import REFERENCE
-from nodempc.models.training import load_trained
-from nodempc.planning import make_controller
+from nodempc.models.training import load_trained, seed_files
+from nodempc.planning import make_controller, plant_control
 from nodempc.planning.episodes import closed_loop_true
 from nodempc.report import plotting
 
@@ -86,7 +86,43 @@ def main_history(params: Params, args: argparse.Namespace) -> None:
         log.info("read %s; wrote %s and figures in %s", args.models, args.metrics, args.figures)
 
 
+def main_plant(params: Params, args: argparse.Namespace) -> None:
+    """Another plant: every model seed predicts open loop along the oracle's episodes (``plants.<plant>.predict_seed + i``)
+    on their own actions, from every ``predict_every``-th step, until its largest position error passes ``threshold`` of
+    the position's range (``evaluation.plant_horizon``); the NODE is compared with each other model over model seeds."""
+    s = params.plant_settings()
+    files = {m: seed_files(args.models, m) for m in params.models}
+    with tracking.stage_run("horizon", params.model_dump()) as run:
+        run.log_params(flatten({"seed": params.seed, "plant": params.plant, "models": params.models, "stats": params.stats.model_dump(),
+                                "plants": {params.plant: {k: getattr(s, k) for k in PLANT_KEYS}}}))
+        oracle = plant_horizon.oracle_episodes(params.plant, s)
+        items = [(params.plant, s, m, params.seed + k, str(f), oracle) for m in params.models for k, f in enumerate(files[m])]
+        preds = plant_control.run_all(plant_horizon.predict_one, items, 1)
+        by_model = plant_horizon.by_model(preds, params.models)
+        rows = plant_horizon.horizon_rows(params.plant, s, by_model)
+        results: dict[str, dict[str, dict]] = {m: {"oracle_trajectories": {"plant": params.plant, **row}} for m, row in rows.items()}
+        if "node" in by_model and len(by_model) > 1:
+            vs = evaluation.compare_models({"oracle_trajectories": by_model}, "node", margin_fraction=params.stats.equivalence_margin,
+                                           alpha=params.stats.alpha, resamples=params.stats.bootstrap, seed=params.seed)
+            results["node"]["oracle_trajectories"]["paired_vs"] = vs["oracle_trajectories"]
+        write_json(args.metrics, results)
+        unit = "s" if params.plant != "mountain_car" else "steps"
+        plotting.plant_horizons(rows, params.plant, unit, Path(args.figures) / "valid_horizon.png")
+        for m, row in rows.items():
+            log.info("%s %s: valid horizon %.1f steps (%.0f%% of %d starts at the %d-step cap)", params.plant, m, row["valid_horizon_steps"],
+                     100 * row["censored"], row["starts"], s.predict_steps)
+            run.log_metrics({f"horizon/{m}/{k}": v for k, v in row.items() if isinstance(v, int | float)})
+        run.log_artifact(args.metrics)
+        run.log_artifact(Path(args.figures) / "valid_horizon.png", "figures")
+        log.info("read %s; wrote %s and figures in %s", args.models, args.metrics, args.figures)
+
+
+PLANT_KEYS = ("predict_steps", "predict_every", "predict_episodes", "predict_seed", "threshold", "window")
+
+
 def main(params: Params, args: argparse.Namespace) -> None:
+    if params.plant != "acrobot":
+        return main_plant(params, args)
     if params.observe.partial:
         return main_history(params, args)
     h = params.horizon

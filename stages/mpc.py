@@ -20,10 +20,10 @@ from nodempc.config import Params, flatten
 from nodempc.io import write_json
 from nodempc.models.belief_fit import load_history_models
 from nodempc.models.belief_training import REFERENCE
-from nodempc.models.training import load_trained
+from nodempc.models.training import load_trained, seed_files
 from nodempc.models.value import VALUE_FILE, ValueFunction
 from nodempc.observation import Observed
-from nodempc.planning import RandomController, controller_variants, make_controller, make_optimizer, paired_reference
+from nodempc.planning import RandomController, controller_variants, make_controller, make_optimizer, paired_reference, plant_control
 from nodempc.planning.belief_mpc import KNOWS, BeliefMPC
 from nodempc.planning.episodes import compare_entries, latency, render_gif, run_episodes, summarize, summarize_seeds
 from nodempc.planning.knowledge import knows
@@ -98,7 +98,43 @@ def main_history(params: Params, args: argparse.Namespace) -> None:
         log.info("read %s; wrote %s and figures in %s", args.models, args.metrics, args.figures)
 
 
+def main_plant(params: Params, args: argparse.Namespace) -> None:
+    """Another plant: the oracle and every model seed plan with the plant's planner (``plants.<plant>.planner``) and goal
+    on the same episodes of its real environment (seeds ``mpc.seed + i``: paired), in ``mpc.threads`` processes of one
+    torch thread each; each model is held to the oracle and the NODE to the others over model seeds, on minus the return."""
+    s, p = params.plant_settings(), params.mpc
+    learned = [c for c in p.controllers if c in params.models]
+    files = {m: seed_files(args.models, m) for m in learned}
+    seeds = list(range(p.seed, p.seed + p.episodes))
+    items = [(params.plant, s, name, 0, None, seeds) for name in p.controllers if name == plant_control.REFERENCE]
+    items += [(params.plant, s, m, params.seed + k, str(f), seeds) for m in learned for k, f in enumerate(files[m])]
+    with tracking.stage_run("mpc", params.model_dump()) as run:
+        run.log_params(flatten({"plant": params.plant, "models": params.models,
+                                "mpc": {k: getattr(p, k) for k in ("controllers", "episodes", "seed", "threads")},
+                                "plants": {params.plant: {"planner": s.planner}}, "stats": params.stats.model_dump()}))
+        controls = plant_control.run_all(plant_control.control_one, items, p.threads)
+        summary = plant_control.summarize_controls(params.plant, controls, p.controllers)
+        compare_entries(summary, list(summary), plant_control.REFERENCE, learned, "node", figure="cost",
+                        margin_fraction=params.stats.equivalence_margin, alpha=params.stats.alpha, resamples=params.stats.bootstrap,
+                        seed=params.seed)
+        times = {}
+        for name, e in summary.items():
+            e["plant"] = params.plant
+            times[name] = {"ms_per_plan": e["ms_per_plan"], "seconds": e["seconds"]}
+            run.log_metrics({f"mpc/{name}/{k}": v for k, v in e.items() if isinstance(v, int | float) and not isinstance(v, bool)})
+            log.info("%s %s: success %.0f%% of %d, mean return %.1f, mean steps %.1f, %.1f ms per plan", params.plant, name,
+                     100 * e["success_rate"], e["episodes"], e["mean_return"], e["mean_steps"], e["ms_per_plan"])
+        write_json(args.metrics, summary)
+        timings.record("mpc", {f"{n}/{k}": v for n, t in times.items() for k, v in t.items()})
+        plotting.plant_summary(summary, params.plant, Path(args.figures) / "summary.png")
+        run.log_artifact(args.metrics)
+        run.log_artifact(Path(args.figures) / "summary.png", "figures")
+        log.info("read %s; wrote %s and figures in %s", args.models, args.metrics, args.figures)
+
+
 def main(params: Params, args: argparse.Namespace) -> None:
+    if params.plant != "acrobot":
+        return main_plant(params, args)
     if params.observe.partial:
         return main_history(params, args)
     p = params.mpc

@@ -47,6 +47,12 @@ def main(params: Params, args: argparse.Namespace) -> None:
         loop_fig = "figures/mbrl.png"
         mbrl, dqn = read_metrics(args.mbrl), read_metrics(args.dqn)  # committed results of runs outside the pipeline
         report_loop.figure(report_loop.curves(mbrl, dqn), out.parent / loop_fig)
+        if params.plant != "acrobot":  # the run's own report: the Acrobot sections and studies belong to the default's
+            write_text(out, report_plants.run_report(params.model_dump(), train, horizon, mpc, os.path.relpath(metrics / "figures", out.parent)))
+            for path in (out, out.parent / "figures" / "learning_curves.png", out.parent / loop_fig):
+                run.log_artifact(path, None if path == out else "figures")
+            log.info("read %s; wrote %s (plant %s)", metrics, out, params.plant)
+            return
         if params.observe.partial:  # the run's own report: the full-state sections and studies belong to the default's
             write_text(out, report_hidden.render(params.model_dump(), train, horizon, mpc, os.path.relpath(metrics / "figures", out.parent)))
             for path in (out, out.parent / "figures" / "learning_curves.png", out.parent / loop_fig):

@@ -20,12 +20,14 @@ from pathlib import Path
 from nodempc import tracking
 from nodempc.cli import run_stage
 from nodempc.config import Params, ParamsError, flatten
-from nodempc.data import observation_dim, observed_trajectories, read_table
+from nodempc.data import observation_dim, observed_trajectories, plant_data, read_table
 from nodempc.io import write_csv, write_json
 from nodempc.models.belief_fit import fit_seeds as fit_history_seeds
 from nodempc.models.belief_training import BeliefTrainConfig, save_belief
-from nodempc.models.fit import CodecConfig, curve_table, fit_seeds, summarize, timing
+from nodempc.models.fit import CodecConfig, curve_table, fit_plant, fit_seeds, plant_arch, summarize, timing
 from nodempc.models.training import TrainConfig
+from nodempc.plants import get_plant
+from nodempc.plants.settings import as_dict
 from nodempc.seeding import resolve_device
 from nodempc.tracking import registry, timings
 from nodempc.tracking.runs import StageRun
@@ -37,6 +39,8 @@ def main(params: Params, args: argparse.Namespace) -> None:
     name, common = args.model, params.train.common
     if name not in params.models:
         raise ParamsError(f"train: model {name!r} is not in models {list(params.models)}")
+    if params.plant != "acrobot":
+        return train_plant(params, args)
     if params.observe.partial:
         return train_history(params, args)
     model_params = getattr(params.train, name)
@@ -152,6 +156,39 @@ def train_history(params: Params, args: argparse.Namespace) -> None:
             run.log_artifact(Path(args.out) / f"seed{k}.pt", "model")
         # (not registered: the registry's pyfunc models take states; these take observation histories)
         log.info("read %s; wrote %s and %s", args.train, args.out, args.metrics)
+
+
+def train_plant(params: Params, args: argparse.Namespace) -> None:
+    """Another plant: the model's seeds (``seed + k``, ``train.common.seeds`` of them) on its training episodes with its
+    settings (``plants.<plant>``: iterations, batch, lr, the GRU's window, ``arch``), on the CPU (``models.fit.fit_plant``)."""
+    name, common = args.model, params.train.common
+    plant, s = get_plant(params.plant), params.plant_settings()
+    train, _ = plant_data.from_table(plant_data.read(args.train, plant), plant)
+    test, _ = plant_data.from_table(plant_data.read(args.test, plant), plant)
+    seeds = [params.seed + k for k in range(common.seeds)]
+    with tracking.stage_run("train", params.model_dump(), run_name=f"train@{name}", tags={"nodempc.model": name}) as run:
+        run.log_params(flatten({"model": name, "seed": params.seed, "plant": params.plant, "seeds": common.seeds,
+                                "plants": {params.plant: as_dict(s)}, "arch": plant_arch(name, s, params.plant)}))
+        run.set_tags({"nodempc.device": "cpu"})
+        run.log_datasets({args.train: "training", args.test: "evaluation"})
+        results = publish(args.out, lambda tmp_dir: fit_plant(name, params.plant, s, train, test, seeds, params.seed + 1, tmp_dir,
+                                                              workers=common.workers))
+        test_mse = [r.test_mse["all"] for r in results]
+        metrics = {"plant": params.plant, "test_mse": float(sum(test_mse) / len(test_mse)), "test_mse_per_seed": test_mse,
+                   "iterations": s.iterations, "parameters": results[0].parameters, "macs_per_step": results[0].macs_per_step,
+                   "seeds": [r.seed for r in results], "best_iteration": [r.result.best_iteration for r in results],
+                   "best_val_loss": [r.result.best_val_loss for r in results], "device": "cpu"}
+        write_json(args.metrics, metrics)
+        val_path = log_curves(run, args, name, [r.result.curve for r in results], [r.result.val_curve for r in results])
+        seconds = timing(results)
+        timings.record(f"train@{name}", seconds)
+        run.log_metrics({f"train/{k}": v for k, v in {**metrics, **seconds}.items() if isinstance(v, int | float)})
+        for path in (args.metrics, args.curve, val_path):
+            run.log_artifact(path)
+        for r in results:
+            run.log_artifact(Path(args.out) / r.path.name, "model")
+        # (not registered: the registry's pyfunc models take Acrobot's states)
+        log.info("%s: read %s, %s; wrote %s and %s", params.plant, args.train, args.test, args.out, args.metrics)
 
 
 if __name__ == "__main__":

@@ -30,16 +30,20 @@ log = logging.getLogger("nodempc.value")
 
 def main(params: Params, args: argparse.Namespace) -> None:
     p = params.value
-    if params.observe.partial:  # V reads the state, which the agent does not see: learn none (mpc.extra_costs lists no 'value')
+    off = params.observe.partial or params.plant != "acrobot"
+    if off:  # V reads the state, which the agent does not see (mpc.extra_costs lists no 'value'); V is Acrobot's steps to go
         out = Path(args.out)
         shutil.rmtree(out, ignore_errors=True)
         out.mkdir(parents=True)
-        reason = f"observe: {params.observe.model().name} (the value reads the full state)"
-        (out / "OFF").write_text(f"stage value is off under partial observation, {reason}\n")
+        if params.plant != "acrobot":
+            reason = f"plant: {params.plant} (the value is Acrobot's steps to the line; the plant plans with its own goal)"
+        else:
+            reason = f"observe: {params.observe.model().name} (the value reads the full state)"
+        (out / "OFF").write_text(f"stage value is off, {reason}\n")
         write_json(args.metrics, {"off": reason})
         write_csv(args.curve, ["iteration", "td_loss"], [])
         write_csv(Path(args.curve).with_name("value_heldout.csv"), ["iteration", "heldout_td_error_steps"], [])
-        log.info("partial observation: stage value is off; wrote an empty %s", out)
+        log.info("%s: stage value is off; wrote an empty %s", reason, out)
         return
     torch.set_num_threads(2)
     cfg = ValueConfig(iterations=p.iterations, batch_size=p.batch_size, lr=p.lr, target_every=p.target_every, cap=p.cap,

@@ -5,7 +5,10 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from conftest import ROOT
 
+from nodempc.config import load_params, parse_params
+from nodempc.data import plant_data
 from nodempc.data.codec import Codec, state_features
 from nodempc.models import build_model
 from nodempc.models.training import load_checkpoint, save_checkpoint
@@ -14,6 +17,7 @@ from nodempc.planning.mpc import MPCController, PlantDynamics
 from nodempc.planning.optimizers import CEM, GaussianCEM, colored_noise
 from nodempc.planning.plant_goals import COSTS, SUCCESS
 from nodempc.plants import cartpole, mountain_car, pendulum
+from nodempc.plants.settings import DEFAULTS
 from nodempc.studies import plants as study
 
 PLANTS = (pendulum, cartpole, mountain_car)
@@ -105,34 +109,35 @@ def test_the_oracle_runs_the_real_environment(plant):
 
 
 def test_collect_is_seeded_and_ends_at_termination():
-    s = study.DEFAULTS["cartpole"]
-    a, b = study.collect(cartpole, s, 0), study.collect(cartpole, s, 0)
+    s = DEFAULTS["cartpole"]
+    a, b = plant_data.collect(cartpole, s, 0), plant_data.collect(cartpole, s, 0)
     assert all(np.array_equal(x, y) for x, y in zip(a.states, b.states, strict=True))
     for states, actions in zip(a.states, a.actions, strict=True):
         ended = cartpole.is_terminal(states[1:])
         assert len(states) == len(actions) + 1
         assert not ended[:-1].any()  # only the last state may terminate
-    train, test = study.split(a, 0.2, 0)
+    train, test = plant_data.split(a, 0.2, 0)
     assert len(train.states) + len(test.states) == len(a.states) and len(test.states) == round(0.2 * len(a.states))
-    w = study.windows(train, 8, cartpole.DT)
+    w = plant_data.windows(train, 8, cartpole.DT)
     assert w[0].shape[1:] == (9, 4) and w[1].shape[1] == 8
 
 
 def test_config_errors_name_the_key(tmp_path):
+    params = load_params(ROOT / "params.yaml")
     f = tmp_path / "studies.yaml"
-    f.write_text(yaml.safe_dump({"plants": {"study": {"cartpole": {"iteration": 3}}}}))
-    with pytest.raises(SystemExit, match=r"plants.study.cartpole: unknown keys \['iteration'\]"):
-        study.load_config(f)
-    f.write_text(yaml.safe_dump({"plants": {"study": {"pendulum": {"cover": [1.0]}}}}))
-    with pytest.raises(SystemExit, match="pendulum.cover"):
-        study.load_config(f)
+    f.write_text(yaml.safe_dump({"plants": {"study": {"cartpole": {"iterations": 3}}}}))
+    with pytest.raises(SystemExit, match=r"plants.study: unknown keys \['cartpole'\].*params.yaml's plants.<plant>"):
+        study.load_config(params, f)
     f.write_text(yaml.safe_dump({"plants": {"study": {"plants": ["acrobot"]}}}))
     with pytest.raises(SystemExit, match="root pipeline"):
-        study.load_config(f)
-    f.write_text(yaml.safe_dump({"plants": {"study": {"seeds": 2, "mountain_car": {"planner": {"horizon": 9}}}}}))
-    cfg = study.load_config(f)
+        study.load_config(params, f)
+    f.write_text(yaml.safe_dump({"plants": {"study": {"seeds": 2}}}))
+    raw = yaml.safe_load((ROOT / "params.yaml").read_text())
+    raw["plants"]["mountain_car"] = {"planner": {"horizon": 9}}
+    cfg = study.load_config(parse_params(raw), f)
     assert cfg.seeds == 2 and cfg.settings["mountain_car"].planner["horizon"] == 9
-    assert cfg.settings["mountain_car"].planner["samples"] == study.DEFAULTS["mountain_car"].planner["samples"]
+    assert cfg.settings["mountain_car"].planner["samples"] == DEFAULTS["mountain_car"].planner["samples"]
+    assert (cfg.episodes, cfg.episode_seed, cfg.data_seed) == (params.mpc.episodes, params.mpc.seed, params.seed)  # the pipeline's
 
 
 def test_a_plants_own_success_test_counts_in_the_summary():

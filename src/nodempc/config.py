@@ -17,6 +17,7 @@ from nodempc.models.node import ADAPTIVE_METHODS, FIXED_STEP_METHODS
 from nodempc.observation import KINDS as OBSERVATION_KINDS
 from nodempc.observation import ObservationModel
 from nodempc.plants.acrobot import DT, UPRIGHT_ENERGY
+from nodempc.plants.settings import PlantSettings, SettingsError, merge
 
 PosInt = Annotated[int, Field(gt=0)]
 PosFloat = Annotated[float, Field(gt=0)]
@@ -28,6 +29,7 @@ ModelName = Literal["gru", "mlp", "node", "latent_ode", "mlp_stack"]
 StartKind = Literal["reset", "energy_bounded", "box"]
 OdeMethod = Literal[FIXED_STEP_METHODS + ADAPTIVE_METHODS]  # type: ignore[valid-type]
 EvalSet = Literal["reset", "energy_bounded", "swing_up"]
+PlantName = Literal["acrobot", "pendulum", "cartpole", "mountain_car"]  # nodempc.plants.PLANTS (tests/test_plant_pipeline.py)
 
 
 def whole_steps(seconds: float, dt: float) -> bool:
@@ -227,7 +229,7 @@ class PlannerParams(_Strict):
     stick: Annotated[float, Field(ge=0, lt=1)] = 0.0  # icem: probability that a draw repeats the previous step's action
 
 
-CostKind = Literal["height", "energy", "hybrid", "tip_energy", "time", "report", "value", "shaping"]
+CostKind = Literal["height", "energy", "hybrid", "tip_energy", "time", "report", "value", "shaping", "goal"]
 
 
 class CostParams(_Strict):
@@ -460,8 +462,31 @@ class ReportParams(_Strict):
     title: str = "nodempc: learned-dynamics MPC on Acrobot-v1"
 
 
+class PlantsParams(_Strict):
+    """Another plant's settings: overrides of ``nodempc.plants.settings.DEFAULTS[<plant>]``, key by key (its
+    ``PlantSettings``: data, training, planner, prediction). Acrobot's settings are the sections above: its entry stays empty."""
+
+    acrobot: dict[str, Any] = {}
+    pendulum: dict[str, Any] = {}
+    cartpole: dict[str, Any] = {}
+    mountain_car: dict[str, Any] = {}
+
+    @model_validator(mode="after")
+    def _check(self) -> PlantsParams:
+        if self.acrobot:
+            raise ValueError(f"plants.acrobot: Acrobot's settings are params.yaml's own sections (collect, train, horizon, mpc); "
+                             f"leave it empty, got keys {sorted(self.acrobot)}")
+        for name in ("pendulum", "cartpole", "mountain_car"):
+            try:
+                merge(name, getattr(self, name), f"plants.{name}")
+            except SettingsError as err:
+                raise ValueError(str(err)) from None
+        return self
+
+
 class Params(_Strict):
     seed: int = 0
+    plant: PlantName = "acrobot"  # the plant every stage runs (nodempc.plants; another plant's settings: plants.<plant>)
     models: list[ModelName] = ["gru", "mlp", "node"]
     collect: CollectParams = CollectParams()
     split: SplitParams = SplitParams()
@@ -473,6 +498,12 @@ class Params(_Strict):
     stats: StatsParams = StatsParams()
     observe: ObserveParams = ObserveParams()
     report: ReportParams = ReportParams()
+    plants: PlantsParams = PlantsParams()
+
+    def plant_settings(self, name: str | None = None) -> PlantSettings:
+        """Plant ``name``'s (default: ``plant``'s) settings: its defaults with ``plants.<name>`` (not for acrobot)."""
+        name = name or self.plant
+        return merge(name, getattr(self.plants, name), f"plants.{name}")
 
     @model_validator(mode="after")
     def _cross_checks(self) -> Params:
@@ -480,6 +511,7 @@ class Params(_Strict):
             raise ValueError("models: must name at least one model")
         if len(set(self.models)) != len(self.models):
             raise ValueError("models: names must be unique")
+        _plant_checks(self)
         _observation_checks(self)
         checked = [("mpc.controllers", self.mpc.controllers)] + ([("tasks.controllers", self.tasks.controllers)] if self.tasks.suite else [])
         for key, controllers in checked:
@@ -495,6 +527,42 @@ class Params(_Strict):
             raise ValueError(f"tasks.model_seeds: {self.tasks.model_seeds} is more than the {self.train.common.seeds} trained "
                              "(train.common.seeds)")
         return self
+
+
+def _plant_checks(p: Params) -> None:
+    """Another plant runs collect, split, train, horizon and mpc on its own settings (``plants.<plant>``) and goal; what
+    only means something for Acrobot is an error naming its key, never silently dropped (presets/studies.yaml's entries
+    pendulum, cartpole and mountain_car set it all)."""
+    if p.plant == "acrobot":
+        if "goal" in (p.mpc.cost.kind, *p.mpc.extra_costs):
+            raise ValueError("mpc.cost.kind: 'goal' is another plant's own goal (planning/plant_goals.py); Acrobot's swing-up costs "
+                             "are height, energy, hybrid, tip_energy, time, report, value")
+        return
+    why = f"plant {p.plant!r} is not Acrobot (presets/studies.yaml's entry {p.plant!r} sets every such key)"
+    if p.observe.partial:
+        raise ValueError(f"observe: partial observation runs on Acrobot only; {why}: leave observe at the full state (kind: state, "
+                         "no noise, drop 0)")
+    bad = [c for c in p.mpc.controllers if c not in ("oracle", *p.models)]
+    if bad:
+        raise ValueError(f"mpc.controllers: {bad} are Acrobot's (the report's planner, its three-torque random baseline); {why}: "
+                         f"list oracle and the models {list(p.models)}")
+    if "oracle" not in p.mpc.controllers:
+        raise ValueError(f"mpc.controllers: every learned controller is compared with 'oracle' (the plant's own dynamics, paired); "
+                         f"{why}: list it")
+    if p.mpc.cost.kind != "goal":
+        raise ValueError(f"mpc.cost.kind: {p.mpc.cost.kind!r} is an Acrobot swing-up cost; {why}: use 'goal', the plant's own "
+                         "(planning/plant_goals.py)")
+    for key, value, stage in (("mpc.extra_costs", p.mpc.extra_costs, "mpc"), ("mpc.rates", p.mpc.rates, "rates"),
+                              ("horizon.dts", p.horizon.dts, "horizon_dt"), ("tasks.suite", p.tasks.suite, "tasks")):
+        if value:
+            raise ValueError(f"{key}: {list(value)} run on Acrobot only (stage {stage}); {why}: switch it off ({key}: [])")
+    if p.mpc.start != "reset":
+        raise ValueError(f"mpc.start: {p.mpc.start!r} is Acrobot's state box; {why}: episodes start from the environment's reset")
+    if p.collect.timing != "fixed":
+        raise ValueError(f"collect.timing: irregular steps are Acrobot's; {why}: use fixed")
+    for key, device in (("train.common.device", p.train.common.device), ("mpc.device", p.mpc.device)):
+        if device == "cuda":
+            raise ValueError(f"{key}: another plant's models train and plan on the CPU; {why}: use cpu or auto")
 
 
 def _observation_checks(p: Params) -> None:

@@ -14,10 +14,13 @@ import pyarrow.compute  # noqa: F401  (pa.compute)
 import torch
 from tqdm import tqdm
 
-from nodempc.data import DataError, split_by_episode, to_windows
+from nodempc.data import DataError, plant_data, split_by_episode, to_windows
 from nodempc.data.codec import Codec
+from nodempc.data.plant_data import Episodes
 from nodempc.models import MODELS, build_model, macs_per_step
 from nodempc.models.training import TrainConfig, TrainResult, evaluate_loss, regular_steps, save_checkpoint, train_model, window_length
+from nodempc.plants import get_plant
+from nodempc.plants.settings import PlantSettings
 from nodempc.seeding import seed_everything
 
 log = logging.getLogger(__name__)
@@ -243,3 +246,31 @@ def curve_table(curves: list[list[tuple[int, float]]], column: str) -> tuple[lis
     header = ["iteration", column, *[f"{column}_seed{k}" for k in range(len(curves))]]
     rows = [[row[0][0], float(np.mean([v for _, v in row])), *[v for _, v in row]] for row in zip(*curves, strict=True)]
     return header, rows
+
+
+def plant_arch(name: str, s: PlantSettings, plant_name: str) -> dict[str, Any]:
+    """Another plant's model constructor arguments: ``s.arch[name]``, the GRU's window, the NODE's step (the plant's)."""
+    arch = dict(s.arch.get(name, {}))
+    if name == "gru":
+        arch["window"] = s.window
+    if name == "node":
+        arch["dt"] = get_plant(plant_name).DT
+    return arch
+
+
+def fit_plant(name: str, plant_name: str, s: PlantSettings, train: Episodes, test: Episodes, seeds: list[int], split_seed: int,
+              out_dir: str | Path, workers: int = 1, progress: bool = False) -> list[SeedResult]:
+    """Another plant's model ``name``, once per seed, on its training episodes (``s.val_fraction`` of them, drawn with
+    ``split_seed``, pick the checkpoint), tested on ``test``: the root pipeline's train stage and the cross-plant study
+    both call this."""
+    plant = get_plant(plant_name)
+    kept, val = plant_data.split(train, s.val_fraction, split_seed)
+    one = plant_data.windows(kept, 1, plant.DT)
+    codec_cfg = CodecConfig(action_input="continuous" if plant.ACTION_KIND == "continuous" else "onehot", plant=plant.NAME)
+    length = s.window if name == "gru" else 1
+    cfg = TrainConfig(iterations=s.iterations, batch_size=s.batch_size, lr=s.lr, eval_every=max(1, s.iterations // 10),
+                      log_every=max(1, s.iterations // 100))
+    return fit_windows(name, plant_arch(name, s, plant_name), codec_cfg, cfg, plant_data.windows(kept, length, plant.DT),
+                       plant_data.windows(val, length, plant.DT), {"all": plant_data.windows(test, length, plant.DT)},
+                       np.stack([one[0][:, 0], one[0][:, 1]], 1), one[2][:, 0], seeds, out_dir, torch.device("cpu"), workers=workers,
+                       progress=progress)

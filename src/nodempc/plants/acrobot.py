@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from nodempc.plants._batch import lib, per_action
+
 NAME = "acrobot"
 ENV_ID = "Acrobot-v1"  # the Gymnasium environment this module mirrors
 DT = 0.2  # [s] control period, one RK4 step
@@ -60,10 +62,6 @@ UPRIGHT_ENERGY = GRAVITY * (LINK_MASS_1 * LINK_COM_POS_1 + LINK_MASS_2 * (LINK_L
 _TWO_PI = 2 * np.pi
 
 
-def _lib(x: Any) -> Any:
-    return torch if isinstance(x, torch.Tensor) else np
-
-
 def dsdt(state: Any, torque: Any) -> Any:
     """Time derivative of the state, Gymnasium's "book" equations.
 
@@ -74,7 +72,7 @@ def dsdt(state: Any, torque: Any) -> Any:
     Returns:
         (..., 4) derivative [dth1, dth2, ddth1, ddth2], same type as ``state``.
     """
-    xp = _lib(state)
+    xp = lib(state)
     m1, m2, l1 = LINK_MASS_1, LINK_MASS_2, LINK_LENGTH_1
     lc1, lc2, i1, i2, g = LINK_COM_POS_1, LINK_COM_POS_2, LINK_MOI, LINK_MOI, GRAVITY
     th1, th2, dth1, dth2 = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
@@ -146,12 +144,6 @@ def rk4_step(state: Any, torque: Any, dt: Any = DT) -> Any:
     return state + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-def _torque(state: Any, action: Any) -> Any:
-    if isinstance(state, torch.Tensor):
-        return torch.as_tensor(TORQUES, dtype=state.dtype, device=state.device)[action]
-    return np.asarray(TORQUES, dtype=np.float64)[np.asarray(action)]
-
-
 def step(state: Any, action: Any, dt: Any = DT) -> Any:
     """Batched ``AcrobotEnv.step`` on the internal state.
 
@@ -163,7 +155,7 @@ def step(state: Any, action: Any, dt: Any = DT) -> Any:
     Returns:
         (B, 4) next states, wrapped and clipped as Gymnasium does.
     """
-    return wrap_and_clip(rk4_step(state, _torque(state, action), dt))
+    return wrap_and_clip(rk4_step(state, per_action(TORQUES, state, action), dt))
 
 
 EXACT_SUBSTEP = 0.005  # [s] RK4 sub-step of the exact flow: over the state box ~1e-7 rad per 0.2 s step (median; 1e-5 at worst)
@@ -177,7 +169,7 @@ def exact_step(state: Any, action: Any, dt: float = DT, substep: float = EXACT_S
     the gap grows as dt^5 per step. This is the physics the plant approximates.
     """
     n = max(1, math.ceil(dt / substep - 1e-9))
-    torque, h = _torque(state, action), dt / n
+    torque, h = per_action(TORQUES, state, action), dt / n
     for _ in range(n):
         state = rk4_step(state, torque, h)
     return wrap_and_clip(state)
@@ -185,7 +177,7 @@ def exact_step(state: Any, action: Any, dt: float = DT, substep: float = EXACT_S
 
 def tip_height(state: Any) -> Any:
     """Height of the tip above the pivot [m]: ``-cos(th1) - cos(th1 + th2)``, in [-2, 2]."""
-    xp = _lib(state)
+    xp = lib(state)
     th1, th2 = state[..., 0], state[..., 1]
     return -LINK_LENGTH_1 * xp.cos(th1) - LINK_LENGTH_2 * xp.cos(th1 + th2)
 
@@ -197,7 +189,7 @@ def is_terminal(state: Any) -> Any:
 
 def energy(state: Any) -> Any:
     """Mechanical energy [J] with zero potential at the pivot height; upright rest is ``UPRIGHT_ENERGY``."""
-    xp = _lib(state)
+    xp = lib(state)
     th1, th2, dth1, dth2 = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
     m1, m2, l1, lc1, lc2 = LINK_MASS_1, LINK_MASS_2, LINK_LENGTH_1, LINK_COM_POS_1, LINK_COM_POS_2
     cos_th2 = xp.cos(th2)

@@ -36,6 +36,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from nodempc.plants._batch import lib, per_action
+
 NAME = "cartpole"
 ENV_ID = "CartPole-v1"  # the Gymnasium environment this module mirrors
 ACTION_KIND = "discrete"
@@ -63,19 +65,9 @@ REWARD_PER_STEP = 1.0
 UPRIGHT_ENERGY = MASS_POLE * GRAVITY * LENGTH  # [J] pole energy at rest upright (``pole_energy``)
 
 
-def _lib(x: Any) -> Any:
-    return torch if isinstance(x, torch.Tensor) else np
-
-
-def _force(state: Any, action: Any) -> Any:
-    if isinstance(state, torch.Tensor):
-        return torch.as_tensor(FORCES, dtype=state.dtype, device=state.device)[action]
-    return np.asarray(FORCES, dtype=np.float64)[np.asarray(action)]
-
-
 def accelerations(state: Any, force: Any) -> tuple[Any, Any]:
     """Gymnasium's cart and pole accelerations [m/s^2], [rad/s^2] under ``force`` [N]: two (...) arrays."""
-    xp = _lib(state)
+    xp = lib(state)
     theta, theta_dot = state[..., 2], state[..., 3]
     costheta, sintheta = xp.cos(theta), xp.sin(theta)
     temp = (force + POLEMASS_LENGTH * xp.square(theta_dot) * sintheta) / TOTAL_MASS
@@ -95,8 +87,8 @@ def step(state: Any, action: Any, dt: Any = DT) -> Any:
     Returns:
         (..., 4) next states, neither wrapped nor clipped (as in Gymnasium).
     """
-    xp = _lib(state)
-    xacc, thetaacc = accelerations(state, _force(state, action))
+    xp = lib(state)
+    xacc, thetaacc = accelerations(state, per_action(FORCES, state, action))
     x, x_dot, theta, theta_dot = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
     # Explicit Euler: every update reads the old state.
     return xp.stack([x + dt * x_dot, x_dot + dt * xacc, theta + dt * theta_dot, theta_dot + dt * thetaacc], -1)
@@ -119,14 +111,14 @@ def is_terminal(state: Any) -> Any:
 def reward(state: Any, action: Any) -> Any:  # noqa: ARG001 (the signature of pendulum.reward, which reads its torque)
     """(...,) Gymnasium's reward of a step from ``state``: 1 (0 only for steps after termination, which Gymnasium
     calls undefined behaviour)."""
-    xp = _lib(state)
+    xp = lib(state)
     return xp.ones_like(state[..., 0]) * REWARD_PER_STEP
 
 
 def energy(state: Any) -> Any:
     """Mechanical energy of cart and pole [J], zero potential at the pivot height; only the force changes it
     (its power is ``force * x_dot``)."""
-    xp = _lib(state)
+    xp = lib(state)
     x_dot, theta, theta_dot = state[..., 1], state[..., 2], state[..., 3]
     kinetic = 0.5 * TOTAL_MASS * x_dot**2 + POLEMASS_LENGTH * xp.cos(theta) * x_dot * theta_dot + pole_kinetic(state)
     return kinetic + POLEMASS_LENGTH * GRAVITY * xp.cos(theta)
@@ -140,7 +132,7 @@ def pole_kinetic(state: Any) -> Any:
 def pole_energy(state: Any) -> Any:
     """(...,) the pole's energy [J] about the pivot as if the cart stood still: the figure of merit of balancing
     and swinging up, ``UPRIGHT_ENERGY`` at rest upright, ``-UPRIGHT_ENERGY`` hanging."""
-    return pole_kinetic(state) + POLEMASS_LENGTH * GRAVITY * _lib(state).cos(state[..., 2])
+    return pole_kinetic(state) + POLEMASS_LENGTH * GRAVITY * lib(state).cos(state[..., 2])
 
 
 def state_from_observation(obs: np.ndarray) -> np.ndarray:

@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from nodempc.plants._batch import lib, per_action
+
 NAME = "mountain_car"
 ENV_ID = "MountainCar-v0"  # the Gymnasium environment this module mirrors
 ACTION_KIND = "discrete"
@@ -57,16 +59,6 @@ REWARD_PER_STEP = -1.0
 GOAL_ENERGY = GRAVITY / 3 * np.sin(3 * GOAL_POSITION)  # ``energy`` at rest at the goal
 
 
-def _lib(x: Any) -> Any:
-    return torch if isinstance(x, torch.Tensor) else np
-
-
-def _push(state: Any, action: Any) -> Any:
-    if isinstance(state, torch.Tensor):
-        return torch.as_tensor(FORCES, dtype=state.dtype, device=state.device)[action]
-    return np.asarray(FORCES, dtype=np.float64)[np.asarray(action)]
-
-
 def step(state: Any, action: Any, dt: Any = DT) -> Any:
     """Batched ``MountainCarEnv.step`` on the internal state.
 
@@ -79,10 +71,10 @@ def step(state: Any, action: Any, dt: Any = DT) -> Any:
     Returns:
         (..., 2) next states, clipped, with the left wall's stop.
     """
-    xp = _lib(state)
+    xp = lib(state)
     position, velocity = state[..., 0], state[..., 1]
     # Gymnasium adds the push and the gravity first, then adds the sum to the velocity.
-    velocity = velocity + dt * (_push(state, action) + xp.cos(3 * position) * (-GRAVITY))
+    velocity = velocity + dt * (per_action(FORCES, state, action) + xp.cos(3 * position) * (-GRAVITY))
     velocity = xp.clip(velocity, -MAX_SPEED, MAX_SPEED)
     position = position + dt * velocity
     position = xp.clip(position, MIN_POSITION, MAX_POSITION)
@@ -106,20 +98,20 @@ def is_terminal(state: Any) -> Any:
 
 def reward(state: Any, action: Any) -> Any:  # noqa: ARG001 (the signature of pendulum.reward, which reads its torque)
     """(...,) Gymnasium's reward of a step from ``state``: -1, always."""
-    return _lib(state).ones_like(state[..., 0]) * REWARD_PER_STEP
+    return lib(state).ones_like(state[..., 0]) * REWARD_PER_STEP
 
 
 def energy(state: Any) -> Any:
     """(...,) energy per unit mass in the map's units, ``velocity^2 / 2 + gravity / 3 sin(3 position)``: without
     a push, only the discretisation and the clips change it. At rest at the goal it is ``GOAL_ENERGY``."""
-    xp = _lib(state)
+    xp = lib(state)
     position, velocity = state[..., 0], state[..., 1]
     return 0.5 * velocity**2 + GRAVITY / 3 * xp.sin(3 * position)
 
 
 def height(state: Any) -> Any:
     """(...,) height of the car on the rendered hill, Gymnasium's ``_height``: ``sin(3 x) 0.45 + 0.55``."""
-    return _lib(state).sin(3 * state[..., 0]) * 0.45 + 0.55
+    return lib(state).sin(3 * state[..., 0]) * 0.45 + 0.55
 
 
 def state_from_observation(obs: np.ndarray) -> np.ndarray:

@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from nodempc.plants._batch import lib
+
 NAME = "pendulum"
 ENV_ID = "Pendulum-v1"  # the Gymnasium environment this module mirrors
 ACTION_KIND = "continuous"
@@ -53,10 +55,6 @@ UPRIGHT_ENERGY = MASS * GRAVITY * LENGTH / 2  # [J] at rest upright: the swing-u
 # The two gains of Gymnasium's step, folded exactly as Python evaluates ``3 * g / (2 * l) * sin(th)`` left to right.
 _GRAVITY_GAIN = 3 * GRAVITY / (2 * LENGTH)  # [1/s^2]
 _TORQUE_GAIN = 3.0 / (MASS * LENGTH**2)  # [1/(kg m^2)]
-
-
-def _lib(x: Any) -> Any:
-    return torch if isinstance(x, torch.Tensor) else np
 
 
 def _as_torque(state: Any, torque: Any) -> Any:
@@ -96,7 +94,7 @@ def step(state: Any, torque: Any, dt: Any = DT) -> Any:
     Returns:
         (..., 2) next states, float64 for float64 states; theta is not wrapped, as in Gymnasium.
     """
-    xp = _lib(state)
+    xp = lib(state)
     u = _as_torque(state, torque)
     th, thdot = state[..., 0], state[..., 1]
     newthdot = thdot + (_GRAVITY_GAIN * xp.sin(th) + _TORQUE_GAIN * u) * dt
@@ -119,7 +117,7 @@ def wrap_and_clip(state: Any) -> Any:
     The dynamics and the reward read theta only through sin and ``angle_normalize``, so this changes the next
     states only by rounding (~1e-15); ``step`` itself does not wrap, to stay bit for bit with Gymnasium.
     """
-    xp = _lib(state)
+    xp = lib(state)
     th = angle_normalize(state[..., 0])
     thdot = xp.clip(state[..., 1], -MAX_SPEED, MAX_SPEED)
     return xp.stack([th, thdot], -1)
@@ -140,7 +138,7 @@ def upright(state: Any, tol: float = 0.1) -> Any:
 def energy(state: Any) -> Any:
     """Mechanical energy [J], zero potential at the pivot: ``m l^2 thetadot^2 / 6 + m g (l / 2) cos(theta)``;
     upright rest is ``UPRIGHT_ENERGY``, hanging rest ``-UPRIGHT_ENERGY``."""
-    xp = _lib(state)
+    xp = lib(state)
     th, thdot = state[..., 0], state[..., 1]
     return 0.5 * (MASS * LENGTH**2 / 3) * thdot**2 + MASS * GRAVITY * (LENGTH / 2) * xp.cos(th)
 

@@ -125,3 +125,27 @@ def section(plants: Mapping[str, Any] | None, folder: str) -> list[str]:
     if met:
         lines += ["**Targets** (issue 29):", "", *met, ""]
     return [*lines, _source(plants, folder), ""]
+
+
+def run_report(params: Mapping[str, Any], train: Mapping[str, Any], horizon: Mapping[str, Any], mpc: Mapping[str, Any], figures: str) -> str:
+    """report/README.md of a pipeline run on another plant (``plant: pendulum`` and the like): its controllers, valid
+    horizons and the NODE against the other models, from this run's own metrics files."""
+    plant = params["plant"]
+    as_study = {plant: dict(mpc), "horizon": {plant: {m: h["oracle_trajectories"] for m, h in horizon.items()}},
+                "horizon_vs_node": {plant: horizon.get("node", {}).get("oracle_trajectories", {}).get("paired_vs", {})}}
+    s = params["plants"][plant]
+    lines = [f"# nodempc on {TITLES[plant]} (plant: {plant})", "",
+             f"This run's pipeline (`dvc repro` with `plant: {plant}`): random-action episodes of {TITLES[plant]}, the models "
+             f"{', '.join(LABELS.get(m, m) for m in params['models'])} ({params['train']['common']['seeds']} seeds each), "
+             f"MPC on the real environment ({params['mpc']['episodes']} paired episodes, seeds {params['mpc']['seed']}+i) and the valid "
+             f"horizon along the oracle's episodes. Success: {SUCCESS[plant]}. The plant's settings: params.yaml's `plants.{plant}` "
+             f"over its defaults (`nodempc.plants.settings`){'; overrides: ' + ', '.join(f'`{k}`' for k in s) if s else ', none overridden'}. "
+             "Acrobot's stages value, horizon_dt, rates and tasks are off.", "",
+             table(["plant", "controller", "knows", "success", "mean return", "mean steps", "valid horizon", "seeds x episodes"],
+                   [r[:-1] for r in _rows(as_study, plant)]), "",
+             f"- {prior(as_study, plant)}", ""]
+    mse = [f"{LABELS.get(m, m)} {t['test_mse']:.3g}" for m, t in train.items() if t and "test_mse" in t]
+    if mse:
+        lines += ["One-step held-out MSE (standardised, mean over seeds): " + ", ".join(mse) + ".", ""]
+    lines += [f"![controllers]({figures}/mpc/summary.png)", "", f"![valid horizon]({figures}/horizon/valid_horizon.png)", ""]
+    return "\n".join(lines)

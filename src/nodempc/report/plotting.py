@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -291,4 +292,32 @@ def task_traces(traces: Mapping[str, tuple[str, str, float, Sequence[np.ndarray]
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     fig.tight_layout()
+    _save(fig, path)
+
+
+def plant_summary(summary: Mapping[str, Mapping[str, object]], plant: str, path: str | Path) -> None:
+    """Another plant's controllers: success rate (its own test) and mean return, with 95% intervals."""
+    names = list(summary)
+    fig, axes = plt.subplots(1, 2, figsize=(max(8.0, 1.1 * len(names)), 3.2))
+    x = np.arange(len(names))
+    for ax, (key, ylabel) in zip(axes, (("success_rate", "success rate"), ("mean_return", "mean return")), strict=True):
+        value = np.array([summary[n][key] for n in names], dtype=float)
+        ci = np.array([summary[n].get(f"{key}_ci95") or [v, v] for n, v in zip(names, value, strict=True)], dtype=float)
+        ax.bar(x, value, color=[_color(n) for n in names], yerr=np.clip([value - ci[:, 0], ci[:, 1] - value], 0.0, None), capsize=3,
+               ecolor="tab:red")
+        ax.set(xticks=x, xticklabels=names, ylabel=ylabel, title=f"{plant}: {ylabel} (95% interval)")
+    axes[0].set_ylim(0, 1.05)
+    _save(fig, path)
+
+
+def plant_horizons(rows: Mapping[str, Mapping[str, Any]], plant: str, unit: str, path: str | Path) -> None:
+    """Another plant's valid horizon per model: each model seed's median over the starts (dots), their mean (bar)."""
+    names = list(rows)
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(names)), 3.2))
+    for i, name in enumerate(names):
+        per_seed = np.asarray(rows[name]["valid_horizon_s_per_seed"], dtype=float)
+        ax.bar(i, per_seed.mean(), color=_color(name), alpha=0.6)
+        ax.plot(np.full(len(per_seed), i), per_seed, "k.", ms=6)
+    ax.set(xticks=np.arange(len(names)), xticklabels=names, ylabel=f"valid horizon [{unit}]",
+           title=f"{plant}: open-loop prediction along the oracle's episodes")
     _save(fig, path)

@@ -1,6 +1,8 @@
 """The cross-plant study: the pipeline's models and planner on Pendulum-v1, CartPole-v1 and MountainCar-v0.
 
-For each plant (``nodempc.plants``), the same steps as the root pipeline runs for Acrobot:
+For each plant (``nodempc.plants``), the steps the root pipeline's stages run under ``plant: <name>`` (the same library
+functions: ``data.plant_data``, ``models.fit.fit_plant``, ``planning.plant_control``, ``evaluation.plant_horizon``),
+in one process pool instead of one DVC run per plant:
 
 * collect: episodes of random actions (uniform over the plant's actions or its torque box) from a mixture of
   Gymnasium's reset and a coverage box, through the plant's batched dynamics (``env.step`` to ~1e-12,
@@ -18,8 +20,9 @@ For each plant (``nodempc.plants``), the same steps as the root pipeline runs fo
   (``horizon.compare_models``, the NODE against each other model).
 
 Acrobot's row is the root pipeline's own (``metrics/mpc.json``, ``metrics/horizon.json``): the study reads it, it does
-not rerun it. Settings are ``PlantSettings`` per plant, overridden by ``presets/studies.yaml``'s ``plants.study`` (one
-place, validated as the params are); ``presets/results/plants.json`` is the summary, with its provenance.
+not rerun it. Each plant's settings are the pipeline's: ``plants.settings.DEFAULTS`` with params.yaml's ``plants.<plant>``
+(one place, validated as the params are); ``presets/studies.yaml``'s ``plants.study`` sets only the study's seeds,
+episodes, plants and models. ``presets/results/plants.json`` is the summary, with its provenance.
 
     python -m nodempc.studies.plants run [--jobs 2] [--quick] [--plants pendulum cartpole]
 """
@@ -28,36 +31,32 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
-import torch
 import yaml
 
 from nodempc import provenance
-from nodempc.evaluation.horizon import compare_models, valid_horizon
+from nodempc.config import Params
+from nodempc.data import plant_data
+from nodempc.evaluation.horizon import compare_models
+from nodempc.evaluation.plant_horizon import by_model, horizon_rows, oracle_episodes, predict_one
 from nodempc.io import write_json
-from nodempc.models.fit import CodecConfig, fit_windows
-from nodempc.models.training import TrainConfig, load_checkpoint
-from nodempc.planning.episodes import Episode, compare_entries, latency, run_episodes, summarize_seeds
-from nodempc.planning.mpc import ModelDynamics, MPCController, PlantDynamics
-from nodempc.planning.optimizers import CEM, GaussianCEM
-from nodempc.planning.plant_goals import COSTS, KNOWS, SUCCESS
+from nodempc.models.fit import SeedResult, fit_plant
+from nodempc.planning.episodes import compare_entries
+from nodempc.planning.plant_control import REFERENCE, control_one, run_all, summarize_controls
 from nodempc.plants import get_plant
+from nodempc.plants.settings import DEFAULTS, PlantSettings, as_dict
 
 ENTRY = "src/nodempc/studies/plants.py"
 SUMMARY = Path("presets/results/plants.json")
 CACHE = Path("data/plants")
 PLANT_NAMES = ("pendulum", "cartpole", "mountain_car")
 MODELS = ("gru", "mlp", "node")
-REFERENCE = "oracle"
 
 # Published scores of RL Baselines3 Zoo, as issue 29 quotes them: plant -> (agent, mean return, env transitions it
 # trained on); None where the issue names none (CartPole's 500 is the cap, which several of the zoo's agents reach).
@@ -71,51 +70,16 @@ RL_ZOO_ALSO: dict[str, list[tuple[str | None, float, int | None]]] = {"pendulum"
 
 
 @dataclass(frozen=True)
-class PlantSettings:
-    """One plant's data, training, planning and prediction settings (``plants.study.<plant>`` overrides them)."""
-
-    episodes: int  # random-action episodes collected (training and held-out)
-    episode_length: int  # [steps] at most (an episode ends at termination)
-    reset_fraction: float  # of the episodes from env.reset's distribution; the others uniform over the coverage box
-    cover: tuple[float, ...]  # (STATE_DIM,) half-widths of the coverage box, centred on zero
-    iterations: int
-    planner: dict[str, Any]  # horizon, samples, iterations, elite_fraction, smoothing, prob_floor (discrete) or init_std, min_std, beta
-    predict_steps: int  # [steps] of open-loop prediction from each start
-    test_fraction: float = 0.2
-    val_fraction: float = 0.1
-    batch_size: int = 256
-    lr: float = 3e-3
-    window: int = 8  # the GRU's training window; it reads window - 1 observed steps before each plan and prediction
-    predict_every: int = 10  # [steps] between prediction starts along each oracle episode
-    threshold: float = 0.08  # of each position's range: the valid horizon's error bound
-    arch: dict[str, dict[str, Any]] = field(default_factory=lambda: {
-        "gru": {"hidden_size": 64, "head": [64]}, "mlp": {"hidden": [128, 128]}, "node": {"hidden": [128, 128]}})
-
-
-_DISCRETE = {"samples": 50, "iterations": 3, "elite_fraction": 0.2, "smoothing": 0.7, "prob_floor": 0.02}
-DEFAULTS: dict[str, PlantSettings] = {
-    "pendulum": PlantSettings(episodes=250, episode_length=40, reset_fraction=0.5, cover=(np.pi, 8.0), iterations=4000,
-                              planner={"horizon": 30, "samples": 100, "iterations": 4, "elite_fraction": 0.1, "smoothing": 0.8,
-                                       "init_std": 1.0, "min_std": 0.05, "beta": 0.0},
-                              predict_steps=100),
-    "cartpole": PlantSettings(episodes=1000, episode_length=50, reset_fraction=0.5, cover=(2.0, 1.5, 0.2, 1.5), iterations=4000,
-                              planner={"horizon": 20, **_DISCRETE}, predict_steps=100),
-    "mountain_car": PlantSettings(episodes=250, episode_length=100, reset_fraction=0.3, cover=(0.9, 0.07), iterations=4000,
-                                  planner={"horizon": 40, **_DISCRETE}, predict_steps=100),
-}
-_OFFSET = {"pendulum": 0.0, "cartpole": 0.0, "mountain_car": -0.3}  # centre of the coverage box's first coordinate (the valley)
-
-
-@dataclass(frozen=True)
 class StudyConfig:
-    """What the study runs (``presets/studies.yaml``'s ``plants.study`` overrides these and each plant's settings)."""
+    """What the study runs: its plants and models, the model seeds and evaluation episodes (``presets/studies.yaml``'s
+    ``plants.study`` overrides these), and each plant's settings (params.yaml's ``plants.<plant>``, as the pipeline's)."""
 
     plants: tuple[str, ...] = PLANT_NAMES
     models: tuple[str, ...] = MODELS
     seeds: int = 3
-    episodes: int = 20  # evaluation episodes per controller (the mpc stage's seeds: seed + i)
-    episode_seed: int = 1000
-    data_seed: int = 0
+    episodes: int = 20  # evaluation episodes per controller (the mpc stage's: mpc.episodes)
+    episode_seed: int = 1000  # mpc.seed
+    data_seed: int = 0  # seed
     settings: dict[str, PlantSettings] = field(default_factory=lambda: dict(DEFAULTS))
 
 
@@ -129,284 +93,69 @@ def _check(cfg: StudyConfig, where: str) -> None:
     for k in ("seeds", "episodes"):
         if getattr(cfg, k) < 1:
             raise SystemExit(f"{where}.{k}: must be >= 1, got {getattr(cfg, k)}")
-    for name, s in cfg.settings.items():
-        plant = get_plant(name)
-        at = f"{where}.{name}"
-        for k in ("episodes", "episode_length", "iterations", "predict_steps", "batch_size", "window", "predict_every"):
-            if not isinstance(getattr(s, k), int) or getattr(s, k) < 1:
-                raise SystemExit(f"{at}.{k}: must be a whole number >= 1, got {getattr(s, k)!r}")
-        for k in ("reset_fraction", "test_fraction", "val_fraction"):
-            if not 0 <= getattr(s, k) < 1 or (k != "reset_fraction" and getattr(s, k) == 0):
-                raise SystemExit(f"{at}.{k}: must lie in (0, 1), got {getattr(s, k)!r}")
-        if len(s.cover) != plant.STATE_DIM or any(c <= 0 for c in s.cover):
-            raise SystemExit(f"{at}.cover: {plant.STATE_DIM} positive half-widths ({', '.join(plant.STATE_NAMES)}), got {list(s.cover)}")
-        if not 0 < s.threshold <= 1 or s.lr <= 0:
-            raise SystemExit(f"{at}: threshold must lie in (0, 1] and lr be positive")
-        need = {"horizon", "samples", "iterations", "elite_fraction", "smoothing"}
-        need |= {"init_std", "min_std", "beta"} if plant.ACTION_KIND == "continuous" else {"prob_floor"}
-        if set(s.planner) != need:
-            raise SystemExit(f"{at}.planner: needs exactly {sorted(need)}, got {sorted(s.planner)}")
-        if s.episode_length < s.window:
-            raise SystemExit(f"{at}.episode_length: {s.episode_length} is shorter than the GRU's window {s.window}")
 
 
-def load_config(studies: Path = Path("presets/studies.yaml"), quick: bool = False) -> StudyConfig:
-    """The study's settings: defaults, then ``plants.study`` of ``studies`` (unknown keys are an error naming them)."""
+def load_config(params: Params, studies: Path = Path("presets/studies.yaml"), quick: bool = False) -> StudyConfig:
+    """The study's settings: the pipeline's (``params``: its seeds, episodes and ``plants.<plant>`` settings), then
+    ``plants.study`` of ``studies`` (unknown keys are an error naming them; a plant's settings belong in params.yaml)."""
     spec = (yaml.safe_load(studies.read_text()) or {}).get("plants", {}).get("study", {}) if studies.is_file() else {}
     where = f"{studies}: plants.study"
     top = {f.name for f in fields(StudyConfig)} - {"settings"}
-    unknown = sorted(set(spec) - top - set(DEFAULTS))
+    unknown = sorted(set(spec) - top)
     if unknown:
-        raise SystemExit(f"{where}: unknown keys {unknown}; known: {sorted(top | set(DEFAULTS))}")
-    settings = dict(DEFAULTS)
-    known = {f.name for f in fields(PlantSettings)}
-    for name in DEFAULTS:
-        over = spec.get(name) or {}
-        bad = sorted(set(over) - known)
-        if bad:
-            raise SystemExit(f"{where}.{name}: unknown keys {bad}; known: {sorted(known)}")
-        merged = {k: ({**getattr(DEFAULTS[name], k), **v} if k in ("planner", "arch") else tuple(v) if isinstance(v, list) else v)
-                  for k, v in over.items()}
-        settings[name] = replace(DEFAULTS[name], **merged)
-    cfg = StudyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in spec.items() if k in top}, settings=settings)
+        hint = " (a plant's settings are params.yaml's plants.<plant>)" if set(unknown) & set(DEFAULTS) else ""
+        raise SystemExit(f"{where}: unknown keys {unknown}; known: {sorted(top)}{hint}")
+    base = StudyConfig(episodes=params.mpc.episodes, episode_seed=params.mpc.seed, data_seed=params.seed,
+                       settings={name: params.plant_settings(name) for name in DEFAULTS})
+    cfg = replace(base, **{k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()})
     _check(cfg, where)
     if quick:  # a smoke run: minutes, never the reported numbers
         small = {n: replace(s, episodes=min(s.episodes, 60), iterations=200, predict_steps=min(s.predict_steps, 40),
-                            planner={**s.planner, "samples": 20, "iterations": 2}) for n, s in settings.items()}
+                            planner={**s.planner, "samples": 20, "iterations": 2}) for n, s in cfg.settings.items()}
         cfg = replace(cfg, seeds=1, episodes=2, settings=small)
     return cfg
 
 
-# -- collect and split ------------------------------------------------------------------------------------------
-
-@dataclass
-class Episodes:
-    """Random-action episodes of one plant: states (T_i + 1, D), actions (T_i,), and where each started."""
-
-    states: list[np.ndarray]
-    actions: list[np.ndarray]
-    starts: list[str]
-
-    def subset(self, idx: Sequence[int]) -> Episodes:
-        return Episodes([self.states[i] for i in idx], [self.actions[i] for i in idx], [self.starts[i] for i in idx])
-
-    @property
-    def transitions(self) -> int:
-        return int(sum(len(a) for a in self.actions))
+def _record(name: str, r: SeedResult) -> dict[str, Any]:
+    return {"model": name, "seed": r.seed, "path": str(r.path), "best_iteration": r.result.best_iteration,
+            "best_val_loss": r.result.best_val_loss, "test_mse": r.test_mse["all"], "train_seconds": r.result.seconds,
+            "parameters": r.parameters, "val_curve": r.result.val_curve}
 
 
-def collect(plant: ModuleType, s: PlantSettings, seed: int) -> Episodes:
-    """``s.episodes`` episodes of uniform random actions through the plant's batched dynamics, each ended at its
-    termination (the terminating step included) or after ``s.episode_length`` steps. Deterministic in ``seed``."""
-    rng = np.random.default_rng(seed)
-    n_reset = round(s.reset_fraction * s.episodes)
-    centre = np.zeros(plant.STATE_DIM)
-    centre[0] = _OFFSET[plant.NAME]
-    cover = np.asarray(s.cover)
-    starts = np.concatenate([plant.reset_states(rng, n_reset),
-                             rng.uniform(np.maximum(centre - cover, plant.STATE_LOW), np.minimum(centre + cover, plant.STATE_HIGH),
-                                         size=(s.episodes - n_reset, plant.STATE_DIM))])
-    kinds = ["reset"] * n_reset + ["cover"] * (s.episodes - n_reset)
-    if plant.ACTION_KIND == "continuous":
-        actions = rng.uniform(plant.ACTION_LOW, plant.ACTION_HIGH, size=(s.episodes, s.episode_length))
-    else:
-        actions = rng.integers(0, plant.N_ACTIONS, size=(s.episodes, s.episode_length))
-    states = np.empty((s.episodes, s.episode_length + 1, plant.STATE_DIM))
-    states[:, 0] = plant.wrap_and_clip(starts)
-    for t in range(s.episode_length):
-        states[:, t + 1] = plant.wrap_and_clip(plant.step(states[:, t], actions[:, t]))
-    ended = plant.is_terminal(states[:, 1:])  # (E, L)
-    length = np.where(ended.any(1), ended.argmax(1) + 1, s.episode_length)
-    return Episodes([states[i, : length[i] + 1] for i in range(s.episodes)], [actions[i, : length[i]] for i in range(s.episodes)], kinds)
-
-
-def split(episodes: Episodes, fraction: float, seed: int) -> tuple[Episodes, Episodes]:
-    """(kept, held out): a seeded permutation of the episodes, ``fraction`` of them held out."""
-    order = np.random.default_rng(seed).permutation(len(episodes.states))
-    n_out = max(1, round(fraction * len(order)))
-    return episodes.subset(sorted(order[n_out:])), episodes.subset(sorted(order[:n_out]))
-
-
-def windows(episodes: Episodes, length: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every window of ``length`` transitions of every episode long enough: states (N, L + 1, D), actions (N, L), steps (N, L)."""
-    s, a = [], []
-    for states, actions in zip(episodes.states, episodes.actions, strict=True):
-        for t in range(len(actions) - length + 1):
-            s.append(states[t : t + length + 1])
-            a.append(actions[t : t + length])
-    if not s:
-        raise SystemExit(f"no episode holds a window of {length} steps: collect longer episodes")
-    actions_arr = np.array(a)
-    return np.array(s), actions_arr, np.full(actions_arr.shape, dt)
-
-
-# -- workers ----------------------------------------------------------------------------------------------------
-
-def _init_worker() -> None:
-    torch.set_num_threads(1)
-
-
-def _window_length(name: str, s: PlantSettings) -> int:
-    return s.window if name == "gru" else 1
-
-
-def _arch(name: str, s: PlantSettings, plant: ModuleType) -> dict[str, Any]:
-    arch = dict(s.arch.get(name, {}))
-    if name == "gru":
-        arch["window"] = s.window
-    if name == "node":
-        arch["dt"] = plant.DT
-    return arch
-
-
-def train_plant(plant: ModuleType, cfg: StudyConfig, s: PlantSettings, train: Episodes, test: Episodes, out: Path,
-                jobs: int) -> list[dict[str, Any]]:
-    """Every model's seeds on the plant's training episodes; returns one record per (model, seed)."""
-    kept, val = split(train, s.val_fraction, cfg.data_seed + 1)
-    one = windows(kept, 1, plant.DT)
-    codec_cfg = CodecConfig(action_input="continuous" if plant.ACTION_KIND == "continuous" else "onehot", plant=plant.NAME)
-    records = []
-    for name in cfg.models:
-        length = _window_length(name, s)
-        train_cfg = TrainConfig(iterations=s.iterations, batch_size=s.batch_size, lr=s.lr, eval_every=max(1, s.iterations // 10),
-                                log_every=max(1, s.iterations // 100))
-        seeds = [cfg.data_seed + k for k in range(cfg.seeds)]
-        results = fit_windows(name, _arch(name, s, plant), codec_cfg, train_cfg, windows(kept, length, plant.DT), windows(val, length, plant.DT),
-                              {"all": windows(test, length, plant.DT)}, np.stack([one[0][:, 0], one[0][:, 1]], 1), one[2][:, 0], seeds,
-                              out / name, torch.device("cpu"), workers=jobs, progress=False)
-        records += [{"model": name, "seed": r.seed, "path": str(r.path), "best_iteration": r.result.best_iteration,
-                     "best_val_loss": r.result.best_val_loss, "test_mse": r.test_mse["all"], "train_seconds": r.result.seconds,
-                     "parameters": r.parameters, "val_curve": r.result.val_curve} for r in results]
-    return records
-
-
-def _controller(plant: ModuleType, s: PlantSettings, model_path: str | None) -> MPCController:
-    p = s.planner
-    if plant.ACTION_KIND == "continuous":
-        optimizer: Any = GaussianCEM(p["samples"], p["iterations"], p["elite_fraction"], p["smoothing"], plant.ACTION_LOW, plant.ACTION_HIGH,
-                                     init_std=p["init_std"], min_std=p["min_std"], beta=p["beta"])
-    else:
-        optimizer = CEM(p["samples"], p["iterations"], p["elite_fraction"], p["smoothing"], p["prob_floor"])
-    context = 0
-    if model_path is None:
-        dynamics: Any = PlantDynamics(plant)
-    else:
-        model = load_checkpoint(model_path)[0]
-        dynamics = ModelDynamics(model)  # (no fused form for these plants: model.rollout, measured in the summary's ms_per_plan)
-        context = s.window - 1 if model.recurrent else 0
-    return MPCController(dynamics, COSTS[plant.NAME], optimizer, p["horizon"], context=context, n_actions=max(plant.N_ACTIONS, 1))
-
-
-def control_one(args: tuple[str, PlantSettings, str, int, str | None, list[int]]) -> dict[str, Any]:
-    """One controller (the oracle, or one model seed) on the evaluation episodes of the plant's real environment."""
-    plant_name, s, name, seed, model_path, episode_seeds = args
-    plant = get_plant(plant_name)
-    controller = _controller(plant, s, model_path)
-    tic = time.perf_counter()
-    eps = run_episodes(controller, episode_seeds, max_steps=plant.MAX_EPISODE_STEPS, plant=plant)
-    return {"model": name, "seed": seed, "episodes": eps, "seconds": time.perf_counter() - tic, **latency(eps)}
-
-
-def prediction_starts(episodes: Sequence[Episode], context: int, steps: int, every: int) -> list[tuple[int, int]]:
-    """(episode, step) starts every ``every`` steps with ``context`` observed steps before and ``steps`` after."""
-    return [(i, t) for i, e in enumerate(episodes) for t in range(context, e.steps - steps + 1, every)]
-
-
-@torch.inference_mode()
-def position_errors(plant: ModuleType, model_path: str, episodes: Sequence[Episode], starts: Sequence[tuple[int, int]], context: int,
-                    steps: int) -> np.ndarray:
-    """(N, steps + 1) the largest position error (each over its range; angles wrapped) of open-loop prediction on the
-    episodes' own actions; a recurrent model first reads the ``context`` steps before each start."""
-    model = load_checkpoint(model_path)[0]
-    x0 = torch.tensor(np.array([episodes[i].states[t] for i, t in starts]), dtype=torch.float32)
-    adtype = torch.float32 if plant.ACTION_KIND == "continuous" else torch.int64
-    acts = torch.tensor(np.array([episodes[i].actions[t : t + steps] for i, t in starts]), dtype=adtype)
-    hidden = None
-    if model.recurrent and context:
-        hist_s = torch.tensor(np.array([episodes[i].states[t - context : t] for i, t in starts]), dtype=torch.float32)
-        hist_a = torch.tensor(np.array([episodes[i].actions[t - context : t] for i, t in starts]), dtype=adtype)
-        hidden = model.filter(hist_s, hist_a)
-    pred = model.rollout(x0, acts, hidden).double().numpy()  # (N, steps, D)
-    true = np.array([episodes[i].states[t + 1 : t + steps + 1] for i, t in starts])
-    pos = list(plant.POSITIONS)
-    diff = pred[..., pos] - true[..., pos]
-    for j, p in enumerate(pos):
-        if p in plant.ANGLES:
-            diff[..., j] = np.remainder(diff[..., j] + np.pi, 2 * np.pi) - np.pi
-    scaled = np.abs(diff) / (plant.STATE_HIGH[pos] - plant.STATE_LOW[pos])
-    return np.concatenate([np.zeros((len(starts), 1)), scaled.max(-1)], 1)
-
-
-def predict_one(args: tuple[str, PlantSettings, str, int, str, list[Episode]]) -> dict[str, Any]:
-    plant_name, s, name, seed, model_path, episodes = args
-    plant = get_plant(plant_name)
-    context = s.window - 1
-    starts = prediction_starts(episodes, context, s.predict_steps, s.predict_every)
-    err = position_errors(plant, model_path, episodes, starts, context, s.predict_steps)
-    vh = valid_horizon(err, s.threshold)
-    return {"model": name, "seed": seed, "valid_horizon": vh.tolist(), "valid_horizon_s": float(np.median(vh)) * plant.DT,
-            "censored": float(np.mean(vh >= s.predict_steps)), "starts": len(starts)}
-
-
-# -- the study --------------------------------------------------------------------------------------------------
-
-class _Serial:
-    """``ProcessPoolExecutor``'s ``map`` in this process (``--jobs 1``: no workers to start)."""
-
-    def __enter__(self) -> _Serial:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-    def map(self, fn: Any, items: Any) -> Any:
-        return map(fn, items)
-
-
-def pool(jobs: int) -> ProcessPoolExecutor | _Serial:
-    if jobs <= 1:
-        _init_worker()  # one torch thread, as each worker has: the same numbers for any --jobs
-        return _Serial()
-    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
+def train_one(args: tuple[str, str, PlantSettings, plant_data.Episodes, plant_data.Episodes, int, int, Path]) -> dict[str, Any]:
+    """One model seed, as the train stage trains it (``fit_plant``, in a process with pinned kernels: ``run_all``)."""
+    model, plant_name, s, train, test, seed, split_seed, out = args
+    return _record(model, fit_plant(model, plant_name, s, train, test, [seed], split_seed, out)[0])
 
 
 def run_plant(name: str, cfg: StudyConfig, params: dict[str, Any], jobs: int, folder: Path) -> dict[str, Any]:
-    """Collect, train, control and predict on one plant; returns its section of the summary."""
+    """Collect, train, control and predict on one plant, as the pipeline's stages do under ``plant: <name>``; returns
+    its section of the summary."""
     plant, s = get_plant(name), cfg.settings[name]
     tic = time.perf_counter()
-    data = collect(plant, s, cfg.data_seed)
-    train, test = split(data, s.test_fraction, cfg.data_seed)
-    trained = train_plant(plant, cfg, s, train, test, folder / name, jobs)
+    data = plant_data.collect(plant, s, cfg.data_seed)
+    train, test = plant_data.split(data, s.test_fraction, cfg.data_seed)
+    seeds = [cfg.data_seed + k for k in range(cfg.seeds)]
+    items = [(m, name, s, train, test, seed, cfg.data_seed + 1, folder / name / m / f"seed{seed}") for m in cfg.models for seed in seeds]
+    trained = run_all(train_one, items, jobs, pin_kernels=True)
     t_train = time.perf_counter() - tic
     episode_seeds = [cfg.episode_seed + i for i in range(cfg.episodes)]
     jobs_list = [(name, s, REFERENCE, 0, None, episode_seeds)] + [(name, s, r["model"], r["seed"], r["path"], episode_seeds) for r in trained]
-    with pool(jobs) as workers:
-        controls = list(workers.map(control_one, jobs_list))
-        t_control = time.perf_counter() - tic - t_train
-        oracle_eps = controls[0]["episodes"]
-        preds = list(workers.map(predict_one, [(name, s, r["model"], r["seed"], r["path"], oracle_eps) for r in trained]))
+    controls = run_all(control_one, jobs_list, jobs)
+    t_control = time.perf_counter() - tic - t_train
+    same = (s.predict_seed, s.predict_episodes) == (cfg.episode_seed, cfg.episodes)  # the oracle's evaluation episodes, as by default
+    oracle_eps = controls[0]["episodes"] if same else oracle_episodes(name, s)
+    preds = run_all(predict_one, [(name, s, r["model"], r["seed"], r["path"], oracle_eps) for r in trained], jobs)
     st = params["stats"]
-    control: dict[str, Any] = {}
-    for m in (REFERENCE, *cfg.models):
-        rows = sorted((c for c in controls if c["model"] == m), key=lambda c: c["seed"])
-        entry = summarize_seeds([r["episodes"] for r in rows], None if m == REFERENCE else [r["seed"] for r in rows], success=SUCCESS[name])
-        entry["outcomes"]["cost"] = [[-r for r in row] for row in entry["outcomes"]["return"]]  # minus the return: lower is better
-        entry["seeds"] = entry.pop("model_seeds")
-        entry["knows"] = "physics" if m == REFERENCE else KNOWS[name]
-        entry["seconds"] = float(sum(r["seconds"] for r in rows))
-        entry["ms_per_plan"] = float(np.median([r["ms_per_plan"] for r in rows]))
-        control[m] = entry
+    control = summarize_controls(name, controls, (REFERENCE, *cfg.models))
     compare_entries(control, list(control), REFERENCE, list(cfg.models), "node", figure="cost", margin_fraction=st["equivalence_margin"],
                     alpha=st["alpha"], resamples=st["bootstrap"], seed=0)
-    horizons = {m: np.array([p["valid_horizon"] for p in sorted((q for q in preds if q["model"] == m), key=lambda q: q["seed"])])
-                for m in cfg.models}
-    horizon = {m: {"valid_horizon_steps": float(np.median(h, 1).mean()), "valid_horizon_s": float(np.median(h, 1).mean()) * plant.DT,
-                   "valid_horizon_s_per_seed": (np.median(h, 1) * plant.DT).tolist(), "censored": float(np.mean(h >= s.predict_steps)),
-                   "starts": int(h.shape[1]), "seeds": int(h.shape[0])} for m, h in horizons.items()}
+    horizons = by_model(preds, cfg.models)
     vs_node = compare_models({"oracle_trajectories": horizons}, "node", margin_fraction=st["equivalence_margin"], alpha=st["alpha"],
                              resamples=st["bootstrap"], seed=0) if "node" in horizons and len(horizons) > 1 else {}
     training = [{k: r[k] for k in ("model", "seed", "best_iteration", "best_val_loss", "test_mse", "train_seconds", "parameters")} for r in trained]
-    return {"control": control, "horizon": horizon, "horizon_vs_node": vs_node.get("oracle_trajectories", {}), "training": training,
+    return {"control": control, "horizon": horizon_rows(name, s, horizons), "horizon_vs_node": vs_node.get("oracle_trajectories", {}),
+            "training": training,
             "data": {"episodes": len(data.states), "transitions": data.transitions, "train_transitions": train.transitions,
                      "test_transitions": test.transitions, "terminated_episodes": int(sum(len(a) < s.episode_length for a in data.actions))},
             "seconds": {"collect_and_train": t_train, "control": t_control, "total": time.perf_counter() - tic},
@@ -488,7 +237,7 @@ def log_run(params: dict[str, Any], cfg: StudyConfig, sections: dict[str, Any], 
                         "plants.episodes": cfg.episodes})
         for name, sec in sections.items():
             with run.child(f"plant {name}", {"nodempc.plant": name}) as child:
-                child.log_params({f"plants.{name}.{k}": v for k, v in asdict(cfg.settings[name]).items()})
+                child.log_params({f"plants.{name}.{k}": v for k, v in as_dict(cfg.settings[name]).items()})
                 for m, e in sec["control"].items():
                     child.log_metrics({f"plants/{m}/success_rate": e["success_rate"], f"plants/{m}/mean_return": e["mean_return"],
                                        f"plants/{m}/mean_steps": e["mean_steps"]})
@@ -512,8 +261,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     from nodempc.config import load_params
 
-    params = load_params("params.yaml").model_dump(mode="json")
-    cfg = load_config(quick=args.quick)
+    params_model = load_params("params.yaml")
+    params = params_model.model_dump(mode="json")
+    cfg = load_config(params_model, quick=args.quick)
     if args.plants:
         cfg = replace(cfg, plants=tuple(args.plants))
         _check(cfg, "--plants")

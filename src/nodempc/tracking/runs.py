@@ -321,6 +321,8 @@ def stage_run(stage: str, params: dict[str, Any], run_name: str | None = None, t
     common = {PIPELINE_TAG: key, "nodempc.git_commit": git_commit(), "nodempc.git_dirty": str(git_dirty())}
     if os.environ.get("DVC_EXP_NAME"):
         common["nodempc.dvc_experiment"] = os.environ["DVC_EXP_NAME"]
+    if isinstance(params.get("plant"), str):  # runs of different plants never mix
+        common["nodempc.plant"] = params["plant"]
     if isinstance(params.get("observe"), dict):  # what the models saw: runs of different observations never mix
         o = params["observe"]
         common["nodempc.observe"] = ObservationModel(o["kind"], tuple(o["noise"]), o["drop"], o["seed"]).name
