@@ -59,16 +59,7 @@ def main(params: Params, args: argparse.Namespace) -> None:
         run.log_datasets({args.train: "training", args.test: "evaluation"})
         results = publish(args.out, lambda tmp_dir: fit_seeds(name, arch, codec, cfg, train_table, test_table, common.val_fraction, seeds,
                                                               tmp_dir, device, gru_window, common.workers))
-        metrics = summarize(results, cfg, device)
-        write_json(args.metrics, metrics)
-        val_path = log_curves(run, args, name, [r.result.curve for r in results], [r.result.val_curve for r in results])
-        seconds = timing(results)
-        timings.record(f"train@{name}", seconds)
-        run.log_metrics({f"train/{k}": v for k, v in {**metrics, **seconds}.items() if isinstance(v, int | float)})
-        for path in (args.metrics, args.curve, val_path):
-            run.log_artifact(path)
-        for r in results:
-            run.log_artifact(Path(args.out) / r.path.name, "model")
+        log_results(run, args, name, results, summarize(results, cfg, device))
         tags = {"nodempc.pipeline": tracking.pipeline_key(params.model_dump()), "nodempc.dvc_experiment": os.environ.get("DVC_EXP_NAME", ""),
                 "nodempc.run_id": run.run_id}
         registry.log_and_register(run.run_id, name, [Path(args.out) / r.path.name for r in results], [r.seed for r in results],
@@ -90,6 +81,19 @@ def publish(out: str, fit: Callable[[Path], list]) -> list:
     shutil.rmtree(out, ignore_errors=True)
     tmp_dir.rename(out)
     return results
+
+
+def log_results(run: StageRun, args: argparse.Namespace, name: str, results: list, metrics: dict) -> None:
+    """The metrics file, the curves, the timings, and each seed's model file, to their paths and to the run."""
+    write_json(args.metrics, metrics)
+    val_path = log_curves(run, args, name, [r.result.curve for r in results], [r.result.val_curve for r in results])
+    seconds = timing(results)
+    timings.record(f"train@{name}", seconds)
+    run.log_metrics({f"train/{k}": v for k, v in {**metrics, **seconds}.items() if isinstance(v, int | float)})
+    for path in (args.metrics, args.curve, val_path):
+        run.log_artifact(path)
+    for r in results:
+        run.log_artifact(Path(args.out) / r.path.name, "model")
 
 
 def log_curves(run: StageRun, args: argparse.Namespace, name: str, curves: list, val_curves: list) -> Path:
@@ -178,15 +182,7 @@ def train_plant(params: Params, args: argparse.Namespace) -> None:
                    "iterations": s.iterations, "parameters": results[0].parameters, "macs_per_step": results[0].macs_per_step,
                    "seeds": [r.seed for r in results], "best_iteration": [r.result.best_iteration for r in results],
                    "best_val_loss": [r.result.best_val_loss for r in results], "device": "cpu"}
-        write_json(args.metrics, metrics)
-        val_path = log_curves(run, args, name, [r.result.curve for r in results], [r.result.val_curve for r in results])
-        seconds = timing(results)
-        timings.record(f"train@{name}", seconds)
-        run.log_metrics({f"train/{k}": v for k, v in {**metrics, **seconds}.items() if isinstance(v, int | float)})
-        for path in (args.metrics, args.curve, val_path):
-            run.log_artifact(path)
-        for r in results:
-            run.log_artifact(Path(args.out) / r.path.name, "model")
+        log_results(run, args, name, results, metrics)
         # (not registered: the registry's pyfunc models take Acrobot's states)
         log.info("%s: read %s, %s; wrote %s and %s", params.plant, args.train, args.test, args.out, args.metrics)
 

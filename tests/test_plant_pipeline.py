@@ -3,7 +3,6 @@ its Parquet layout, and the cross-plant study running the same steps to the same
 
 from __future__ import annotations
 
-import copy
 import json
 import subprocess
 import sys
@@ -22,20 +21,9 @@ from nodempc.data import DataError, plant_data
 from nodempc.plants import PLANTS, cartpole, pendulum
 from nodempc.plants.settings import DEFAULTS
 from nodempc.report.from_plants import run_report
-from nodempc.studies.presets import load_studies
+from nodempc.studies.presets import apply, load_studies
 
 RAW = yaml.safe_load((ROOT / "params.yaml").read_text())
-
-
-def _apply(raw: dict, overrides: dict) -> dict:
-    out = copy.deepcopy(raw)
-    for key, value in overrides.items():
-        d = out
-        *parents, last = key.split(".")
-        for k in parents:
-            d = d[k]
-        d[last] = value
-    return out
 
 
 def metrics_of(root, path: str) -> dict:
@@ -54,7 +42,7 @@ def test_the_plant_param_names_every_registered_plant_and_defaults_to_acrobot():
 
 @pytest.mark.parametrize("plant", ["pendulum", "cartpole", "mountain_car"])
 def test_each_plants_preset_gives_valid_params_with_its_settings(plant):
-    p = parse_params(_apply(RAW, _preset(plant)))
+    p = parse_params(apply(RAW, _preset(plant)))
     assert p.plant == plant and p.plant_settings() == DEFAULTS[plant]
     assert p.train.common.seeds == 3  # as the plants study
 
@@ -76,7 +64,7 @@ def test_each_plants_preset_gives_valid_params_with_its_settings(plant):
 def test_an_acrobot_only_setting_under_another_plant_is_an_error_naming_it(overrides, key):
     base = _preset("pendulum") if overrides else {"plant": "pendulum"}
     with pytest.raises(ParamsError, match=rf"^params.yaml: {key}:.*pendulum"):
-        parse_params(_apply(RAW, {**base, **overrides}), "params.yaml")
+        parse_params(apply(RAW, {**base, **overrides}), "params.yaml")
 
 
 @pytest.mark.parametrize(("overrides", "match"), [
@@ -90,7 +78,7 @@ def test_an_acrobot_only_setting_under_another_plant_is_an_error_naming_it(overr
 ])
 def test_bad_plant_params_name_the_key(overrides, match):
     with pytest.raises(ParamsError, match=match):
-        parse_params(_apply(RAW, overrides))
+        parse_params(apply(RAW, overrides))
 
 
 def test_a_plants_transitions_round_trip_and_bad_files_name_the_problem(tmp_path):
@@ -128,7 +116,7 @@ def pendulum_repo(tmp_path_factory):
     root = tmp_path_factory.mktemp("plant") / "repo"
     root.mkdir()
     repo = _new_pipeline_repo(root)
-    params = _apply(repo.params(), {**_preset("pendulum"), "plants.pendulum": TINY, "train.common.seeds": 2, "mpc.episodes": 2,
+    params = apply(repo.params(), {**_preset("pendulum"), "plants.pendulum": TINY, "train.common.seeds": 2, "mpc.episodes": 2,
                                     "models": ["mlp", "node"], "mpc.controllers": ["oracle", "mlp", "node"]})  # two models: quicker
     (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     repo.run(["git", "commit", "-qam", "pendulum"])

@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from nodempc.data.table import DataError
+from nodempc.data.table import DataError, read_parquet
 from nodempc.io import atomic_path
 from nodempc.plants import PLANTS
 from nodempc.plants.settings import CENTRE, PlantSettings
@@ -149,12 +149,7 @@ def read(path: str | Path, plant: ModuleType) -> pa.Table:
     """Read and validate one plant's transitions; ``DataError`` names the file and the problem (another plant's columns,
     a missing column, a wrong type, non-finite values, broken episodes)."""
     path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: file not found (run the stage that writes it: dvc repro)")
-    try:
-        table = pq.read_table(path)
-    except (pa.ArrowException, OSError) as err:
-        raise DataError(f"{path}: not a readable Parquet file ({err})") from None
+    table = read_parquet(path)
     names = set(table.schema.names)
     sch = schema(plant)
     missing = [f.name for f in sch if f.name not in names]

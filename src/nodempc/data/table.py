@@ -110,15 +110,21 @@ def write_table(table: pa.Table, path: str | Path) -> None:
         pq.write_table(table, tmp, compression="zstd")
 
 
-def read_table(path: str | Path) -> pa.Table:
-    """Read and validate a transitions Parquet file; raise ``DataError`` naming the file and problem."""
+def read_parquet(path: str | Path) -> pa.Table:
+    """A Parquet file's table; ``DataError`` where the file is missing or not Parquet."""
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: file not found (run the stage that writes it: dvc repro)")
     try:
-        table = pq.read_table(path)
+        return pq.read_table(path)
     except (pa.ArrowException, OSError) as err:
         raise DataError(f"{path}: not a readable Parquet file ({err})") from None
+
+
+def read_table(path: str | Path) -> pa.Table:
+    """Read and validate a transitions Parquet file; raise ``DataError`` naming the file and problem."""
+    path = Path(path)
+    table = read_parquet(path)
     names = set(table.schema.names)
     missing = [f.name for f in SCHEMA if f.name not in names]
     if missing:
