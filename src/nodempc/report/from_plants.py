@@ -108,7 +108,9 @@ def section(plants: Mapping[str, Any] | None, folder: str) -> list[str]:
              "The plants study (`make plants`, `presets/results/plants.json`, docs/plants.md) collects random-action episodes "
              "of each plant, trains the GRU, MLP and NODE (the mechanical prior) on them, and plans with the same sampling MPC "
              "(categorical CEM; a Gaussian CEM for Pendulum's torque) on the real Gymnasium environments, every controller on "
-             "the same episode seeds. Success is each plant's own test (" + "; ".join(f"{TITLES[p]}: {SUCCESS[p]}" for p in present)
+             "the same episode seeds. The root pipeline runs the same steps on one plant with `plant: <name>` in params.yaml "
+             "(its preset in presets/studies.yaml; on tiny settings the two give the same weights and returns, "
+             "tests/test_plant_pipeline.py). Success is each plant's own test (" + "; ".join(f"{TITLES[p]}: {SUCCESS[p]}" for p in present)
              + "). The valid horizon: open-loop prediction along the oracle's evaluation trajectories until the largest position "
              "error passes 8% of its range (Acrobot's: the energy-bounded set, 0.5 rad). \"knows\": what the cost reads beyond "
              "the reward (physics: the true dynamics or its energy).", "",
