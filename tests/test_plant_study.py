@@ -1,5 +1,7 @@
 """The plant-generic wings (codec, NODE prior, GaussianCEM, PlantDynamics, the episode runner) and the cross-plant study."""
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -150,3 +152,13 @@ def test_a_plants_own_success_test_counts_in_the_summary():
     assert s["outcomes"]["success"] == [[True, False], [True, True]] and s["outcomes"]["terminated"] == [[False, True], [False, False]]
     assert s["success_rate"] == 0.75 and [d["success_rate"] for d in s["per_seed"]] == [0.5, 1.0]
     assert summarize_seeds(by_seed, [0, 1])["success_rate"] == 0.25  # Acrobot's: terminated
+
+
+def test_the_study_trains_the_node_without_its_prior_beside_the_node(tmp_path):
+    s = replace(DEFAULTS["pendulum"], episodes=12, episode_length=20, iterations=5, batch_size=16)
+    train, test = plant_data.split(plant_data.collect(pendulum, s, 0), 0.2, 0)
+    rows = {m: study.train_one((m, "pendulum", s, train, test, 0, 1, tmp_path / m)) for m in ("node", "node_free")}
+    assert rows["node_free"]["model"] == "node_free"
+    archs = {m: load_checkpoint(r["path"])[0] for m, r in rows.items()}
+    assert archs["node"].field.mechanical_prior and not archs["node_free"].field.mechanical_prior
+    assert study.acrobot_row.__doc__ and "node_free" not in study.PIPELINE_MODELS

@@ -20,8 +20,8 @@ from nodempc.report.tables import verdict as _verdict
 
 PLANTS = ("acrobot", "pendulum", "cartpole", "mountain_car")
 TITLES = {"acrobot": "Acrobot-v1", "pendulum": "Pendulum-v1", "cartpole": "CartPole-v1", "mountain_car": "MountainCar-v0"}
-CONTROLLERS = ("oracle", "gru", "mlp", "node")
-LABELS = {"oracle": "oracle", "gru": "GRU", "mlp": "MLP", "node": "NODE"}
+CONTROLLERS = ("oracle", "gru", "mlp", "node", "node_free")
+LABELS = {"oracle": "oracle", "gru": "GRU", "mlp": "MLP", "node": "NODE", "node_free": "NODE without the prior"}
 DT = {"acrobot": 0.2, "pendulum": 0.05, "cartpole": 0.02, "mountain_car": None}  # [s] a step; MountainCar's map has no time unit
 SUCCESS = {"acrobot": "the tip above the line within 500 steps", "pendulum": "within 0.1 rad of upright for the last 50 of 200 steps",
            "cartpole": "500 steps balanced", "mountain_car": "the goal within 200 steps"}
@@ -66,7 +66,7 @@ def prior(plants: Mapping[str, Any], plant: str) -> str:
     horizon = plants.get("horizon_vs_node", {}).get(plant, {})
     dt = DT.get(plant)
     parts = []
-    for other in ("mlp", "gru"):
+    for other in [m for m in ("mlp", "gru", "node_free") if m in control or m in horizon]:
         c = _verdict(control.get(other), "in return", -1.0)  # the comparison is of minus the return: lower is better
         h = _verdict(horizon.get(other), "s of valid horizon", dt, "+.2f") if dt else _verdict(horizon.get(other), "steps of valid horizon")
         parts.append(f"vs the {LABELS[other]}: control {c}; prediction {h}")

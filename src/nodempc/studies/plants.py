@@ -7,7 +7,8 @@ in one process pool instead of one DVC run per plant:
 * collect: episodes of random actions (uniform over the plant's actions or its torque box) from a mixture of
   Gymnasium's reset and a coverage box, through the plant's batched dynamics (``env.step`` to ~1e-12,
   tests/test_plants.py), each ended at the plant's termination; split by episode into training and held-out;
-* train: GRU, MLP and NODE (the mechanical prior: every plant here is mechanical) once per model seed, with the
+* train: GRU, MLP and NODE (the mechanical prior: every plant here is mechanical), and the NODE without the prior
+  (``node_free``: its field outputs every rate; it separates the prior from the continuous-time integration), once per model seed, with the
   pipeline's trainer (``models.fit.fit_windows``) on the plant's codec (its angles, its actions);
 * mpc: the oracle (the plant's own dynamics, ``PlantDynamics``) and every learned model seed plan with the same
   sampling planner (categorical CEM, or ``GaussianCEM`` for Pendulum's torque) and cost (``planning.plant_goals``)
@@ -56,7 +57,9 @@ ENTRY = "src/nodempc/studies/plants.py"
 SUMMARY = Path("presets/results/plants.json")
 CACHE = Path("data/plants")
 PLANT_NAMES = ("pendulum", "cartpole", "mountain_car")
-MODELS = ("gru", "mlp", "node")
+MODELS = ("gru", "mlp", "node", "node_free")
+PIPELINE_MODELS = ("gru", "mlp", "node")  # the pipeline's; ``node_free`` is this study's: the NODE with mechanical_prior false
+FREE = "node_free"
 
 # Published scores of RL Baselines3 Zoo, as issue 29 quotes them: plant -> (agent, mean return, env transitions it
 # trained on); None where the issue names none (CartPole's 500 is the cap, which several of the zoo's agents reach).
@@ -125,7 +128,9 @@ def _record(name: str, r: SeedResult) -> dict[str, Any]:
 def train_one(args: tuple[str, str, PlantSettings, plant_data.Episodes, plant_data.Episodes, int, int, Path]) -> dict[str, Any]:
     """One model seed, as the train stage trains it (``fit_plant``, in a process with pinned kernels: ``run_all``)."""
     model, plant_name, s, train, test, seed, split_seed, out = args
-    return _record(model, fit_plant(model, plant_name, s, train, test, [seed], split_seed, out)[0])
+    if model == FREE:  # the NODE of the same settings, its mechanical prior off
+        s = replace(s, arch={**s.arch, "node": {**s.arch.get("node", {}), "mechanical_prior": False}})
+    return _record(model, fit_plant("node" if model == FREE else model, plant_name, s, train, test, [seed], split_seed, out)[0])
 
 
 def run_plant(name: str, cfg: StudyConfig, params: dict[str, Any], jobs: int, folder: Path) -> dict[str, Any]:
@@ -170,9 +175,10 @@ def acrobot_row(metrics: Path = Path("metrics")) -> dict[str, Any]:
     control = {}
     for key, e in mpc.items():
         name, _, cost = key.partition("@")
-        if name in (REFERENCE, *MODELS) and cost in ("", "value"):
+        if name in (REFERENCE, *PIPELINE_MODELS) and cost in ("", "value"):
             control[key] = {**{k: e[k] for k in keep if k in e}, "seeds": e.get("model_seeds", 1)}
-    horizon = {m: {"valid_horizon_s": hz[m]["energy_bounded"]["valid_horizon"] * 0.2, "set": "energy_bounded"} for m in MODELS if m in hz}
+    horizon = {m: {"valid_horizon_s": hz[m]["energy_bounded"]["valid_horizon"] * 0.2, "set": "energy_bounded"} for m in PIPELINE_MODELS
+               if m in hz}
     return {"control": control, "horizon": horizon, "source": ["metrics/mpc.json", "metrics/horizon.json"]}
 
 
