@@ -1,12 +1,16 @@
 # nodempc pipeline parameters. Stage validate checks this whole file before any other stage (src/nodempc/config.py):
 # an unknown key, a wrong type or an out-of-range value stops the run with one line naming it, outputs untouched.
 # Written in the form `dvc exp run -S` writes back (block lists, empty = null), so setting one key changes one line.
+# A list's comment sits on the lines above its key, never after its colon, and never between two lists: DVC rewrites this
+# file through ruamel, which joins the next key onto the line of a commented list key set to [] and drops a comment that
+# ends a list (docs/pipeline.md; tests/test_params_layout.py runs every key and preset through DVC's own override).
 seed: 0                      # shared seed: data, split, model init and batches (train uses seed, seed+1, ...)
 plant: acrobot               # acrobot (Acrobot-v1) | pendulum (Pendulum-v1) | cartpole (CartPole-v1) | mountain_car (MountainCar-v0).
                              # Another plant runs collect, split, train, horizon and mpc on its settings (plants.<plant>) and its
                              # own goal (mpc.cost.kind: goal); the Acrobot-only stages (value, horizon_dt, rates, tasks) are off.
                              # `python -m nodempc.studies.presets run pendulum` sets it all (presets/studies.yaml; docs/plants.md)
-models:                      # transition models to train (stages train@<model>), evaluate and control with
+# transition models to train (stages train@<model>), evaluate and control with
+models:
 - gru
 - mlp
 - node
@@ -17,7 +21,8 @@ collect:
   mixture: {reset: 0.5, energy_bounded: 0.5}   # fractions of episodes per start distribution (sum to 1)
   max_energy: 20.0           # [J] energy_bounded starts lie below this; upright rest is 19.6 J
   timing: fixed              # fixed: every step Acrobot-v1's 0.2 s | irregular: each transition its own step (column dt)
-  dt_range:                  # [s] irregular steps are uniform over [low, high]
+  # [s] irregular steps are uniform over [low, high]
+  dt_range:
   - 0.05
   - 0.4
 split:
@@ -44,7 +49,8 @@ train:
     action_input: onehot     # onehot | index
     wrap_outputs: true       # wrap angles and clip velocities after each prediction
   mlp:
-    hidden:                    # 3x192: within 1.4x of 3x256 in one-step error at half its planning cost
+    # 3x192: within 1.4x of 3x256 in one-step error at half its planning cost
+    hidden:
     - 192
     - 192
     - 192
@@ -78,7 +84,8 @@ train:
   latent_ode:                # partial observation only (observe): ODE-RNN encoder, dz/dt = f(z, a), decoder (docs/hidden-state.md)
     latent: 32
     hidden: 64               # the encoder's hidden state
-    field:                   # both vector fields' hidden layers
+    # both vector fields' hidden layers
+    field:
     - 128
     - 128
     decoder:
@@ -125,7 +132,8 @@ horizon:
   - 50
   - 100
   left_box: error            # a rollout leaving the state box stops the stage (error) or is only measured (report)
-  dts:                       # [s] stage horizon_dt: each model that can answer at a step predicts over horizon.seconds
+  # [s] stage horizon_dt: each model that can answer at a step predicts over horizon.seconds
+  dts:
   - 0.05
   - 0.1
   - 0.2
@@ -133,7 +141,8 @@ horizon:
   seconds: 20.0              # [s] its span (a whole number of steps of every dt)
 
 mpc:
-  controllers:                                                   # oracle_report: true dynamics, the report's planner
+  # oracle_report: true dynamics, the report's planner
+  controllers:
   - oracle
   - gru
   - mlp
@@ -167,34 +176,37 @@ mpc:
                              # value: steps to the line plus stage value's V at the horizon's end, knows only the reward)
     height_weight: 1.0
     energy_weight: 1.0
-  extra_costs:               # learned controllers and the oracle also plan with these (keys <name>@<cost> in mpc.json):
-                             # tip_energy needs no masses or inertias, only link lengths and velocities
+  # learned controllers and the oracle also plan with these (keys <name>@<cost> in mpc.json):
+  # tip_energy needs no masses or inertias, only link lengths and velocities
+  extra_costs:
   - tip_energy
   - value
   gif: true
-  rates:                     # [s] stage rates: plan and act at each step on Acrobot-v1 with its dt set; the planning
-                             # horizon (planner.horizon x 0.2 s) and the cap (max_steps x 0.2 s) stay in seconds
-                             # ([]: stage rates runs nothing and writes {}, as the data-size study sets it)
-
+  # [s] stage rates: plan and act at each step on Acrobot-v1 with its dt set; the planning
+  # horizon (planner.horizon x 0.2 s) and the cap (max_steps x 0.2 s) stay in seconds
+  # ([]: stage rates runs nothing and writes {}, as the data-size study sets it)
+  rates:
   - 0.2
   - 0.1
 tasks:                       # stage tasks: the trained models (every seed, no retraining) on other goals (src/nodempc/planning/tasks/)
-  suite:                     # swing_up | tip_height | reach | stay_up | low_effort | rest
+  # swing_up | tip_height | reach | stay_up | low_effort | rest
+  suite:
   - swing_up
   - tip_height
   - reach
   - stay_up
   - low_effort
   - rest
-  controllers:               # on Acrobot-v1's episodes mpc.seed + i, paired; tuned on mpc.tuning_seed + i
+  model_seeds:               # the first n model seeds of each architecture (empty = every trained seed, as stage mpc)
+  episodes: 20
+  gif: true                  # a GIF per task of the NODE
+  # on Acrobot-v1's episodes mpc.seed + i, paired; tuned on mpc.tuning_seed + i
+  controllers:
   - oracle
   - gru
   - mlp
   - node
   - random
-  model_seeds:               # the first n model seeds of each architecture (empty = every trained seed, as stage mpc)
-  episodes: 20
-  gif: true                  # a GIF per task of the NODE
   swing_up:                  # the mpc stage's task: mpc.cost, mpc.planner, mpc.start, mpc.max_steps
     horizon:                 # [steps] every task's planning horizon (empty = mpc.planner.horizon)
     max_steps:               # [steps] episode cap (empty = mpc.max_steps)
@@ -207,7 +219,8 @@ tasks:                       # stage tasks: the trained models (every seed, no r
   reach:                     # both joint angles within tolerance of target (each wrapped); ends there
     horizon: 25              # tuning episodes: 15 reaches 95% in 117 steps, 25 all in 66 (benchmarks/task_tuning.md)
     max_steps: 500
-    target:                  # [rad] th1, th2: link 1 horizontal, link 2 straight on (tip at pivot height)
+    # [rad] th1, th2: link 1 horizontal, link 2 straight on (tip at pivot height)
+    target:
     - 1.5708
     - 0.0
     tolerance: 0.2           # [rad]
@@ -227,7 +240,8 @@ tasks:                       # stage tasks: the trained models (every seed, no r
     horizon:
     max_steps: 500
     tolerance: 2.0           # [J]
-    start_energy:            # [J] starts uniform over the state box with energy in [low, high]
+    # [J] starts uniform over the state box with energy in [low, high]
+    start_energy:
     - 0.0
     - 15.0
 stats:                       # how controllers and architectures are compared (docs/statistics.md, src/nodempc/stats.py)
@@ -236,7 +250,8 @@ stats:                       # how controllers and architectures are compared (d
   bootstrap: 2000            # resamples of the hierarchical bootstrap (model seeds, then episodes within each)
 observe:                     # what the models and controllers are shown of the plant (src/nodempc/observation/, docs/hidden-state.md)
   kind: state                # state: the full state, the pipeline as always | angles: cos/sin of both angles, no velocities
-  noise:                     # [rad, rad, rad/s, rad/s] Gaussian sensor noise, one std per state channel
+  # [rad, rad, rad/s, rad/s] Gaussian sensor noise, one std per state channel
+  noise:
   - 0.0
   - 0.0
   - 0.0

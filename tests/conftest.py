@@ -8,6 +8,7 @@ takes a copy of its own (``repo_copy``).
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import socket
@@ -79,6 +80,30 @@ def tiny_params(p: dict) -> dict:
         p["tasks"][task].update(max_steps=30)
     p["tasks"]["reach"]["horizon"] = 5
     return p
+
+
+# plants.<plant> on tiny settings: a few seconds a model
+PLANT_TINY = {"episodes": 16, "episode_length": 24, "iterations": 30, "predict_steps": 15, "predict_episodes": 2,
+              "planner": {"samples": 16, "iterations": 2, "horizon": 8}, "arch": {"gru": {"hidden_size": 16, "head": [16]},
+                                                                          "mlp": {"hidden": [32, 32]}, "node": {"hidden": [32]}}}
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
+    return out
+
+
+def write_in_project_layout(root: Path, sets: dict) -> None:
+    """``root``/params.yaml as the project's own params.yaml (its layout and comments) with tiny params and ``sets``
+    applied through DVC's own -S path, as a user's `dvc exp run -S` would write it; a ``+key`` adds a key."""
+    from dvc.utils.hydra import apply_overrides
+
+    base = yaml.safe_load((ROOT / "params.yaml").read_text())
+    tiny = {k: v for k, v in _flat(tiny_params(yaml.safe_load((ROOT / "params.yaml").read_text()))).items() if _flat(base).get(k) != v}
+    (root / "params.yaml").write_text((ROOT / "params.yaml").read_text())
+    apply_overrides(str(root / "params.yaml"), [f"{k}={json.dumps(v)}" for k, v in {**tiny, **sets}.items()])
 
 
 @dataclass(frozen=True)

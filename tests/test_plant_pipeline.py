@@ -13,10 +13,11 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 import yaml
-from conftest import ROOT, _new_pipeline_repo
+from conftest import PLANT_TINY as TINY
+from conftest import ROOT, _flat, _new_pipeline_repo, write_in_project_layout
 from mlflow.tracking import MlflowClient
 
-from nodempc.config import ParamsError, PlantName, parse_params
+from nodempc.config import ParamsError, PlantName, parse_params, read_yaml
 from nodempc.data import DataError, plant_data
 from nodempc.plants import PLANTS, cartpole, pendulum
 from nodempc.plants.settings import DEFAULTS
@@ -103,25 +104,41 @@ def test_a_plants_transitions_round_trip_and_bad_files_name_the_problem(tmp_path
         plant_data.read(tmp_path / "none.parquet", cartpole)
 
 
-TINY = {"episodes": 16, "episode_length": 24, "iterations": 30, "predict_steps": 15, "predict_episodes": 2,
-        "planner": {"samples": 16, "iterations": 2, "horizon": 8}, "arch": {"gru": {"hidden_size": 16, "head": [16]},
-                                                                          "mlp": {"hidden": [32, 32]}, "node": {"hidden": [32]}}}
-
-
 @pytest.fixture(scope="module")
 def pendulum_repo(tmp_path_factory):
-    """The project's pipeline in a new git repo with ``plant: pendulum`` (its preset) on tiny settings, after `dvc repro mpc
-    horizon` (the stages a plant runs, and value, which switches itself off; the other Acrobot-only stages are switched off
-    by params, tested above, and each stage costs an interpreter start)."""
+    """The project's pipeline in a new git repo, tiny settings written into the project's own params.yaml (its layout and
+    comments) by DVC's -S path, run as a user runs a plant: `python -m nodempc.studies.presets run pendulum` (a real
+    `dvc exp run --temp` with the preset's list overrides, then its export), and the experiment applied to the workspace
+    (from the run-cache it filled, the rest rerun) for the tests below. Two models and two seeds: quicker."""
     root = tmp_path_factory.mktemp("plant") / "repo"
     root.mkdir()
     repo = _new_pipeline_repo(root)
-    params = apply(repo.params(), {**_preset("pendulum"), "plants.pendulum": TINY, "train.common.seeds": 2, "mpc.episodes": 2,
-                                    "models": ["mlp", "node"], "mpc.controllers": ["oracle", "mlp", "node"]})  # two models: quicker
-    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    repo.run(["git", "commit", "-qam", "pendulum"])
-    repo.run(["dvc", "repro", "mpc", "horizon"])
+    write_in_project_layout(root, {f"+plants.pendulum.{k}": v for k, v in _flat(TINY).items()})  # the empty mapping lacks them: + adds
+    repo.run(["git", "commit", "-qam", "tiny, in the project's layout"])
+    out = repo.run(["python", "-m", "nodempc.studies.presets", "run", "pendulum", "models=[mlp,node]", "mpc.controllers=[oracle,mlp,node]",
+                    "train.common.seeds=2", "mpc.episodes=2"])
+    assert "pendulum: exported to presets/results/pendulum" in out.stdout, out.stdout[-2000:]
+    assert repo.run(["git", "status", "--porcelain", "params.yaml"]).stdout == ""  # --temp: the workspace as it was
+    # The experiment's params in the workspace: `dvc repro` restores the cached stages from the run-cache the experiment
+    # filled (collect, split, train) and reruns those with uncached metrics (horizon, mpc) on the same models.
+    (root / "params.yaml").write_text((root / "presets/results/pendulum/params.yaml").read_text())
+    out = repo.run(["dvc", "repro", "mpc", "horizon"])
+    assert all(f"Stage '{s}' is cached" in out.stdout for s in ("collect", "split", "train@mlp", "train@node")), out.stdout[-2000:]
+    repo.run(["git", "add", "-A"])
+    repo.run(["git", "commit", "-qm", "pendulum"])
     return repo
+
+
+@pytest.mark.integration
+def test_the_pendulum_preset_runs_through_dvc_exp_run_and_exports(pendulum_repo):
+    exported = pendulum_repo.root / "presets/results/pendulum"
+    params = read_yaml((exported / "params.yaml").read_text())
+    assert params["plant"] == "pendulum" and params["mpc"]["extra_costs"] == [] and params["horizon"]["dts"] == []
+    assert params["plants"]["pendulum"]["episodes"] == 16 and (exported / "params.yaml").read_text().count("#") > 100
+    mpc = json.loads((exported / "metrics/mpc.json").read_text())
+    assert list(mpc) == ["oracle", "mlp", "node"] and mpc["node"]["seeds"] == 2
+    again = json.loads((pendulum_repo.root / "metrics/mpc.json").read_text())  # rerun on the same models: the same episodes
+    assert {c: e["outcomes"] for c, e in again.items()} == {c: e["outcomes"] for c, e in mpc.items()}
 
 
 @pytest.mark.integration

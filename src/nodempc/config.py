@@ -7,6 +7,7 @@ early with one line naming the key and what is allowed (``ParamsError``).
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -662,11 +663,37 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
         raise ParamsError(_format(err, source)) from None
 
 
+class _Yaml12Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2's floats: ``1e-07`` is a number, as DVC (ruamel, YAML 1.2) reads it.
+
+    ``dvc exp run -S train.node.atol=1e-9`` writes ``atol: 1e-09`` back; YAML 1.1 wants a dot in the mantissa and
+    would hand the strict schema the string '1e-09'.
+    """
+
+
+_Yaml12Loader.yaml_implicit_resolvers = {
+    k: [r for r in v if r[0] != "tag:yaml.org,2002:float"] for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_Yaml12Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"),
+    list("-+0123456789."),
+)
+# ints keep their own resolver, tried first for digits only: "3" stays an int, "3.0" and "1e-07" are floats
+for _first in "-+0123456789":
+    _Yaml12Loader.yaml_implicit_resolvers[_first].sort(key=lambda r: r[0] != "tag:yaml.org,2002:int")
+
+
+def read_yaml(text: str) -> Any:
+    """A YAML document as DVC reads params files (YAML 1.2 numbers); PyYAML's safe types otherwise."""
+    return yaml.load(text, Loader=_Yaml12Loader)  # a SafeLoader subclass: no arbitrary objects
+
+
 def load_params(path: str | Path = "params.yaml") -> Params:
     """Read and validate params.yaml."""
     path = Path(path)
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = read_yaml(path.read_text())
     except FileNotFoundError:
         raise ParamsError(f"{path}: file not found") from None
     except yaml.YAMLError as err:

@@ -14,9 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from nodempc.config import PlannerParams
+from nodempc.config import PlannerParams, read_yaml
 from nodempc.data import DataError
 
 # What each swing-up cost computes (planning/costs.py), and which need the plant's masses and inertias.
@@ -53,7 +52,7 @@ def read_presets(results: str | Path, names: Iterable[str]) -> dict[str, dict[st
         d = Path(results) / name
         if (d / "metrics").is_dir():
             source = (d / "SOURCE").read_text().strip() if (d / "SOURCE").is_file() else "unknown"
-            runs[name] = {"params": yaml.safe_load((d / "params.yaml").read_text()), "horizon": read_metrics(d / "metrics/horizon.json"),
+            runs[name] = {"params": read_yaml((d / "params.yaml").read_text()), "horizon": read_metrics(d / "metrics/horizon.json"),
                           "mpc": read_metrics(d / "metrics/mpc.json"), "source": source}
     return runs
 
@@ -64,7 +63,7 @@ def read_study(results: str | Path, name: str) -> dict[str, Any] | None:
     if not (d / "metrics" / "horizon_dt.json").is_file():
         return None
     rates = d / "metrics" / "rates.json"
-    return {"params": yaml.safe_load((d / "params.yaml").read_text()), "horizon_dt": read_metrics(d / "metrics/horizon_dt.json"),
+    return {"params": read_yaml((d / "params.yaml").read_text()), "horizon_dt": read_metrics(d / "metrics/horizon_dt.json"),
             "rates": read_metrics(rates) if rates.is_file() else None,
             "source": (d / "SOURCE").read_text().strip() if (d / "SOURCE").is_file() else "unknown"}
 

@@ -3,7 +3,7 @@ and stand-alone studies (presets/studies.yaml, each on the defaults alone).
 
     python -m nodempc.studies.presets list
     python -m nodempc.studies.presets args as-reported     # the -S flags of one step (cumulative)
-    python -m nodempc.studies.presets check                # every step gives valid params; the last = defaults
+    python -m nodempc.studies.presets check                # every step gives valid params, also through DVC's -S; the last = defaults
     python -m nodempc.studies.presets run as-reported      # dvc exp run --temp -n as-reported <its -S flags>, then export
     python -m nodempc.studies.presets run as-reported --name as-reported-80-20 split.test_fraction=0.2   # a variant
     python -m nodempc.studies.presets queue irregular      # dvc exp run --queue -n irregular <its -S flags> (then: dvc queue start)
@@ -24,7 +24,7 @@ from typing import Any
 
 import yaml
 
-from nodempc.config import Params, parse_params
+from nodempc.config import Params, ParamsError, load_params, parse_params, read_yaml
 
 STUDIES = Path("presets/studies.yaml")  # stand-alone experiments (not cumulative)
 
@@ -74,6 +74,32 @@ def set_flags(sets: dict[str, Any]) -> list[str]:
     for key, value in sets.items():
         flags += ["-S", f"{key}={'null' if value is None else json.dumps(value, separators=(',', ':'))}"]
     return flags
+
+
+def through_dvc(sets: dict[str, Any], params: str | Path = "params.yaml") -> Params:
+    """The params an experiment with these overrides gets: ``params`` rewritten by DVC's own ``-S`` path
+    (``dvc.utils.hydra.apply_overrides``, a ruamel round trip) in a temporary copy, then read and validated as stage
+    validate reads it. A layout of params.yaml that the round trip breaks, or an override the schema refuses, fails here
+    with ``ParamsError`` naming it, before DVC starts an experiment that would fail on it."""
+    import tempfile
+
+    from dvc.exceptions import DvcException
+    from dvc.utils.hydra import apply_overrides
+
+    with tempfile.TemporaryDirectory() as tmp:
+        copy_ = Path(tmp) / "params.yaml"
+        shutil.copy(params, copy_)
+        try:
+            apply_overrides(copy_, set_flags(sets)[1::2])
+        except DvcException as err:
+            raise ParamsError(f"dvc exp run -S: {err}{': ' + str(err.__cause__) if err.__cause__ else ''}") from None
+        text = copy_.read_text()
+        try:
+            read_yaml(text)
+        except yaml.YAMLError as err:
+            raise ParamsError(f"{params} through dvc exp run -S is no longer valid YAML: {str(err).splitlines()[0]}"
+                              " (a list whose key has a comment after its colon? see docs/pipeline.md)") from None
+        return load_params(copy_)
 
 
 RESULTS = Path("presets/results")
@@ -158,6 +184,8 @@ def ablation(steps: dict[str, dict[str, Any]], jobs: int, only: list[str] | None
     subprocess.run(["dvc", "exp", "remove", *names], capture_output=True, check=False)  # earlier runs on this commit
     subprocess.run(["dvc", "queue", "remove", "--success", "--failed"], capture_output=True, check=False)  # finished tasks
     for name in names:
+        _check_through_dvc(set_flags(overrides(steps, name)), f"preset {name}")
+    for name in names:
         subprocess.run(["dvc", "exp", "run", "--queue", "-n", name, *set_flags(overrides(steps, name))], check=True)
     subprocess.run(["dvc", "queue", "start", "-j", str(jobs)], check=True)
     tic = time.monotonic()
@@ -180,6 +208,15 @@ def ablation(steps: dict[str, dict[str, Any]], jobs: int, only: list[str] | None
         raise SystemExit(f"ablation steps failed: {failed}; see `dvc queue logs NAME`")
 
 
+def _check_through_dvc(cmd: list[str], name: str) -> None:
+    """Stop with one line if the -S flags in ``cmd`` would give DVC an invalid params.yaml."""
+    sets = {cmd[i + 1].split("=", 1)[0]: yaml.safe_load(cmd[i + 1].split("=", 1)[1]) for i, a in enumerate(cmd) if a == "-S"}
+    try:
+        through_dvc(sets)
+    except ParamsError as err:
+        raise SystemExit(f"error: {name}: {err}") from None
+
+
 def main(argv: list[str]) -> None:
     steps, studies = load(), load_studies()
     if argv[:1] == ["list"]:
@@ -192,6 +229,7 @@ def main(argv: list[str]) -> None:
         # run: in a temporary copy (--temp), leaving the workspace and its params.yaml as they are, then exported;
         # queue: a queued experiment of this commit (start it with `dvc queue start`, export it when it is done).
         name, cmd = run_command(steps, argv[1], argv[2:], studies, "--temp" if argv[0] == "run" else "--queue")
+        _check_through_dvc(cmd, f"preset {name}")
         subprocess.run(["dvc", "exp", "remove", name], capture_output=True, check=False)  # an earlier run on this commit
         subprocess.run(cmd, check=True)
         if argv[0] == "run":
@@ -202,11 +240,13 @@ def main(argv: list[str]) -> None:
         for name in argv[1:]:
             print(f"{name}: exported to {export(name)}")
     elif argv[:1] == ["check"]:
-        base = yaml.safe_load(Path("params.yaml").read_text())
+        base = read_yaml(Path("params.yaml").read_text())
         for name in steps:
             parse_params(apply(base, overrides(steps, name)), f"preset {name}")
+            _check_through_dvc(set_flags(overrides(steps, name)), f"preset {name}")  # and through the path `dvc exp run -S` takes
         for name in (n for n, spec in studies.items() if "module" not in spec):  # a module's study validates its own settings
             parse_params(apply(base, overrides(steps, name, studies)), f"study {name}")
+            _check_through_dvc(set_flags(overrides(steps, name, studies)), f"study {name}")
         if parse_params(apply(base, overrides(steps, list(steps)[-1]))) != Params.model_validate(base):
             raise SystemExit("the last ablation step does not give the default params")
         print(f"{len(steps)} presets and {len(studies)} studies valid; the last preset equals params.yaml")
