@@ -1,5 +1,10 @@
 """The batched Pendulum-v1, CartPole-v1 and MountainCar-v0 against Gymnasium's own environments."""
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,6 +14,12 @@ from nodempc.plants import cartpole, mountain_car, pendulum
 
 PLANTS = (pendulum, cartpole, mountain_car)
 ATOL = 1e-12
+# Pendulum-v1's reward with a float32 torque (its action space's dtype): Gymnasium rounds u^2 and 0.001 u^2 in float32,
+# its u**2 a scalar libm pow. The batch computes u^2 through NumPy's array pow loop, which NumPy dispatches by CPU: its
+# baseline loop calls libm and agrees to the bit, its AVX-512 loop (X86_V4, on AVX-512 CPUs Intel and AMD alike) rounds
+# differently in ~11% of draws, by a float32 ulp of 0.001 u^2 (<= 4.7e-10 at |u| <= 2). So float32 rewards compare at
+# two float32 ulps of the largest torque cost, not bit for bit; float64 states and rewards stay at ATOL.
+F32_REWARD_ATOL = 2 * float(np.spacing(np.float32(0.001 * pendulum.MAX_TORQUE**2)))
 
 
 @pytest.fixture(params=PLANTS, ids=lambda p: p.NAME)
@@ -83,7 +94,8 @@ def test_batched_step_matches_env_step(plant):
         expected = [env_step(env, plant, s, a) for s, a in zip(states, actions, strict=True)]
         nxt = plant.step(states, actions)
         np.testing.assert_allclose(nxt, np.array([e[0] for e in expected]), rtol=0, atol=ATOL)
-        np.testing.assert_allclose(plant.reward(states, actions), [e[1] for e in expected], rtol=0, atol=ATOL)
+        reward_atol = F32_REWARD_ATOL if dtype is np.float32 else ATOL
+        np.testing.assert_allclose(plant.reward(states, actions), [e[1] for e in expected], rtol=0, atol=reward_atol)
         terminated = np.array([e[2] for e in expected])
         np.testing.assert_array_equal(plant.is_terminal(nxt), terminated)
     if plant is cartpole:
@@ -111,7 +123,8 @@ def test_trajectories_from_reset_match_env(plant):
         s = plant.step(s[None], np.array([a]))[0]
         _, r, terminated, truncated, _ = env.step(np.array([a]) if plant is pendulum else a)
         np.testing.assert_allclose(s, np.array(u.state, dtype=np.float64), rtol=0, atol=ATOL)
-        assert abs(r_plant - r) <= ATOL and bool(plant.is_terminal(s)) == terminated
+        assert abs(r_plant - r) <= (F32_REWARD_ATOL if plant is pendulum else ATOL)  # the policy's torques are float32
+        assert bool(plant.is_terminal(s)) == terminated
         thetas.append(s[0])
         if terminated or truncated:
             ends += int(terminated)
@@ -233,3 +246,28 @@ def test_pendulum_never_terminates_and_upright():
     np.testing.assert_array_equal(pendulum.upright(torch.tensor(x), tol=0.3).numpy(), [True, True, True, False])
     assert pendulum.is_terminal(x).shape == (4,) and not pendulum.is_terminal(x).any()
     assert pendulum.is_terminal(torch.tensor(x)).dtype == torch.bool
+
+
+# NumPy's dispatch targets above its x86-64 baseline, highest first; NPY_DISABLE_CPU_FEATURES=<these> runs a process
+# as a CPU without them would (an unknown or absent feature is ignored).
+_TARGETS = ("AVX512_SPR", "AVX512_ICL", "X86_V4", "X86_V3")
+
+
+def _levels() -> list[str]:
+    """The NumPy dispatch levels this CPU offers below its own: each disables one more target that is on here."""
+    from numpy._core._multiarray_umath import __cpu_features__ as on
+
+    return [" ".join(_TARGETS[: i + 1]) for i, f in enumerate(_TARGETS) if on.get(f)]
+
+
+@pytest.mark.skipif(os.environ.get("NPY_DISABLE_CPU_FEATURES") is not None, reason="already one level's run")
+@pytest.mark.parametrize("level", _levels() or ["none offered"])
+def test_the_plant_tests_pass_at_each_numpy_cpu_level_this_cpu_offers(level):
+    # Every CPU runs the suite at its own level; this runs the known-answer tests at each level below it, so an
+    # AVX2 CI machine and an AVX-512 one check the same arithmetic.
+    if level == "none offered":
+        pytest.skip("this CPU has no NumPy dispatch target above the baseline")
+    env = {**os.environ, "NPY_DISABLE_CPU_FEATURES": level}
+    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__, "-k", "not numpy_cpu_level"],
+                         env=env, cwd=Path(__file__).parents[1], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, f"NPY_DISABLE_CPU_FEATURES={level}:\n{out.stdout[-3000:]}"
