@@ -11,10 +11,23 @@ export DO_NOT_TRACK := 1
 
 venv: $(STAMP)
 
+# Which torch build: cpu (the default: 2.13.0+cpu, from PyTorch's CPU wheel index or a local wheel pip finds first) or
+# cuda (2.13.0 as PyPI serves it: the CUDA build, with several GB of nvidia-* wheels that the lock does not pin).
+TORCH ?= cpu
+TORCH_REQ_cpu := torch==2.13.0+cpu
+TORCH_FROM_cpu := --extra-index-url https://download.pytorch.org/whl/cpu --retries 0 --timeout 20
+TORCH_REQ_cuda := torch==2.13.0
+TORCH_FROM_cuda :=
+ifeq ($(TORCH_REQ_$(TORCH)),)
+$(error TORCH=$(TORCH): choose cpu or cuda)
+endif
+
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -r requirements.lock
+	$(BIN)/python -m pip install --quiet $(TORCH_FROM_$(TORCH)) "$(TORCH_REQ_$(TORCH))"
+	grep -v '^torch==' requirements.lock > $(VENV)/requirements-but-torch.txt  # torch is the build chosen above
+	$(BIN)/python -m pip install --quiet -r $(VENV)/requirements-but-torch.txt
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
@@ -115,11 +128,13 @@ push: venv
 pull: venv
 	$(RUN) dvc pull
 
-# Re-resolve the full pinned set from requirements.in (run after changing a direct pin).
+# Re-resolve the full pinned set from pyproject.toml's dependencies and the extras the tests need (run after changing a
+# range there): torch's CPU build first, so that the resolver keeps it.
 lock:
 	rm -rf .venv-lock && $(PYTHON) -m venv .venv-lock
-	.venv-lock/bin/python -m pip install --quiet -r requirements.in
-	.venv-lock/bin/python -m pip freeze --exclude-editable | sed 's/^torch==\(.*\)+cpu/torch==\1/' > requirements.lock
+	.venv-lock/bin/python -m pip install --quiet $(TORCH_FROM_cpu) "$(TORCH_REQ_cpu)"
+	.venv-lock/bin/python -m pip install --quiet ".[test,baselines,server]"
+	.venv-lock/bin/python -m pip freeze --exclude-editable | grep -v '^nodempc[ =@]' > requirements.lock
 	rm -rf .venv-lock
 
 clean-venv:

@@ -75,7 +75,7 @@ def make_user_copy(pipeline_repo: Repo, tmp_path: Path) -> tuple[Repo, dict[str,
     store = Path(pipeline_repo.uri.removeprefix("sqlite:///"))
     repo = copy_repo(pipeline_repo, tmp_path, store)
     shutil.copy(store, repo.root / "mlflow.db")  # the project's default store: <repo>/mlflow.db
-    for name in ("README.md", "docs", "Makefile", "requirements.lock", "requirements.in", "benchmarks", "tests"):
+    for name in ("README.md", "docs", "Makefile", "requirements.lock", "benchmarks", "tests"):
         src = ROOT / name
         if src.is_dir():
             shutil.copytree(src, repo.root / name, dirs_exist_ok=True, ignore=shutil.ignore_patterns("__pycache__"))

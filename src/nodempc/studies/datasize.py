@@ -251,6 +251,9 @@ def export_all() -> None:
 
 
 def main(argv: list[str]) -> None:
+    if argv[:1] in (["-h"], ["--help"]):  # asked for: the usage, exit status 0
+        print(__doc__)
+        return
     if argv[:1] == ["list"]:
         for n, sets in experiments().items():
             print(n, " ".join(presets.set_flags(sets)))

@@ -218,6 +218,9 @@ def _check_through_dvc(cmd: list[str], name: str) -> None:
 
 
 def main(argv: list[str]) -> None:
+    if argv[:1] in (["-h"], ["--help"]):  # asked for: the usage, exit status 0
+        print(__doc__)
+        return
     steps, studies = load(), load_studies()
     if argv[:1] == ["list"]:
         for name, spec in {**steps, **studies}.items():

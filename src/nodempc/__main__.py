@@ -1,0 +1,5 @@
+"""`python -m nodempc`: the nodempc command (nodempc.commands)."""
+
+from nodempc.commands import main
+
+raise SystemExit(main())
