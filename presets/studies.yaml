@@ -35,7 +35,7 @@ pixels:
   module: nodempc.studies.pixels    # not a DVC experiment: `python -m nodempc.studies.pixels run` (make pixels)
   study:                            # overrides of nodempc.studies.pixels.StudyConfig
     size: 48
-    train_episodes: 400             # the frames stage renders these (its DVC params): dvc repro frames
+    train_episodes: 400             # the frames stage renders these (its DVC params): dvc repro stages/pixels/dvc.yaml
     test_episodes: 100
     seeds: 3
 pendulum:

@@ -1,4 +1,10 @@
-"""The same arithmetic on every x86-64 CPU: torch's and MKL's kernels pinned instead of picked per chip.
+"""Training arithmetic that does not follow the chip's own picks: torch's and MKL's kernels pinned.
+
+What this gives, measured (docs/pipeline.md, benchmarks/cpu_dependence.json): on one machine, no choice that another
+CPU would make natively (torch's AVX-512 kernels, MKL's AUTO branch, NumPy's dispatch level, threads, denormals)
+changes the trained bytes. Between two CPU models (an Intel Xeon with AVX-512 against an AMD EPYC) the weights still
+differed in the last digits, which one machine cannot impose: byte-identical models are promised on the same CPU
+model only.
 
 torch picks its vectorised kernels at run time by the CPU's capability (AVX2 or AVX-512), and MKL, its
 BLAS, picks a code path per chip (and another on AMD than on Intel). Either choice moves the last digits

@@ -213,7 +213,7 @@ def read_frames(path: str | Path) -> FrameEpisodes:
     """Read and validate a frames file written by ``write_frames``; raise ``DataError`` naming the file and the problem."""
     path = Path(path)
     if not path.is_file():
-        raise DataError(f"{path}: frames file not found (render it: dvc repro frames)")
+        raise DataError(f"{path}: frames file not found (render it: dvc repro stages/pixels/dvc.yaml)")
     try:
         table = pq.read_table(path)
     except (pa.ArrowException, OSError) as err:

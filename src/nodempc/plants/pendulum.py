@@ -68,10 +68,12 @@ def _as_torque(state: Any, torque: Any) -> Any:
 
 
 def _square(x: Any) -> Any:
-    """``x ** 2`` rounded as Gymnasium's NumPy scalars round it: their ``**`` calls libm ``pow``, which is 1 ulp off
-    ``x * x`` (what an array's ``** 2`` computes) in ~0.1% of cases; a float32 torque's ``0.001 u^2`` is then 2e-10 off.
-    An exponent array takes NumPy's ``pow`` loop too. Torch has no such loop (its vectorised pow is further off): it
-    squares."""
+    """``x ** 2`` rounded as Gymnasium's NumPy scalars round it, where NumPy lets it: their ``**`` calls libm ``pow``,
+    which is 1 ulp off ``x * x`` (what an array's ``** 2`` computes) in ~0.1% of cases; a float32 torque's ``0.001 u^2``
+    is then 2e-10 off. An exponent array takes NumPy's ``pow`` loop, whose baseline and AVX2 builds call libm and agree to
+    the bit; on an AVX-512 CPU (NumPy's X86_V4 loop) float32 squares still differ from libm's by an ulp in ~11% of
+    draws (tests/test_plants.py compares float32 rewards at float32 rounding). Torch has no such loop (its vectorised
+    pow is further off): it squares."""
     if isinstance(x, torch.Tensor):
         return x**2
     x = np.asarray(x)
