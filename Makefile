@@ -7,7 +7,7 @@ export DVC_NO_ANALYTICS := 1
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := 1
 
-.PHONY: venv repro test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl status planners server push pull observe pixels plants
+.PHONY: venv repro smoke test ui lint lock clean-venv as-reported ablation bench readme irregular datasize dqn mbrl status planners server push pull observe pixels plants
 
 venv: $(STAMP)
 
@@ -35,6 +35,11 @@ RUN := PATH=$(CURDIR)/$(BIN):$$PATH
 
 repro: venv
 	$(RUN) dvc repro
+
+# A first try: the whole pipeline on tiny params (presets/studies.yaml, entry smoke) as a DVC experiment in a temporary
+# copy (the workspace and its outputs untouched), exported to presets/results/smoke (git-ignored); a few minutes.
+smoke: venv
+	$(RUN) python -m nodempc.studies.presets run smoke
 
 # The report's own setup as a DVC experiment (presets/ablation.yaml, step as-reported), exported to
 # presets/results/as-reported; the report then shows its figures beside this run.

@@ -77,3 +77,42 @@ plants:
   study:                            # overrides of nodempc.studies.plants.StudyConfig (plants, models, seeds, episodes, episode_seed,
                                     # data_seed); a plant's settings are params.yaml's plants.<plant>, as the pipeline's
     seeds: 3
+smoke:
+  doc: "A first try: the whole pipeline on tiny params (2,000 transitions, 2 seeds of small models, 60 iterations, 2 short MPC episodes) in a temporary copy, in a few minutes on 2 cores; its numbers mean nothing, its run shows every stage, figure and MLflow run. `make smoke`"
+  set:
+    collect.samples: 2000
+    collect.episode_length: 50
+    train.common.seeds: 2
+    train.common.iterations: 60
+    train.common.eval_every: 30
+    train.common.batch_size: 32
+    train.mlp.hidden: [32, 32]
+    train.node.hidden: [32]
+    train.gru.hidden_size: 16
+    train.gru.head: [16]
+    train.gru.window: 4
+    value.iterations: 200
+    value.eval_every: 100
+    value.target_every: 20
+    value.hidden: [16]
+    horizon.steps: 20
+    horizon.starts: 8
+    horizon.swing_up_episodes: 1
+    horizon.report_steps: [1, 10, 20]
+    horizon.seconds: 2.0
+    horizon.dts: [0.1, 0.2, 0.4]
+    mpc.episodes: 2
+    mpc.max_steps: 30
+    mpc.threads: 1
+    mpc.planner.horizon: 5
+    mpc.planner.samples: 30
+    mpc.planner.iterations: 2
+    mpc.rates: [0.2]
+    tasks.episodes: 2
+    tasks.model_seeds: 1
+    tasks.tip_height.max_steps: 30
+    tasks.reach.max_steps: 30
+    tasks.reach.horizon: 5
+    tasks.stay_up.max_steps: 30
+    tasks.low_effort.max_steps: 30
+    tasks.rest.max_steps: 30
