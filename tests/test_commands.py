@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from nodempc.commands import COMMANDS, main
+from nodempc.__main__ import COMMANDS, main
 
 ROOT = Path(__file__).resolve().parents[1]
 NODEMPC = Path(sys.executable).parent / "nodempc"
@@ -30,7 +30,7 @@ def test_every_command_names_a_module_with_a_main_block():
 
 def test_each_help_exits_0_from_the_modules_own_docstring_without_importing_torch_or_mlflow():
     # In a fresh interpreter: what a user's `nodempc NAME --help` pays for is this process's imports.
-    script = ("import sys\nfrom nodempc.commands import COMMANDS, main\n"
+    script = ("import sys\nfrom nodempc.__main__ import COMMANDS, main\n"
               "for name in COMMANDS:\n    assert main([name, '--help']) == 0, name\n"
               "heavy = [m for m in ('torch', 'mlflow', 'dvc', 'numpy') if m in sys.modules]\nassert not heavy, heavy\n")
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, cwd=ROOT)

@@ -239,7 +239,9 @@ def test_rows_with_own_steps_and_a_step_size_do_not_depend_on_their_batch():
     with torch.no_grad():
         batch = node.integrate_rows(x, a, dts)
         alone = torch.cat([node.integrate_rows(x[i : i + 1], a[i : i + 1], dts[i : i + 1]) for i in range(6)])
-    torch.testing.assert_close(batch, alone, atol=0, rtol=0)
+    # A one-row product may take another kernel than a three-row one (planning/mpc.py): float64 rounding, not bits;
+    # the grouping bug this guards against was 6.5e-4 off.
+    torch.testing.assert_close(batch, alone, atol=1e-12, rtol=0)
     assert node._substeps(dts).tolist() == [1, 4, 1, 3, 1, 4]
 
 

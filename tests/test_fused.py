@@ -149,7 +149,10 @@ def test_tiny_batches_share_prefixes_with_padding():
     with torch.inference_mode():
         tree = prefix_tree_rollout(dyn.step, starts, seqs)
         dense = dyn.rollout(starts.expand(9, 4), seqs[0].repeat(3, 1))[:3]  # >= 8 rows, as the tree pads to
-    assert tree.dtype == torch.float32 and torch.equal(tree[0], dense)
+    # MKL's float32 products round a row alike whatever the row count on the branches seen natively here, not under its
+    # COMPATIBLE branch (7.6e-6 to 9.5e-6 on states of ~14), which promises nothing across row counts: float32 rounding.
+    assert tree.dtype == torch.float32
+    torch.testing.assert_close(tree[0], dense, atol=5e-5, rtol=0)
 
 
 @pytest.mark.parametrize("name", ["oracle", "mlp", "node", "gru"])
@@ -182,8 +185,10 @@ def test_prefix_tree_rollout_is_the_dense_rollout_bit_for_bit(name, fused):
         hidden = dyn.context(starts[:, None].expand(-1, 2, -1), seqs[:, 0, :2]) if dyn.recurrent else None
         dense = dyn.rollout(starts.repeat_interleave(m, 0), seqs.reshape(-1, horizon), None if hidden is None else hidden.repeat_interleave(m, 0))
         tree = prefix_tree_rollout(dyn.step, starts, seqs, hidden)
-    if fused or name == "oracle":
+    if name == "oracle":  # float64 NumPy-free torch ops row by row: the same bits at any row count on every CPU
         assert torch.equal(tree.reshape(-1, horizon, 4), dense)
+    elif fused:  # float32 matrix products: row count and MKL's branch move the last bits (see the test above)
+        torch.testing.assert_close(tree.reshape(-1, horizon, 4), dense, atol=5e-5, rtol=0)
     else:  # the models' own steps take cos of (K,) columns, whose vector loop's scalar end moves with K
         np.testing.assert_allclose(tree.reshape(-1, horizon, 4).numpy(), dense.numpy(), atol=1e-4)
     # and it shared: the concentrated samples have far fewer distinct prefixes than rows

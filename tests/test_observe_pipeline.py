@@ -7,6 +7,7 @@ import argparse
 import copy
 import importlib.util
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -18,6 +19,7 @@ import torch
 import yaml
 from conftest import ROOT, tiny_params
 
+from nodempc import kernels
 from nodempc.config import ParamsError, parse_params
 from nodempc.data import DataError, collect, observation_dim, observed_trajectories, read_table, with_observations, write_table
 from nodempc.data.table import NEXT_COLUMNS, SCHEMA, STATE_COLUMNS
@@ -113,12 +115,18 @@ def test_the_data_keep_the_state_beside_the_observations_and_training_reads_none
 def _stage(name: str):
     """A stage script as a module (its ``main(params, args)``), loaded by path like the README's scripts."""
     sys.path.insert(0, str(ROOT / "stages"))
+    pins = {k: os.environ.get(k) for k in kernels.PINS}
     try:
         spec = importlib.util.spec_from_file_location(f"stage_{name}", ROOT / "stages" / f"{name}.py")
         module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
+        spec.loader.exec_module(module)  # train and value call kernels.pin() on import: it sets the pins in os.environ
     finally:
         sys.path.remove(str(ROOT / "stages"))
+        for k, v in pins.items():  # so that no process a later test starts inherits them (order-independent tests)
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     return module
 
 

@@ -79,7 +79,8 @@ def test_a_model_registered_by_the_flat_package_loads_and_predicts_as_its_checkp
         pytest.skip(f"needs the git history holding {OLD_LAYOUT[:8]} (a shallow clone lacks it)")
     subprocess.run(["tar", "-x", "-C", str(old)], input=archive.stdout, check=True)
     checkpoint = tmp_path / "seed0.pt"
-    env = {"MLFLOW_TRACKING_URI": mlflow_store, "PATH": str(Path(sys.executable).parent), "MLFLOW_DISABLE_TELEMETRY": "true"}
+    env = {"MLFLOW_TRACKING_URI": mlflow_store, "PATH": str(Path(sys.executable).parent), "MLFLOW_DISABLE_TELEMETRY": "true",
+           "OMP_NUM_THREADS": "1"}  # as the test process: its predictions are compared as printed digits
     out = subprocess.run([sys.executable, "-c", REGISTER, str(checkpoint), str(old / "src")], cwd=tmp_path, capture_output=True, text=True,
                          env={**env, "PYTHONPATH": str(old / "src")}, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]

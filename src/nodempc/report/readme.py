@@ -369,6 +369,51 @@ def render_block(src: Sources) -> str:
     return "\n".join(lines)
 
 
+def _diff(vs: Mapping[str, Any]) -> str:
+    s = vs["seed_level"]
+    return f"{s['mean_diff']:+.1f} [{s['ci95'][0]:+.1f}, {s['ci95'][1]:+.1f}]"
+
+
+def headline_findings(src: Sources) -> list[str]:
+    """Three answers and the pipeline's cost, each from the file that measured it (the report's Findings hold the rest)."""
+    out = []
+    mpc, horizon = src.mpc, src.horizon
+    if "oracle" in mpc and "oracle_report" in mpc:
+        o, r = mpc["oracle"], mpc["oracle_report"]
+        out.append(f"- **What made the report fail: its planner first.** With the true dynamics, the report's own planner"
+                   f" (`oracle_report`) reaches the line in {r['success_rate']:.0%} of {r['episodes']} episodes (median"
+                   f" {r['median_steps']:.0f} steps), this pipeline's CEM in {o['success_rate']:.0%} (median {o['median_steps']:.0f});"
+                   " its data, encodings and solver are the other ablation steps ([docs/results.md](docs/results.md)).")
+    node = horizon.get("node", {})
+    steps = None
+    sets = []
+    for name, entry in node.items():
+        others = entry.get("paired_vs", {})
+        capped = all(abs(horizon[m][name].get("valid_horizon_std", 1)) == 0 for m in ["node", *others] if name in horizon.get(m, {}))
+        if capped:
+            steps = entry.get("valid_horizon")
+            sets.append(f"`{name}` not comparable (every seed of every model lasts the whole {steps:.0f}-step window)")
+            continue
+        vs = "; ".join(f"{v['verdict']} than `{m}` ({horizon[m][name]['valid_horizon']:.1f}), {_diff(v)}"
+                       if v["verdict"] in ("better", "worse") else f"{v['verdict']} from `{m}` ({horizon[m][name]['valid_horizon']:.1f}), {_diff(v)}"
+                       for m, v in others.items())
+        sets.append(f"`{name}` {entry['valid_horizon']:.1f} steps: {vs}")
+    if sets:
+        out.append("- **Where the NODE predicts longer** (valid horizon, mean over model seeds; difference [95% interval] over model"
+                   " seeds, [`metrics/horizon.json`](metrics/horizon.json)): " + "; ".join(sets) + ".")
+    node_c = mpc.get("node", {}).get("paired_vs", {})
+    if node_c:
+        vs = "; ".join(f"{v['verdict']} {'than' if v['verdict'] in ('better', 'worse') else 'to' if v['verdict'] == 'equivalent' else 'from'}"
+                       f" `{m}` ({_diff(v)} steps)" for m, v in node_c.items())
+        out.append(f"- **Where nothing is detectably better: control.** The NODE's steps to the line on the same {mpc['node']['episodes']}"
+                   f" episodes against each other model's: {vs} ([`metrics/mpc.json`](metrics/mpc.json)).")
+    walls = [f[timings.STAGE_SECONDS] for f in src.timings.values() if timings.STAGE_SECONDS in f]
+    if walls:
+        out.append(f"- **What a full run costs**: the stages' last runs took {_duration(sum(walls))} in all on this project's 2-core"
+                   " machine ([`metrics/timings/`](metrics/timings/README.md)); `make smoke` runs every stage on tiny params in minutes.")
+    return out
+
+
 def render_headline(src: Sources) -> str:
     """README.md's block, markers included: the swing-up table and the tip-height figure of its episodes."""
     return "\n".join([
@@ -382,6 +427,10 @@ def render_headline(src: Sources) -> str:
         *swing_up(src.mpc),
         "",
         f"![tip height over time in the swing-up episodes]({HEADLINE_FIGURE})",
+        "",
+        "Findings:",
+        "",
+        *headline_findings(src),
         "",
         HEADLINE_END,
     ])
