@@ -91,8 +91,10 @@ mbrl: venv
 planners: venv
 	$(RUN) python benchmarks/planners.py --tune --eval
 
-# Which study results (metrics/mbrl.json, benchmarks/dqn*.json, the loop's tuning, the data-size study, the exported
-# experiments under presets/results/) were made by code other than the code now: each with why.
+# Which study results were made by code other than the code now, each with why: every result file with a provenance
+# record (nodempc.studies.status.RECORDED: the loop, DQN and its tuning, the loop's tuning, the data-size, hidden-state,
+# pixels and plants studies, the planner table, the pixels and CPU benchmarks) and every exported experiment under
+# presets/results/.
 status: venv
 	$(RUN) python -m nodempc.studies.status
 

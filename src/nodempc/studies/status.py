@@ -39,11 +39,14 @@ RECORDED = {
     "benchmarks/pixels_horizon.json": False,
     "benchmarks/observe_lr.json": False,
     "presets/results/plants.json": False,
+    "benchmarks/cpu_dependence.json": False,
+    "benchmarks/plant_presets.json": False,
 }
 # The entry points those records name: the report's stage depends on their code (it says which results are stale).
 ENTRIES = ("nodempc.studies.mbrl", "benchmarks/dqn.py", "benchmarks/loop_tuning.py", "nodempc.studies.datasize",
            "benchmarks/planners.py", "nodempc.studies.observe", "nodempc.studies.pixels",
-           "benchmarks/observe_lr.py", "benchmarks/pixels_latency.py", "benchmarks/pixels_horizon.py", "nodempc.studies.plants")
+           "benchmarks/observe_lr.py", "benchmarks/pixels_latency.py", "benchmarks/pixels_horizon.py", "nodempc.studies.plants",
+           "benchmarks/cpu_dependence.py", "benchmarks/plant_presets.py")
 EXPORTS = Path("presets/results")
 
 
