@@ -51,6 +51,9 @@ as-reported:
     mpc.planner.stale_best: true
     mpc.cost.kind: report
     mpc.extra_costs: []
+    horizon.dts: []              # the stages beyond the report (horizon_dt, rates, tasks) off until the last step: with
+    mpc.rates: []                # the report's NODE (dopri5, ~1.4 s a plan) its task suite alone would take hours
+    tasks.suite: []
 wrap-aware:
   doc: "The NODE's end state wrapped before it is compared with the wrapped next state (9-48% of targets were 2 pi off)"
   set:
@@ -116,7 +119,10 @@ planner-fixes:
     mpc.planner.keep_best: true
     mpc.planner.stale_best: false
 horizon:
-  doc: "Planning horizon 15 steps (the default); the controllers also plan with the mass-free tip-energy cost and the learned value"
+  doc: "Planning horizon 15 steps (the default); the controllers also plan with the mass-free tip-energy cost and the learned value; the stages beyond the report's study on (other time steps, rates and tasks)"
   set:
     mpc.planner.horizon: 15
     mpc.extra_costs: [tip_energy, value]
+    horizon.dts: [0.05, 0.1, 0.2, 0.4]
+    mpc.rates: [0.2, 0.1]
+    tasks.suite: [swing_up, tip_height, reach, stay_up, low_effort, rest]
