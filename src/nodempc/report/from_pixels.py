@@ -1,6 +1,6 @@
 """The report's from-pixels section: the pixels study (presets/results/pixels.json) and its figures, shown once run.
 
-Every number is read from the study's summary; the section says where a target of issue 28 is met and by how much
+Every number is read from the study's summary; the section says where a target of the study (docs/pixels.md) is met and by how much
 it falls short where it is not. Not imported by the study itself (``nodempc.report.pixels`` draws its figures), so
 that the report can change without staling the study's result.
 """
@@ -19,7 +19,7 @@ from nodempc.report.tables import verdict as _verdict
 
 MODELS = ("latent_ode", "gru", "mlp_stack")
 LABELS = {"latent_ode": "latent ODE", "gru": "GRU", "mlp_stack": "MLP on a frame stack"}
-SUCCESS_TARGET = 0.9  # swing-ups from pixels with the best model, no true state in the planner (issue 28)
+SUCCESS_TARGET = 0.9  # swing-ups from pixels with the best model, no true state in the planner (the study's target, docs/pixels.md)
 
 
 def _label(key: str) -> str:
@@ -56,7 +56,7 @@ def _hours(seconds: float | None) -> str:
 
 
 def targets(pixels: Mapping[str, Any]) -> list[str]:
-    """One bullet per target of issue 28: met, or short by how much."""
+    """One bullet per target of the study (docs/pixels.md): met, or short by how much."""
     out = []
     t = pixels.get("targets", {})
     s = t.get("swing_up_from_pixels")
@@ -208,7 +208,7 @@ def section(pixels: Mapping[str, Any] | None, figures: str, latency: Mapping[str
                   table([*names, "total with the render"], [[*[_f(sec[k], ".0f") + (" s" if sec[k] is not None else "") for k in names], total]]), ""]
     met = targets(pixels)
     if met:
-        lines += ["**Targets** (issue 28):", "", *met, ""]
+        lines += ["**Targets** (the study's, [docs/pixels.md](../docs/pixels.md)):", "", *met, ""]
     lines += ["The strip: the held-out episode whose tip height spans the widest range (the fastest, hardest to predict of the "
               "set, not a typical one), the 20 frames after a 16-frame history; rows: the true frames, the autoencoder's "
               "reconstructions, and each model's decoded open-loop prediction (model seed 0). The GIF: a swing-up from pixels "

@@ -3,7 +3,7 @@
 One table across the plants (Acrobot's row from the root pipeline's own metrics, the others from the study): each
 controller's success on its plant's own test, its return and steps, its valid horizon, the RL Baselines3 Zoo's
 published score beside, and the transitions each used; then, per plant, where the NODE's continuous-time prior pays
-against the MLP and the GRU (seed-level comparisons), and the issue's targets, met or short by how much. Not
+against the MLP and the GRU (seed-level comparisons), and the study's targets (docs/plants.md), met or short by how much. Not
 imported by the study, so that the report can change without staling its result.
 """
 
@@ -125,7 +125,7 @@ def section(plants: Mapping[str, Any] | None, folder: str) -> list[str]:
     lines += [f"- {prior(plants, p)}" for p in present if p != "acrobot"] + [""]
     met = targets(plants)
     if met:
-        lines += ["**Targets** (issue 29):", "", *met, ""]
+        lines += ["**Targets** (the study's, [docs/plants.md](../docs/plants.md)):", "", *met, ""]
     return [*lines, _source(plants, folder), ""]
 
 
