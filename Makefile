@@ -37,7 +37,7 @@ repro: venv
 	$(RUN) dvc repro
 
 # A first try: the whole pipeline on tiny params (presets/studies.yaml, entry smoke) as a DVC experiment in a temporary
-# copy (the workspace and its outputs untouched), exported to presets/results/smoke (git-ignored); a few minutes.
+# copy (the workspace and its outputs untouched), exported to data/smoke (git-ignored, read by no stage); a few minutes.
 smoke: venv
 	$(RUN) python -m nodempc.studies.presets run smoke
 

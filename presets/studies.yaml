@@ -79,6 +79,7 @@ plants:
     seeds: 3
 smoke:
   doc: "A first try: the whole pipeline on tiny params (2,000 transitions, 2 seeds of small models, 60 iterations, 2 short MPC episodes) in a temporary copy, in a few minutes on 2 cores; its numbers mean nothing, its run shows every stage, figure and MLflow run. `make smoke`"
+  export_to: data/smoke     # git-ignored, and no stage reads it (presets/results is the report's input)
   set:
     collect.samples: 2000
     collect.episode_length: 50

@@ -113,3 +113,16 @@ def test_the_layout_rule_is_what_makes_it_hold(tmp_path):
     assert read_yaml(path.read_text()) == {"a": [], "b": {"c": 3}}
     assert copy.deepcopy(DEFAULT) == read_yaml(TEXT)
 
+
+
+def test_make_smokes_export_lands_where_no_stage_reads_and_git_ignores():
+    # An export under a stage's dep (presets/results feeds the report) would make the next `dvc repro` rerun that stage.
+    import subprocess
+
+    import yaml
+
+    dest = STUDIES["smoke"]["export_to"]
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    deps = [d if isinstance(d, str) else next(iter(d)) for s in stages.values() for d in s.get("deps", [])]
+    assert not any(dest.startswith(d.rstrip("/")) or d.startswith(dest) for d in deps), dest
+    assert subprocess.run(["git", "check-ignore", "-q", f"{dest}/params.yaml"], cwd=ROOT).returncode == 0

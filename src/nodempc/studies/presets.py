@@ -235,8 +235,9 @@ def main(argv: list[str]) -> None:
         _check_through_dvc(cmd, f"preset {name}")
         subprocess.run(["dvc", "exp", "remove", name], capture_output=True, check=False)  # an earlier run on this commit
         subprocess.run(cmd, check=True)
-        if argv[0] == "run":
-            print(f"{name}: exported to {export(name)}")
+        if argv[0] == "run":  # a study may name another folder (smoke: not under presets/results, which the report reads)
+            target = Path(studies.get(argv[1], {}).get("export_to", RESULTS))
+            print(f"{name}: exported to {export(name, target)}")
     elif argv[:1] == ["ablation"]:
         ablation(steps, int(argv[1]) if len(argv) > 1 else 2, argv[2:] or None)
     elif argv[:1] == ["export"] and len(argv) >= 2:
