@@ -113,6 +113,7 @@ stages:
         - src/nodempc/cli.py
         - src/nodempc/config.py
         - src/nodempc/io.py
+        - src/nodempc/parallel.py
         - src/nodempc/kernels.py
         - src/nodempc/models/belief.py
         - src/nodempc/models/belief_fit.py
@@ -226,6 +227,7 @@ stages:
       - src/nodempc/config.py
       - src/nodempc/evaluation/belief_horizon.py
       - src/nodempc/io.py
+      - src/nodempc/parallel.py
       - src/nodempc/kernels.py
       - src/nodempc/models/belief.py
       - src/nodempc/models/belief_fit.py
@@ -352,6 +354,7 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
+      - src/nodempc/parallel.py
       - src/nodempc/kernels.py
       - src/nodempc/models/belief.py
       - src/nodempc/models/belief_fit.py
@@ -537,6 +540,7 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
+      - src/nodempc/parallel.py
       - src/nodempc/kernels.py
       - src/nodempc/provenance.py
       - src/nodempc/seeding.py

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import multiprocessing
 import time
 from pathlib import Path
 from typing import Any
@@ -129,10 +128,10 @@ def mean_rounds(per_seed: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def run_all(jobs: list[tuple[str, dict[str, Any], int, int, list[int]]], workers: int) -> list[dict[str, Any]]:
-    if workers > 1 and len(jobs) > 1:
-        with multiprocessing.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-            return pool.map(train_one, jobs, chunksize=1)
-    return [train_one(j) for j in jobs]
+    """Every agent seed, in ``workers`` processes with the train stage's pinned kernels (``nodempc.parallel``)."""
+    from nodempc import parallel
+
+    return parallel.map(train_one, jobs, workers, pin=True, desc=f"train {len(jobs)} agents")
 
 
 def tune(algos: list[str], steps: int, tuning_seeds: list[int], workers: int) -> dict[str, Any]:

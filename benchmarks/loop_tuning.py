@@ -120,5 +120,5 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    kernels.pin()
+    kernels.pin_process()
     sys.exit(main())

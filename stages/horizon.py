@@ -97,7 +97,7 @@ def main_plant(params: Params, args: argparse.Namespace) -> None:
                                 "plants": {params.plant: {k: getattr(s, k) for k in PLANT_KEYS}}}))
         oracle = plant_horizon.oracle_episodes(params.plant, s)
         items = [(params.plant, s, m, params.seed + k, str(f), oracle) for m in params.models for k, f in enumerate(files[m])]
-        preds = plant_control.run_all(plant_horizon.predict_one, items, 1)
+        preds = plant_control.run_all(plant_horizon.predict_one, items, 1, desc="predict")
         by_model = plant_horizon.by_model(preds, params.models)
         rows = plant_horizon.horizon_rows(params.plant, s, by_model)
         results: dict[str, dict[str, dict]] = {m: {"oracle_trajectories": {"plant": params.plant, **row}} for m, row in rows.items()}

@@ -112,7 +112,7 @@ def main_plant(params: Params, args: argparse.Namespace) -> None:
         run.log_params(flatten({"plant": params.plant, "models": params.models,
                                 "mpc": {k: getattr(p, k) for k in ("controllers", "episodes", "seed", "threads")},
                                 "plants": {params.plant: {"planner": s.planner}}, "stats": params.stats.model_dump()}))
-        controls = plant_control.run_all(plant_control.control_one, items, p.threads)
+        controls = plant_control.run_all(plant_control.control_one, items, p.threads, desc="control")
         summary = plant_control.summarize_controls(params.plant, controls, p.controllers)
         compare_entries(summary, list(summary), plant_control.REFERENCE, learned, "node", figure="cost",
                         margin_fraction=params.stats.equivalence_margin, alpha=params.stats.alpha, resamples=params.stats.bootstrap,

@@ -23,7 +23,7 @@ PACKAGE = SRC / "nodempc"
 # (rank 0) read nothing of ours (the package itself only pins the kernels); config validates names of the plant and the
 # models; cli runs the stages; the registry shim only forwards to its new home.
 RANKS = {
-    "plants": 0, "observation": 0, "io": 0, "stats": 0, "seeding": 0, "kernels": 0, "provenance": 0, "__init__": 1,
+    "plants": 0, "observation": 0, "io": 0, "stats": 0, "seeding": 0, "kernels": 0, "provenance": 0, "__init__": 1, "parallel": 1,
     "data": 1, "models": 2, "config": 3, "planning": 4, "evaluation": 5, "tracking": 5, "pixels": 5, "report": 6, "studies": 7, "cli": 8,
     "registry": 9, "__main__": 10,
 }
@@ -37,7 +37,7 @@ def _wing(mod: str) -> str:
 def test_the_package_has_few_top_level_modules_and_wings_by_responsibility():
     top = sorted(p.stem for p in PACKAGE.glob("*.py") if p.stem not in ("__init__", "__main__"))  # the package and its command
     wings = sorted(p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file())
-    assert len(top) <= 8, top
+    assert len(top) <= 9, top  # the ninth: parallel, the one executor of every pool (issue any-machine)
     assert len(wings) >= 6 and {"plants", "data", "models", "evaluation", "planning", "studies", "report", "tracking"} <= set(wings)
     assert set(top) | set(wings) <= set(RANKS), f"give each new module or wing its rank in RANKS: {set(top) | set(wings) - set(RANKS)}"
 

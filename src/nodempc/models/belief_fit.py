@@ -7,16 +7,13 @@ is read), one condition, the one of params.yaml's ``observe``.
 
 from __future__ import annotations
 
-import multiprocessing
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from nodempc import kernels
+from nodempc import parallel
 from nodempc.models.belief import BeliefModel
 from nodempc.models.belief_training import (
     REFERENCE,
@@ -46,26 +43,13 @@ def split_episodes(episodes: Sequence[Any], val_fraction: float, seed: int) -> t
     return [e for i, e in enumerate(episodes) if i not in held], [e for i, e in enumerate(episodes) if i in held]
 
 
-def init_worker() -> None:
-    """A training process: the pinned kernels, one torch thread (seeds train side by side; the same numbers either way)."""
-    kernels.pin()
-    torch.set_num_threads(1)
-
-
 Job = tuple[str, int, dict[str, Any], Sequence[Any], float, BeliefTrainConfig, int, int]  # fit_belief's arguments
 
 
 def fit_seeds(jobs: Sequence[Job], workers: int) -> list[BeliefTrainResult]:
-    """``fit_belief`` of every job, in ``workers`` spawned processes (one thread each), or here with one thread if 1."""
-    if workers <= 1 or len(jobs) == 1:
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            return [fit_belief(j) for j in jobs]
-        finally:
-            torch.set_num_threads(threads)
-    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=multiprocessing.get_context("spawn"), initializer=init_worker) as pool:
-        return list(pool.map(fit_belief, jobs))
+    """``fit_belief`` of every job with the train stage's pinned kernels and one torch thread, in ``workers`` spawned
+    processes (``nodempc.parallel``)."""
+    return parallel.map(fit_belief, jobs, workers, pin=True, desc=f"train {len(jobs)} belief models")
 
 
 def fit_belief(args: Job) -> BeliefTrainResult:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import multiprocessing
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -12,13 +11,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute  # noqa: F401  (pa.compute)
 import torch
-from tqdm import tqdm
 
 from nodempc.data import DataError, plant_data, split_by_episode, to_windows
 from nodempc.data.codec import Codec
 from nodempc.data.plant_data import Episodes
 from nodempc.models import MODELS, build_model, macs_per_step
 from nodempc.models.training import TrainConfig, TrainResult, evaluate_loss, regular_steps, save_checkpoint, train_model, window_length
+from nodempc.parallel import Executor
 from nodempc.plants import get_plant
 from nodempc.plants.settings import PlantSettings
 from nodempc.seeding import seed_everything
@@ -119,10 +118,6 @@ def _fit_one(job: _Job) -> SeedResult:
     return SeedResult(job.seed, path, res, test_mse, n_params, macs)
 
 
-def _init_worker() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s [train worker] %(message)s", datefmt="%H:%M:%S")
-
-
 def fit_seeds(
     name: str,
     arch: dict[str, Any],
@@ -195,23 +190,17 @@ def fit_windows(
         "out_dir": Path(out_dir), "device": str(device),
     }
     Path(out_dir).mkdir(parents=True, exist_ok=True)
-    parallel = workers > 1 and len(seeds) > 1 and device.type == "cpu"
-    jobs = [_Job(k=k, seed=seed, progress=progress and not parallel, init=None if init is None else init[k], resample=resample, **common)
+    on_cpu = device.type == "cpu"
+    ex = Executor(max(1, min(workers, len(seeds))) if on_cpu else 1, pin=on_cpu)
+    here = ex.here or not on_cpu  # a GPU trains in this process; the CPU with the train stage's pinned kernels
+    jobs = [_Job(k=k, seed=seed, progress=progress and here, init=None if init is None else init[k], resample=resample, **common)
             for k, seed in enumerate(seeds)]
-    if not parallel:
+    if not on_cpu:
         return [_fit_one(job) for job in jobs]
-    log.info("training %d seeds of %s in %d worker processes", len(seeds), name, workers)
-    ctx = multiprocessing.get_context("spawn")  # fork after torch has started threads is unsafe
-    pool = ctx.Pool(min(workers, len(seeds)), initializer=_init_worker)
-    try:
-        results = list(tqdm(pool.imap(_fit_one, jobs), total=len(jobs), desc=f"train {name} seeds", disable=not progress))
-    except BaseException:
-        pool.terminate()  # an interrupt or a failed seed stops the other workers at once
-        raise
-    finally:
-        pool.close()
-        pool.join()
-    return results
+    if not here:
+        log.info("training %d seeds of %s in %d worker processes", len(seeds), name, ex.jobs)
+    with ex:
+        return ex.map(_fit_one, jobs, desc=f"train {name} seeds")
 
 
 def summarize(results: list[SeedResult], cfg: TrainConfig, device: torch.device) -> dict[str, Any]:

@@ -6,16 +6,13 @@ same controller on the same episodes."""
 
 from __future__ import annotations
 
-import multiprocessing
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
-import torch
 
-from nodempc import kernels
+from nodempc import parallel
 from nodempc.models.training import load_checkpoint
 from nodempc.planning.episodes import latency, run_episodes, summarize_seeds
 from nodempc.planning.mpc import ModelDynamics, MPCController, PlantDynamics
@@ -72,19 +69,8 @@ def summarize_controls(plant_name: str, controls: Sequence[dict[str, Any]], name
     return out
 
 
-def _init_worker(pin: bool = False) -> None:
-    if pin:
-        kernels.pin()
-    torch.set_num_threads(1)
-
-
-def run_all(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int, pin_kernels: bool = False) -> list[Any]:
-    """``[fn(x) for x in items]`` in ``jobs`` spawned processes, or in this one for ``jobs <= 1``; one torch thread each
-    way, so the numbers do not depend on ``jobs``. ``pin_kernels``: always in spawned processes whose kernels are pinned
-    (``kernels.pin``, as the train stage's), for training; planning and prediction keep the native ones, as their stages."""
-    if jobs <= 1 and not pin_kernels:
-        _init_worker()
-        return [fn(x) for x in items]
-    with ProcessPoolExecutor(max(1, jobs), mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
-                             initargs=(pin_kernels,)) as pool:
-        return list(pool.map(fn, items))
+def run_all(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int, pin_kernels: bool = False, desc: str = "work") -> list[Any]:
+    """``[fn(x) for x in items]`` by ``nodempc.parallel.map``: one torch thread each, so the numbers do not depend on
+    ``jobs``; ``pin_kernels`` for training (the train stage's kernels), the native ones for planning and prediction,
+    as their stages."""
+    return parallel.map(fn, items, jobs, pin=pin_kernels, desc=desc)

@@ -45,7 +45,6 @@ import argparse
 import hashlib
 import json
 import math
-import multiprocessing
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -57,6 +56,7 @@ import numpy as np
 import pyarrow as pa
 import torch
 
+from nodempc import parallel
 from nodempc.config import CostParams, Params, PlannerParams
 from nodempc.data import NEXT_COLUMNS, SCHEMA, STATE_COLUMNS
 from nodempc.models import TransitionModel
@@ -352,11 +352,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     study = f"mbrl-{time.strftime('%Y%m%dT%H%M%S')}"
     code = record("nodempc.studies.mbrl", None)  # the code as it starts
     work = [(cfg, threads, study) for cfg in jobs]
-    if args.jobs > 1 and len(work) > 1:
-        with multiprocessing.get_context("spawn").Pool(min(args.jobs, len(work))) as pool:
-            results = pool.map(_job, work, chunksize=1)
-    else:
-        results = [_job(j) for j in work]
+    results = parallel.map(_job, work, args.jobs, pin=True, threads=threads, desc="mbrl loops")  # the train stage's kernels
     out_path = Path(args.out)
     out: dict[str, Any] = json.loads(out_path.read_text()) if out_path.exists() else {}
     groups: dict[str, list[dict[str, Any]]] = {}
@@ -400,5 +396,5 @@ def parse_settings(pairs: Sequence[str], parser: argparse.ArgumentParser) -> dic
 if __name__ == "__main__":
     from nodempc import kernels
 
-    kernels.pin()  # before torch computes anything: the same weights on every x86-64 CPU
+    kernels.pin_process()  # the loop trains in this process with --jobs 1: the train stage's kernels from its start
     main()

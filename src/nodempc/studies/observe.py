@@ -28,19 +28,16 @@ import argparse
 import functools
 import hashlib
 import json
-import multiprocessing
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 import yaml
 
-from nodempc import provenance
+from nodempc import kernels, parallel, provenance
 from nodempc.data.table import read_table
 from nodempc.evaluation.belief_horizon import (
     angle_errors,
@@ -158,12 +155,8 @@ MODEL_CODE = ["src/nodempc/observation/model.py", "src/nodempc/models/base.py", 
 def model_path(cfg: StudyConfig, kind: str, name: str, seed: int, data_digest: str) -> Path:
     """The cache file of one trained model: keyed by its training settings, architecture, data and code."""
     key = {"train": asdict(_train_config(cfg, kind)), "arch": cfg.arch.get(name, {}), "data": data_digest,
-           "code": provenance.digest(MODEL_CODE)}
+           "code": provenance.digest(MODEL_CODE), "kernels": kernels.PINS if kernels.pinned() else "native"}
     return CACHE / kind / name / f"seed{seed}-{digest(key)}.pt"
-
-
-def _init_worker() -> None:
-    torch.set_num_threads(1)
 
 
 def train_one(args: tuple[StudyConfig, str, str, int, str, str]) -> dict[str, Any]:
@@ -230,10 +223,6 @@ def _control_one(args: tuple[StudyConfig, str, str, int, str, dict[str, Any], li
             **latency(eps)}
 
 
-def pool(jobs: int) -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
-
-
 def file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
@@ -245,17 +234,18 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
         read_table(p)  # a missing or corrupt split stops here, naming the file
     data_digest = digest([file_digest(train_path), file_digest(test_path)])
     tic = time.perf_counter()
-    with pool(jobs) as workers:
-        trained = list(workers.map(train_one, [(cfg, k, m, s, str(train_path), data_digest) for k, m, s in cfg.kind_models()]))
-        seeded = lambda name: range(1) if name == REFERENCE else range(cfg.seeds)  # noqa: E731
-        everyone = [*cfg.models, REFERENCE]
-        threshold = params["horizon"]["threshold"]
-        preds = list(workers.map(_predict_one, [(cfg, c, m, s, str(test_path), data_digest, threshold) for c in cfg.predict_conditions
-                                             for m in everyone for s in seeded(m)]))
-        mpc = params["mpc"]
-        episode_seeds = [mpc["seed"] + i for i in range(cfg.episodes)]
-        controls = list(workers.map(_control_one, [(cfg, c, m, s, data_digest, mpc["planner"], episode_seeds) for c in cfg.control_conditions
-                                                for m in everyone for s in seeded(m)]))
+    trained = parallel.map(train_one, [(cfg, k, m, s, str(train_path), data_digest) for k, m, s in cfg.kind_models()], jobs, pin=True,
+                           desc="observe: train")  # the train stage's pinned kernels
+    seeded = lambda name: range(1) if name == REFERENCE else range(cfg.seeds)  # noqa: E731
+    everyone = [*cfg.models, REFERENCE]
+    threshold = params["horizon"]["threshold"]
+    mpc = params["mpc"]
+    episode_seeds = [mpc["seed"] + i for i in range(cfg.episodes)]
+    with parallel.Executor(jobs) as workers:  # prediction and control on the native kernels, as their stages
+        preds = workers.map(_predict_one, [(cfg, c, m, s, str(test_path), data_digest, threshold) for c in cfg.predict_conditions
+                                           for m in everyone for s in seeded(m)], desc="observe: predict")
+        controls = workers.map(_control_one, [(cfg, c, m, s, data_digest, mpc["planner"], episode_seeds) for c in cfg.control_conditions
+                                              for m in everyone for s in seeded(m)], desc="observe: control")
     summary = summarize_study(cfg, params, trained, preds, controls)
     summary["seconds"] = time.perf_counter() - tic
     summary["provenance"] = provenance.record(ENTRY, {"study": asdict(cfg), "planner": params["mpc"]["planner"], "stats": params["stats"],

@@ -33,10 +33,8 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import multiprocessing
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -45,7 +43,7 @@ import numpy as np
 import torch
 import yaml
 
-from nodempc import provenance, stats
+from nodempc import kernels, parallel, provenance, stats
 from nodempc.data.table import DataError
 from nodempc.evaluation.belief_horizon import horizon_summary, prediction_starts
 from nodempc.evaluation.horizon import compare_models, valid_horizon
@@ -154,7 +152,8 @@ CODE = {"autoencoder": ["src/nodempc/pixels/autoencoder.py"],
 
 
 def _key(cfg: StudyConfig, phase: str, upstream: str, *keys: str) -> str:
-    return digest({"up": upstream, "cfg": cfg.digest(*keys), "code": provenance.digest(CODE[phase])})
+    return digest({"up": upstream, "cfg": cfg.digest(*keys), "code": provenance.digest(CODE[phase]),
+                   "kernels": kernels.PINS if kernels.pinned() else "native"})
 
 
 def load_frames(cfg: StudyConfig, data: Path, quick: bool = False
@@ -266,13 +265,9 @@ def fit_value_job(args: tuple[StudyConfig, str, str, str]) -> dict[str, Any]:
     return {"cached": False, **meta}
 
 
-def _init_worker() -> None:
-    torch.set_num_threads(1)
-
-
 def _model_path(cfg: StudyConfig, name: str, seed: int, key: str) -> Path:
     k = digest({"up": key, "cfg": cfg.digest("iterations", "lr", "horizon"), "arch": cfg.arch.get(name, {}),
-                "code": provenance.digest(CODE["models"])})
+                "code": provenance.digest(CODE["models"]), "kernels": kernels.PINS if kernels.pinned() else "native"})
     return CACHE / "models" / name / f"seed{seed}-{k}.pt"
 
 
@@ -353,10 +348,6 @@ def _control_one(args: tuple[StudyConfig, str, int, str, str, str, dict[str, Any
     return out
 
 
-def pool(jobs: int) -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker)
-
-
 def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY, frames: Path = FRAMES, quick: bool = False) -> dict[str, Any]:
     """Every phase (module docstring); writes the summary ``out`` and its figures beside it; returns the summary."""
     seconds: dict[str, float] = {}
@@ -384,31 +375,33 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
     value_path = CACHE / "heads" / f"value-{_key(cfg, 'heads', up, 'head_iterations', 'value_iterations')}.pt"
     torch.save({**codec.state(), "head": head.state_dict(), "probe": probe.state_dict(), "value_path": str(value_path)}, heads_file)
     t = time.perf_counter()
-    with pool(jobs) as workers:
+    with parallel.Executor(jobs, pin=True) as workers:  # training: the train stage's kernels
         value_job = workers.submit(fit_value_job, (cfg, str(latents), str(heads_file), str(value_path)))
-        trained = list(workers.map(train_sequence, [(cfg, m, s, up, str(latents)) for m in cfg.models for s in range(cfg.seeds)]))
+        trained = workers.map(train_sequence, [(cfg, m, s, up, str(latents)) for m in cfg.models for s in range(cfg.seeds)],
+                              desc="pixels: sequence models")
         value_meta = value_job.result()
-        heads_meta.update({("value_cached" if k == "cached" else k): v for k, v in value_meta.items() if k != "td_curve"})
-        say(f"V: held-out TD error {value_meta['value_td_error']:.2f} steps")
-        seconds["sequence_models_and_value"] = time.perf_counter() - t
-        say(f"sequence models and V: {len(trained)} models trained or cached ({seconds['sequence_models_and_value']:.0f} s)")
-        t = time.perf_counter()
-        context = max(int(a.get("context", 1)) for a in cfg.arch.values())
-        preds = {}
-        for r in trained:
-            err = predict_errors(load_sequence(r["path"]), probe, z_test, test.actions, test.states, context, cfg.predict_steps, cfg.predict_every)
-            preds[(r["model"], r["seed"])] = {"valid_horizon": valid_horizon(err, params["horizon"]["threshold"]),
-                                              **horizon_summary(err, params["horizon"]["threshold"], acrobot.DT, (0, 1, 5, 10, 20))}
-        seconds["prediction"] = time.perf_counter() - t
-        t = time.perf_counter()
-        mpc = params["mpc"]
-        episode_seeds = {c: [mpc["seed"] + i for i in range(cfg.privileged_episodes if c == "privileged" else cfg.episodes)] for c in cfg.costs}
-        files = {(r["model"], r["seed"]): r["path"] for r in trained}
-        controls = list(workers.map(_control_one, [(cfg, m, s, c, files[(m, s)], str(heads_file), mpc["planner"], episode_seeds[c])
-                                                   for c in cfg.costs for m in cfg.models for s in range(cfg.seeds)]))
-        seconds["control"] = time.perf_counter() - t
-        say(f"control: {len(controls)} runs ({cfg.episodes} episodes each, {cfg.privileged_episodes} privileged) "
-            f"({seconds['control']:.0f} s)")
+    heads_meta.update({("value_cached" if k == "cached" else k): v for k, v in value_meta.items() if k != "td_curve"})
+    say(f"V: held-out TD error {value_meta['value_td_error']:.2f} steps")
+    seconds["sequence_models_and_value"] = time.perf_counter() - t
+    say(f"sequence models and V: {len(trained)} models trained or cached ({seconds['sequence_models_and_value']:.0f} s)")
+    t = time.perf_counter()
+    context = max(int(a.get("context", 1)) for a in cfg.arch.values())
+    preds = {}
+    for r in trained:
+        err = predict_errors(load_sequence(r["path"]), probe, z_test, test.actions, test.states, context, cfg.predict_steps, cfg.predict_every)
+        preds[(r["model"], r["seed"])] = {"valid_horizon": valid_horizon(err, params["horizon"]["threshold"]),
+                                          **horizon_summary(err, params["horizon"]["threshold"], acrobot.DT, (0, 1, 5, 10, 20))}
+    seconds["prediction"] = time.perf_counter() - t
+    t = time.perf_counter()
+    mpc = params["mpc"]
+    episode_seeds = {c: [mpc["seed"] + i for i in range(cfg.privileged_episodes if c == "privileged" else cfg.episodes)] for c in cfg.costs}
+    files = {(r["model"], r["seed"]): r["path"] for r in trained}
+    controls = parallel.map(_control_one, [(cfg, m, s, c, files[(m, s)], str(heads_file), mpc["planner"], episode_seeds[c])
+                                           for c in cfg.costs for m in cfg.models for s in range(cfg.seeds)], jobs,
+                            desc="pixels: control")  # planning: the native kernels, as the mpc stage's
+    seconds["control"] = time.perf_counter() - t
+    say(f"control: {len(controls)} runs ({cfg.episodes} episodes each, {cfg.privileged_episodes} privileged) "
+        f"({seconds['control']:.0f} s)")
     seconds["total"] = time.perf_counter() - tic
     summary = summarize_study(cfg, params, trained, preds, controls)
     whole = seconds["total"] + seconds["render"]  # the render is the frames stage's
@@ -595,4 +588,5 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
+    kernels.pin_process()  # the autoencoder and heads train in this process: the train stage's kernels from its start
     main()

@@ -142,15 +142,15 @@ def run_plant(name: str, cfg: StudyConfig, params: dict[str, Any], jobs: int, fo
     train, test = plant_data.split(data, s.test_fraction, cfg.data_seed)
     seeds = [cfg.data_seed + k for k in range(cfg.seeds)]
     items = [(m, name, s, train, test, seed, cfg.data_seed + 1, folder / name / m / f"seed{seed}") for m in cfg.models for seed in seeds]
-    trained = run_all(train_one, items, jobs, pin_kernels=True)
+    trained = run_all(train_one, items, jobs, pin_kernels=True, desc=f"{name}: train")
     t_train = time.perf_counter() - tic
     episode_seeds = [cfg.episode_seed + i for i in range(cfg.episodes)]
     jobs_list = [(name, s, REFERENCE, 0, None, episode_seeds)] + [(name, s, r["model"], r["seed"], r["path"], episode_seeds) for r in trained]
-    controls = run_all(control_one, jobs_list, jobs)
+    controls = run_all(control_one, jobs_list, jobs, desc=f"{name}: control")
     t_control = time.perf_counter() - tic - t_train
     same = (s.predict_seed, s.predict_episodes) == (cfg.episode_seed, cfg.episodes)  # the oracle's evaluation episodes, as by default
     oracle_eps = controls[0]["episodes"] if same else oracle_episodes(name, s)
-    preds = run_all(predict_one, [(name, s, r["model"], r["seed"], r["path"], oracle_eps) for r in trained], jobs)
+    preds = run_all(predict_one, [(name, s, r["model"], r["seed"], r["path"], oracle_eps) for r in trained], jobs, desc=f"{name}: predict")
     st = params["stats"]
     control = summarize_controls(name, controls, (REFERENCE, *cfg.models))
     compare_entries(control, list(control), REFERENCE, list(cfg.models), "node", figure="cost", margin_fraction=st["equivalence_margin"],
