@@ -7,6 +7,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+from nodempc import kernels
 from nodempc.config import ParamsError, parse_params
 from nodempc.data import DataError, collect, read_table, to_windows, write_table
 from nodempc.data.codec import Codec
@@ -153,7 +154,8 @@ def test_fused_planning_at_another_step_matches_the_model(name, dt):
             assert not torch.allclose(model.rollout(s, a, model.filter(hs, ha, 0.2), 0.2), ref, atol=1e-4)
 
 
-def test_dt_input_follows_the_data_and_fixed_step_checkpoints_keep_their_keys(tmp_path):
+def test_dt_input_follows_the_data_and_fixed_step_checkpoints_keep_their_keys(tmp_path, monkeypatch):
+    monkeypatch.setenv(kernels.OPT_OUT, "1")  # checkpoint keys, not kernels: train here, not in a spawned pinned worker
     cfg = TrainConfig(iterations=20, eval_every=10, batch_size=32)
     for timing in ("fixed", "irregular"):
         table = collect(1000, 50, "mixture", MIX, 20.0, seed=0, timing=timing)
