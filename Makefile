@@ -33,7 +33,17 @@ $(STAMP): requirements.lock pyproject.toml
 
 RUN := PATH=$(CURDIR)/$(BIN):$$PATH
 
+# First the outputs a remote holds for this dvc.lock (REMOTE=name, default: .dvc/config's default remote), by their
+# hashes: a model trained on another CPU model differs in the last digits (docs/pipeline.md), so a pulled output is
+# the only way to the committed bytes, and what is pulled is not run again. Then `dvc repro` runs what is missing or
+# changed. Where no remote answers, every stage runs here (about 36 min on 2 cores). PULL=0: train from scratch.
+PULL ?= 1
+REMOTE ?=
 repro: venv
+ifeq ($(PULL),1)
+	@$(RUN) dvc pull --allow-missing --quiet $(if $(REMOTE),--remote $(REMOTE)) \
+		|| echo "make repro: no outputs pulled from $(or $(REMOTE),the default remote) (unreachable or empty): every stage runs here"
+endif
 	$(RUN) dvc repro
 
 # A first try: the whole pipeline on tiny params (presets/studies.yaml, entry smoke) as a DVC experiment in a temporary

@@ -90,7 +90,9 @@ def main() -> None:
     from numpy._core._multiarray_umath import __cpu_features__
 
     from nodempc import provenance
+    from nodempc.studies import logs
 
+    log = logs("cpu_dependence")
     rows = {name: {"env": env, **probe(env)} for name, env in ROWS.items()}
     ref = rows[next(iter(ROWS))]
     for row in rows.values():
@@ -104,7 +106,7 @@ def main() -> None:
     OUT.write_text(json.dumps(result, indent=2) + "\n")
     for name, row in rows.items():
         print(f"{name:55s} data {'=' if row['data_as_reference'] else 'DIFFERS'}  weights {'=' if row['weights_as_reference'] else 'DIFFER'}")
-    print(f"wrote {OUT.relative_to(ROOT)}")
+    log.info("wrote %s", OUT.relative_to(ROOT))
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ import numpy as np
 
 from nodempc.io import write_json
 from nodempc.provenance import record
+from nodempc.studies import logs
 
 ZOO = {  # RL Baselines3 Zoo, hyperparams/dqn.yml and qrdqn.yml, Acrobot-v1 (n_timesteps 1e5); QR-DQN adds n_quantiles 25
     "learning_rate": 6.3e-4, "batch_size": 128, "buffer_size": 50_000, "learning_starts": 0, "gamma": 0.99,
@@ -166,6 +167,7 @@ def main() -> None:
     args = parser.parse_args()
     if set(args.seeds) & set(TUNING_AGENT_SEEDS):
         parser.error(f"agent seeds {TUNING_AGENT_SEEDS} are the tuning ones")
+    log = logs("dqn")
     from nodempc.config import load_params
 
     p = load_params().mpc
@@ -181,7 +183,7 @@ def main() -> None:
         result["provenance"] = provenance
         write_json(TUNING_FILE, result)
         for a in args.algos:
-            print(a, {g: round(v["area_mean_return"], 1) for g, v in result[a]["grid"].items()}, "->", result[a]["chosen"])
+            log.info("%s %s -> %s", a, {g: round(v["area_mean_return"], 1) for g, v in result[a]["grid"].items()}, result[a]["chosen"])
         return
     out_path = Path(args.out)
     out: dict[str, Any] = json.loads(out_path.read_text()) if out_path.exists() else {}
@@ -206,8 +208,8 @@ def main() -> None:
                         "provenance": provenance}
             write_json(out_path, dict(sorted(out.items())))  # after each configuration: a stopped run keeps what finished
             walls = ", ".join(f"seed {s['seed']}: {s['seconds']:.0f} s" for s in per_seed)
-            print(f"{key}: " + "; ".join(f"{r['transitions']}: {r['success_rate']:.0%} {r['mean_return']:.1f}" for r in rounds) + f" ({walls})")
-    print(f"wrote {args.out}")
+            log.info("%s: %s (%s)", key, "; ".join(f"{r['transitions']}: {r['success_rate']:.0%} {r['mean_return']:.1f}" for r in rounds), walls)
+    log.info("wrote %s", args.out)
 
 
 if __name__ == "__main__":

@@ -39,6 +39,7 @@ from nodempc.models import TransitionModel, macs_per_step
 from nodempc.models.training import load_checkpoint
 from nodempc.planning import make_controller
 from nodempc.planning.episodes import run_episode, run_episodes
+from nodempc.studies import logs
 
 SINGLE_STEPS = 40  # [steps] of each single-episode timing run (the swing-up's first half)
 BATCH_STEPS = 60  # [steps] cap of the batched timing run
@@ -116,6 +117,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=None, help="tuning episodes (default: mpc.tuning_episodes)")
     parser.add_argument("--quick", action="store_true", help="4 episodes and 2 grid points (a smoke run)")
     args = parser.parse_args()
+    log = logs("latency")
     params = load_params(args.params)
     mp, pl, cost = params.mpc, params.mpc.planner, params.mpc.cost
     n_tune = 4 if args.quick else args.episodes or mp.tuning_episodes
@@ -137,7 +139,7 @@ def main() -> None:
             if name in models:  # the FLOPs of the rows the rollouts computed, per second, against the peak
                 row["share_of_peak"] = model_flops_per_step(models[name]) * b["rows_computed"] / b["seconds"] / 1e9 / peaks[threads]
             batch.append(row)
-            print(single[-1], batch[-1], flush=True)
+            log.info("%s %s", single[-1], batch[-1])
     torch.set_num_threads(mp.threads)
     grid = COMPUTE_GRID[:2] if args.quick else COMPUTE_GRID
     for samples, iterations in grid:
@@ -146,7 +148,7 @@ def main() -> None:
         compute.append({"samples": samples, "iterations": iterations, "episodes": n_tune, "success_rate": b["success_rate"],
                         "mean_steps": b["mean_steps"], "ms_per_action_batched": 1000 * b["seconds"] / b["actions"],
                         "default": samples == pl.samples and iterations == pl.iterations})
-        print(compute[-1], flush=True)
+        log.info("%s", compute[-1])
     result = {"command": " ".join([Path(sys.executable).name, *sys.argv]), "machine": platform.processor() or platform.machine(),
               "torch": torch.__version__, "planner": pl.model_dump(), "tuning_seed": mp.tuning_seed, "tuning_episodes": n_tune,
               "matmul_peak_gflops": {str(t): v for t, v in peaks.items()}, "single_episode": single, "batched": batch,

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -34,7 +35,9 @@ from nodempc.planning import make_controller
 from nodempc.planning.episodes import run_episodes, summarize
 from nodempc.planning.knowledge import shaping_cost
 from nodempc.provenance import record
-from nodempc.studies import mbrl
+from nodempc.studies import logs, mbrl
+
+log = logging.getLogger("nodempc.loop_tuning")
 
 SPEED_SCALES = (2.5, 5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0, 640.0)
 EPSILONS = (0.0, 0.1, 0.3)
@@ -50,7 +53,7 @@ def tune_speed_scale(params: Any) -> dict[str, Any]:
     for s in SPEED_SCALES:
         ev = summarize(run_episodes(make_controller("oracle", p.planner, shaping_cost(speed_scale=s), seed=p.tuning_seed), seeds))
         grid[str(s)] = {"success_rate": ev["success_rate"], "mean_steps": ev["mean_steps"]}
-        print(f"speed_scale {s}: success {ev['success_rate']:.0%}, mean steps {ev['mean_steps']:.1f}", flush=True)
+        log.info("speed_scale %s: success %.0f%%, mean steps %.1f", s, 100 * ev["success_rate"], ev["mean_steps"])
     best = max(SPEED_SCALES, key=lambda s: (grid[str(s)]["success_rate"], -grid[str(s)]["mean_steps"]))
     return {"chosen": best, "grid": grid, "rule": "highest success, then fewest mean steps (oracle, tuning episodes)"}
 
@@ -75,7 +78,7 @@ def run_setting(settings: dict[str, Any], models: list[str], rounds: int, jobs: 
         mbrl.main(["--models", *models, "--seeds", *map(str, TUNING_LOOP_SEEDS), "--rounds", str(rounds), "--eval", "tuning",
                    "--jobs", str(jobs), "--out", str(out), "--untuned", "--set", *(f"{k}={v}" for k, v in settings.items())])
     result = score(out)
-    print(f"{settings}: score {result:.1f}", flush=True)
+    log.info("%s: score %.1f", settings, result)
     return result
 
 
@@ -87,6 +90,7 @@ def main() -> int:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--work", default="benchmarks/.loop_tuning", help="the grid's loop files (kept: a rerun skips what ran)")
     args = parser.parse_args()
+    logs("loop_tuning")
     params = load_params()
     provenance = record("benchmarks/loop_tuning.py", {  # the code as it starts
         "speed_scales": SPEED_SCALES, "epsilons": EPSILONS, "collection": COLLECTION, "loop_seeds": TUNING_LOOP_SEEDS, "budgets": SCORE_BUDGETS,
@@ -115,7 +119,7 @@ def main() -> int:
     result["chosen"] = chosen
     result["provenance"] = provenance  # the last invocation's; each step keeps its own
     write_json(path, result)
-    print(f"chosen: {chosen} -> {path}")
+    log.info("chosen: %s -> %s", chosen, path)
     return 0
 
 

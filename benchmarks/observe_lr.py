@@ -15,7 +15,7 @@ from pathlib import Path
 
 from nodempc import provenance
 from nodempc.io import write_json
-from nodempc.studies import observe
+from nodempc.studies import logs, observe
 
 RATES = (1e-3, 3e-3)
 OUT = Path(__file__).with_name("observe_lr.json")
@@ -26,6 +26,7 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=1000)
     parser.add_argument("--jobs", type=int, default=2)
     args = parser.parse_args()
+    logs("observe_lr")
     split = Path("data/split")
     digest = observe.digest([observe.file_digest(split / "train.parquet"), observe.file_digest(split / "test.parquet")])
     configs = {lr: replace(observe.load_config(), iterations=args.iterations, lr=lr) for lr in RATES}

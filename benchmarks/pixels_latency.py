@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ import torch
 
 from nodempc import provenance
 from nodempc.io import write_json
+from nodempc.studies import logs
 from nodempc.studies import pixels as study
 from nodempc.studies.pixels_cache import open_cache
 
@@ -36,6 +36,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=OUT)
     parser.add_argument("--summary", type=Path, default=study.SUMMARY, help="the study's summary (its settings and the models it trained)")
     args = parser.parse_args()
+    log = logs("pixels_latency")
     torch.set_num_threads(1)
     cache = open_cache(args.summary)
     params, summary, cfg = cache.params, cache.summary, cache.cfg
@@ -52,8 +53,7 @@ def main() -> None:
                         "render_ms_per_call": float(np.median([r["render_ms_per_call"] for r in runs])),
                         "actions": int(sum(len(e.seconds_per_action) for r in runs for e in r["episodes"])), "episodes": len(seeds),
                         "success_rate": float(np.mean([e.terminated for r in runs for e in r["episodes"]]))}
-            print(f"{time.strftime('%H:%M:%S')} {key}: {out[key]['ms_per_action']:.1f} ms per action alone "
-                  f"(render {out[key]['render_ms_per_call']:.1f} ms apart)", flush=True)
+            log.info("%s: %.1f ms per action alone (render %.1f ms apart)", key, out[key]["ms_per_action"], out[key]["render_ms_per_call"])
     record = {"alone": out, "threads": 1, "episode_seeds": seeds, "machine": platform.processor() or platform.machine(),
               "study_commit": summary.get("provenance", {}).get("commit"),
               "provenance": provenance.record(ENTRY, {"planner": mpc["planner"], "episodes": args.episodes, "study": cfg.__dict__})}

@@ -35,6 +35,7 @@ from nodempc.config import load_params
 from nodempc.models.training import load_trained
 from nodempc.planning import make_controller
 from nodempc.planning.episodes import run_episodes
+from nodempc.studies import logs
 
 GRID = [(50, 2), (50, 3), (100, 2), (100, 3), (200, 2), (200, 3), (400, 3)]  # (samples, iterations)
 
@@ -57,6 +58,7 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/planner_grid.md")
     parser.add_argument("--tolerance", type=float, default=0.03, help="mean steps within this fraction of each controller's best")
     args = parser.parse_args()
+    log = logs("planner_grid")
     params = load_params(args.params)
     mp = params.mpc
     torch.set_num_threads(mp.threads)
@@ -73,7 +75,7 @@ def main() -> None:
             rows.append({"controller": name, "samples": samples, "iterations": iterations,
                          "success_rate": float(np.mean([e.terminated for e in eps])), "mean_steps": float(np.mean([e.steps for e in eps])),
                          "ms_per_action": 1000 * seconds / sum(e.steps for e in eps)})
-            print(rows[-1], flush=True)
+            log.info("%s", rows[-1])
     chosen = pick(rows, args.tolerance)
     default = (mp.planner.samples, mp.planner.iterations)
     result = {"command": " ".join([Path(sys.executable).name, *sys.argv]), "machine": platform.processor() or platform.machine(),

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import statistics
 import sys
 import time
@@ -41,6 +42,9 @@ from nodempc.planning import make_controller
 from nodempc.planning.episodes import run_episodes, summarize_seeds
 from nodempc.planning.knowledge import knows
 from nodempc.provenance import record
+from nodempc.studies import logs
+
+log = logging.getLogger("nodempc.planners")
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "planners.json"
@@ -91,8 +95,8 @@ def tune(params: Any, models: dict[str, list[Any]], value: ValueFunction, contro
                            "success_rate": float(np.mean([e.terminated for e in eps])), "mean_steps": float(np.mean([e.steps for e in eps])),
                            "seconds": time.perf_counter() - tic, "ms_per_action": one_episode_ms(name, plan, cost, model, value, m.tuning_seed)}
                     rows.append(row)
-                    print(f"{name}@{kind} {sampler} H{h}: {row['success_rate']:.0%} in {row['mean_steps']:.1f} steps, "
-                          f"{row['ms_per_action']:.1f} ms/action", flush=True)
+                    log.info(f"{name}@{kind} {sampler} H{h}: {row['success_rate']:.0%} in {row['mean_steps']:.1f} steps, "
+                             f"{row['ms_per_action']:.1f} ms/action")
     return rows
 
 
@@ -160,7 +164,7 @@ def evaluate(params: Any, models: dict[str, list[Any]], value: ValueFunction, ch
                 entry["vs"][peer] = c
                 family.append(c)
             table[f"{key}:{which}"] = entry
-            print(f"{key} ({which}: {pick['sampler']} H{pick['horizon']}): {s['success_rate']:.0%}, {s['mean_steps']:.1f} steps", flush=True)
+            log.info(f"{key} ({which}: {pick['sampler']} H{pick['horizon']}): {s['success_rate']:.0%}, {s['mean_steps']:.1f} steps")
     return table  # undecided: main() applies Holm once, over the merged table
 
 
@@ -217,6 +221,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--choices", nargs="+", default=["best", "fast"], choices=["best", "fast"], help="the picks --eval measures")
     ap.add_argument("--horizons", type=int, nargs="+", default=list(HORIZONS), help="the tuning's horizons [steps]")
     args = ap.parse_args(argv)
+    logs("planners")
     params = load_params(args.params)
     torch.set_num_threads(params.mpc.threads)
     learned = [c for c in args.controllers if c != "oracle"]
@@ -245,7 +250,7 @@ def main(argv: list[str] | None = None) -> None:
     result["provenance"] = prov
     write_json(out, result)
     out.with_suffix(".md").write_text(markdown(result))
-    print(f"wrote {out} and {out.with_suffix('.md')}")
+    log.info("wrote %s and %s", out, out.with_suffix(".md"))
 
 
 if __name__ == "__main__":

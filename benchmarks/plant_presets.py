@@ -71,14 +71,16 @@ def markdown(res: dict) -> str:
 def main() -> None:
     sys.path.insert(0, str(ROOT / "src"))
     from nodempc import provenance
+    from nodempc.studies import logs
 
+    log = logs("plant_presets")
     res = compare()
     if not res:
         raise SystemExit("no plant preset exported yet: python -m nodempc.studies.presets run pendulum (and cartpole, mountain_car)")
     OUT.with_suffix(".json").write_text(json.dumps({"plants": res, "provenance": provenance.record("benchmarks/plant_presets.py", {})},
                                                    indent=2) + "\n")
     OUT.with_suffix(".md").write_text(markdown(res))
-    print(f"wrote {OUT.relative_to(ROOT)}.json and .md")
+    log.info("wrote %s.json and .md", OUT.relative_to(ROOT))
 
 
 if __name__ == "__main__":

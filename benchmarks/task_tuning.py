@@ -23,6 +23,7 @@ from nodempc.config import parse_params
 from nodempc.io import write_text
 from nodempc.planning import make_controller, tasks
 from nodempc.planning.episodes import run_episodes
+from nodempc.studies import logs
 
 # (task, overrides of params.tasks.<task>); the defaults of params.yaml come first for each task.
 VARIANTS: list[tuple[str, dict[str, Any]]] = [
@@ -64,6 +65,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--out", default="benchmarks/task_tuning.md")
     args = parser.parse_args()
+    log = logs("task_tuning")
     torch.set_num_threads(1)
     raw = yaml.safe_load(Path(args.params).read_text())
     rows = []
@@ -72,7 +74,7 @@ def main() -> None:
         setting = ", ".join(f"{k}={v}" for k, v in over.items()) or "params.yaml"
         figure = f"{s['fraction_up']:.3f} up" if name == "stay_up" else f"{s['mean_steps']:.1f}"
         rows.append(f"| `{name}` | {setting} | {s['success_rate']:.0%} | {figure} | {s['mean_effort']:.1f} |")
-        print(rows[-1], f"({s['seconds']:.0f} s)", flush=True)
+        log.info("%s (%.0f s)", rows[-1], s["seconds"])
     p = parse_params(raw).mpc
     text = "\n".join([
         "# Task suite: the oracle on the tuning episodes",

@@ -32,8 +32,9 @@ from nodempc.data import read_table, split_by_episode, to_windows
 from nodempc.models import TransitionModel
 from nodempc.models.fit import CodecConfig, fit_seeds
 from nodempc.models.training import TrainConfig, evaluate_loss, window_length
+from nodempc.studies import logs
 
-log = logging.getLogger("tune")
+log = logging.getLogger("nodempc.tune")
 
 # (model, architecture overrides, training overrides); the first row of each model is its default.
 VARIANTS = [
@@ -143,7 +144,7 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/tuning.md")
     parser.add_argument("--models", nargs="+", default=None, help="only these models' variants (default: every model's)")
     args = parser.parse_args()
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s [tune] %(message)s", datefmt="%H:%M:%S")
+    logs("tune")
     params = load_params(args.params)
     variants = [v for v in VARIANTS if args.models is None or v[0] in args.models]
     results = evaluate_variants(params, read_table(args.train), read_table(args.test), variants, args.iterations)

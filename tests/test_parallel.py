@@ -46,7 +46,7 @@ def _fail_at_two(x: int) -> int:
     return x
 
 
-def _die(x: int) -> int:
+def _die(_: int) -> int:
     os._exit(3)
 
 

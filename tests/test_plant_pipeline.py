@@ -117,7 +117,7 @@ def pendulum_repo(tmp_path_factory):
     repo.run(["git", "commit", "-qam", "tiny, in the project's layout"])
     out = repo.run(["python", "-m", "nodempc.studies.presets", "run", "pendulum", "models=[mlp,node]", "mpc.controllers=[oracle,mlp,node]",
                     "train.common.seeds=2", "mpc.episodes=2"])
-    assert "pendulum: exported to presets/results/pendulum" in out.stdout, out.stdout[-2000:]
+    assert "pendulum: exported to presets/results/pendulum" in out.stderr, out.stderr[-2000:]  # a progress line: logged
     assert repo.run(["git", "status", "--porcelain", "params.yaml"]).stdout == ""  # --temp: the workspace as it was
     # The experiment's params in the workspace: `dvc repro` restores the cached stages from the run-cache the experiment
     # filled (collect, split, train) and reruns those with uncached metrics (horizon, mpc) on the same models.

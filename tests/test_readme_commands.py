@@ -44,6 +44,20 @@ STAND_INS = {
     "make server &": "make -n server",
     # seconds, but a make target takes the venv's lock: the same command, beside the other blocks
     "make status": f"make -n status && {ON_PATH} python -m nodempc.studies.status",
+    # a whole pipeline on another plant or under partial observation: queued here (tests/test_plant_pipeline.py and
+    # tests/test_observe_pipeline.py run such presets for real)
+    "python -m nodempc.studies.presets run pendulum": "python -m nodempc.studies.presets queue pendulum",
+    "python -m nodempc.studies.presets run hidden": "python -m nodempc.studies.presets queue hidden",
+    "dvc exp run --temp -n cartpole -S plant=cartpole -S 'mpc.controllers=[oracle,gru,mlp,node]' -S mpc.cost.kind=goal "
+    "-S 'mpc.extra_costs=[]' -S 'mpc.rates=[]' -S 'horizon.dts=[]' -S 'tasks.suite=[]' -S train.common.seeds=3":
+        "dvc exp run --queue -n cartpole -S plant=cartpole -S 'mpc.controllers=[oracle,gru,mlp,node]' -S mpc.cost.kind=goal "
+        "-S 'mpc.extra_costs=[]' -S 'mpc.rates=[]' -S 'horizon.dts=[]' -S 'tasks.suite=[]' -S train.common.seeds=3",
+    # hours: the plants study at full size; its smoke run on one plant each, into files the report never reads
+    "make plants": "make -n plants",
+    "python -m nodempc.studies.plants run --quick": "python -m nodempc.studies.plants run --quick --plants pendulum --jobs 1 "
+                                                    "--out data/plants/quick-pendulum.json",
+    "python -m nodempc.studies.plants run --plants cartpole": "python -m nodempc.studies.plants run --quick --plants cartpole --jobs 1 "
+                                                              "--out data/plants/quick-cartpole.json",
     # 75 minutes: DQN and QR-DQN for 600 env steps each (two evaluations)
     "make dqn": f"make -n dqn && {ON_PATH} python benchmarks/dqn.py --configs zoo --steps 600 --seeds 0 --workers 1 --out benchmarks/dqn-tiny.json",
 }
@@ -54,9 +68,10 @@ def blocks(kind: str) -> list[str]:
 
 
 def commands(block: str) -> list[str]:
-    """The commands of an ``sh`` block: each line without its comment; comment-only lines dropped."""
+    """The commands of an ``sh`` block: each line without its comment (a line ending in ``\\`` goes on in the next);
+    comment-only lines dropped."""
     out = []
-    for line in block.splitlines():
+    for line in re.sub(r"\\\n\s*", "", block).splitlines():
         cmd = re.sub(r"\s+#.*$", "", line).strip()
         if cmd and not cmd.startswith("#"):
             out.append(cmd)

@@ -150,6 +150,50 @@ def experiment_runs(uri: str, name: str) -> tuple[dict[str, str], list[float]]:
     return kinds, [r.data.metrics["mpc/oracle/episodes"] for r in runs if r.info.run_name == "mpc"]
 
 
+@scenario
+def published_remote(pipeline_repo: Repo, tmp_path: Path) -> dict:
+    """A project publishes its outputs on a read-only HTTP remote (a static file server over a pushed DVC remote, here
+    Python's own on 127.0.0.1); a newcomer's fresh clone runs the README's `make repro` with ``REMOTE`` naming it. Returns
+    the outputs of both `make repro`s and the hashes that the clone's `dvc status` and lock give."""
+    a = copy_repo(pipeline_repo, tmp_path / "a", Path(pipeline_repo.uri.removeprefix("sqlite:///")))
+    files = tmp_path / "published"
+    a.run(["git", "add", "-A"])
+    a.run(["git", "commit", "-qm", "the pipeline's results"])  # dvc.lock and metrics/: what a clone gets
+    a.run(["dvc", "remote", "add", "--local", "publish", str(files)])
+    a.run(["dvc", "push", "--remote", "publish"])
+    port = free_port()
+    server = subprocess.Popen([sys.executable, "-m", "http.server", str(port), "--bind", "127.0.0.1", "--directory", str(files)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        subprocess.run(["git", "clone", "-q", str(a.root), str(tmp_path / "new")], check=True, env=a.env)
+        new = Repo(tmp_path / "new", a.env, a.uri)
+        shutil.copy(ROOT / "Makefile", new.root / "Makefile")
+        (new.root / ".venv").symlink_to(BIN.parent)
+        new.run(["dvc", "remote", "add", "--local", "published", f"http://127.0.0.1:{port}"])
+        make = ["make", "-o", ".venv/.installed", "repro", "REMOTE=published"]
+        out = {"first": new.run(make).stdout, "status": new.run(["dvc", "status"]).stdout}
+        out["lock_equal"] = (new.root / "dvc.lock").read_bytes() == (a.root / "dvc.lock").read_bytes()
+        out["models_equal"] = all((new.root / f).read_bytes() == (a.root / f).read_bytes()
+                                  for f in (str(p.relative_to(a.root)) for p in (a.root / "data/models").rglob("*.pt")))
+        server.terminate()
+        server.wait(timeout=30)
+        gone = subprocess.run(make, cwd=new.root, env=new.env, capture_output=True, text=True, timeout=600)
+        out["unreachable"] = (gone.returncode, gone.stdout + gone.stderr)
+        return out
+    finally:
+        if server.poll() is None:
+            server.terminate()
+
+
+@pytest.mark.integration
+def test_a_newcomers_make_repro_pulls_what_a_read_only_http_remote_publishes(published_remote):
+    out = published_remote
+    assert "Running stage" not in out["first"], out["first"][-2000:]  # pulled: no stage ran, no model was trained here
+    assert "up to date" in out["status"].lower() and out["lock_equal"] and out["models_equal"]
+    rc, text = out["unreachable"]  # the remote gone: said, then the pipeline (up to date here) runs on
+    assert rc == 0 and "no outputs pulled from published" in text and "Running stage" not in text, text[-2000:]
+
+
 QUEUED = {"b": {"exp-b": 1, "exp-b2": 3}, "c": {"exp-c": 4}}  # the tiny params run 2 episodes: each changes mpc.episodes
 
 

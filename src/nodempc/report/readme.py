@@ -225,12 +225,24 @@ def data_efficiency(datasize: Mapping[str, Any] | None) -> list[str]:
                 return f"{sum(r['success_rate'] for r in mine) / len(mine):.0%}, {sum(r['mean_steps'] for r in mine) / len(mine):.0f}"
 
             oracle = {n: next(r["oracle_mean_steps"] for r in rows if r["start"] == start and r["transitions"] == n) for n in sizes}
-            n_seeds = len({r["seed"] for r in rows if r["start"] == start})
             out += [f"Data-size study, `{start}` random data ([`presets/results/datasize.json`](presets/results/datasize.json); MPC"
-                    f" success and mean steps, mean over {n_seeds} model seeds on 20 episodes; the oracle's steps for scale):", "",
+                    f" success and mean steps, mean over {_seed_counts(rows, start, sizes)} on 20 episodes; the oracle's steps for scale):", "",
                     *_lines(["transitions", "oracle steps", "gru", "mlp", "node"],
                             [[f"{n:,}", f"{oracle[n]:.0f}", *[cell(n, m) for m in ("gru", "mlp", "node")]] for n in sizes]), ""]
     return out
+
+
+def _seed_counts(rows: Sequence[Mapping[str, Any]], start: str, sizes: Sequence[int]) -> str:
+    """'5 model seeds', or where the sizes differ '3 model seeds (5 at 50,000)': each size's count, the commonest first."""
+    counts = {n: len({r["seed"] for r in rows if r["start"] == start and r["transitions"] == n}) for n in sizes}
+    by_count: dict[int, list[int]] = {}
+    for n, k in counts.items():
+        by_count.setdefault(k, []).append(n)
+    (common, _), *others = sorted(by_count.items(), key=lambda kv: (-len(kv[1]), kv[0]))
+    text = f"{common} model seeds"
+    if others:
+        text += " (" + "; ".join(f"{k} at {', '.join(f'{n:,}' for n in ns)}" for k, ns in others) + ")"
+    return text
 
 
 def ablation(presets: Mapping[str, Mapping[str, Any]], docs: Mapping[str, str]) -> list[str]:

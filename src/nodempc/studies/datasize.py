@@ -33,6 +33,7 @@ dataset: ``data: shared``); 50,000 reset-only transitions are not run (about 25 
 from __future__ import annotations
 
 import json
+import logging
 import subprocess
 import sys
 import time
@@ -41,7 +42,9 @@ from typing import Any
 
 from nodempc.provenance import PIPELINE, git, record_at
 from nodempc.report.datasize import smallest  # the rule lives with the report that states it
-from nodempc.studies import presets
+from nodempc.studies import logs, presets
+
+log = logging.getLogger(__name__)
 
 SIZES = (100, 200, 500, 1000, 2000, 5000)  # run as experiments; 50,000 mixture transitions are the default run itself
 REPLICATES = 3  # datasets (and models) per size: replicate k is the pipeline at seed k
@@ -236,8 +239,7 @@ def run(jobs: int = 2, starts: tuple[str, ...] = STARTS, poll: float = 30.0) -> 
             break
         if sum(states.get(n) == "Running" for n in names) < jobs and any(states.get(n) == "Queued" for n in names):
             subprocess.run(["dvc", "queue", "start", "-j", str(jobs)], capture_output=True, check=False)  # see presets.ablation
-        print(f"{(time.monotonic() - tic) / 60:5.1f} min: " + ", ".join(f"{n.removeprefix('datasize-')} {states.get(n, '?')}" for n in names),
-              flush=True)
+        log.info("%5.1f min: %s", (time.monotonic() - tic) / 60, ", ".join(f"{n.removeprefix('datasize-')} {states.get(n, '?')}" for n in names))
         time.sleep(poll)
     export_all()
 
@@ -246,14 +248,15 @@ def export_all() -> None:
     done = presets.queue_states(list(experiments()))
     for n in experiments():
         if done.get(n) == "Success":
-            print(f"{n}: exported to {presets.export(n)}")
-    print(f"wrote {write_summary()}")
+            log.info("%s: exported to %s", n, presets.export(n))
+    log.info("wrote %s", write_summary())
 
 
 def main(argv: list[str]) -> None:
     if argv[:1] in (["-h"], ["--help"]):  # asked for: the usage, exit status 0
         print(__doc__)
         return
+    logs("datasize")
     if argv[:1] == ["list"]:
         for n, sets in experiments().items():
             print(n, " ".join(presets.set_flags(sets)))
@@ -262,7 +265,7 @@ def main(argv: list[str]) -> None:
     elif argv[:1] == ["export"]:
         export_all()
     elif argv[:1] == ["summary"]:
-        print(f"wrote {write_summary()}")
+        log.info("wrote %s", write_summary())
     else:
         raise SystemExit(__doc__)
 

@@ -44,6 +44,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import logging
 import math
 import tempfile
 import time
@@ -68,6 +69,9 @@ from nodempc.planning.costs import CostFn, value_cost
 from nodempc.planning.episodes import Episode, run_episodes, summarize
 from nodempc.planning.knowledge import knows, shaping_cost
 from nodempc.plants import acrobot
+from nodempc.studies import logs
+
+log = logging.getLogger(__name__)
 
 COLLECT_STRIDE = 100_000  # loop seed s collects from reset seeds collect_seed + s * COLLECT_STRIDE + i
 
@@ -282,17 +286,17 @@ def _job(job: tuple[LoopConfig, int, str]) -> dict[str, Any]:
     with tracking.stage_run("mbrl", params.model_dump(), run_name=f"mbrl@{cfg.key} seed {cfg.seed}", tags=tags) as run:
         run.log_params({f"loop.{k}": v for k, v in asdict(cfg).items()})
 
-        def log(r: dict[str, Any]) -> None:
+        def record(r: dict[str, Any]) -> None:
             metrics = {f"mbrl/{k}": v for k, v in r.items() if k not in ("round", "episode_steps", "validation_episodes")}
             run.log_metrics(metrics, step=r["round"])
             run.flush()
             with run.child(f"round {r['round']}", {"nodempc.round": str(r["round"])}) as child:
                 child.log_params({"transitions": r["transitions"]})
                 child.log_metrics(metrics)
-            print(f"{cfg.key} seed {cfg.seed} round {r['round']}: {r['transitions']} transitions, success {r['success_rate']:.0%}, "
-                  f"return {r['mean_return']:.1f}, {r['seconds']:.0f} s", flush=True)
+            log.info("%s seed %d round %d: %d transitions, success %.0f%%, return %.1f, %.0f s", cfg.key, cfg.seed, r["round"],
+                     r["transitions"], 100 * r["success_rate"], r["mean_return"], r["seconds"])
 
-        return run_loop(cfg, Fitting.from_params(params, cfg.model), params.mpc.planner, params.mpc.cost, log)
+        return run_loop(cfg, Fitting.from_params(params, cfg.model), params.mpc.planner, params.mpc.cost, record)
 
 
 def summarize_seeds(per_seed: list[dict[str, Any]]) -> dict[str, Any]:
@@ -330,6 +334,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error("--rounds >= 0, --jobs >= 1, --members >= 1, --initial >= 1 and --disagreement >= 0")
     if len(args.initial) > 1 and args.rounds:
         parser.error("several --initial sizes measure random data alone: use --rounds 0")
+    logs("mbrl")
     params = load_params()
     mpc = params.mpc
     eval_seed, eval_n = (mpc.seed, mpc.episodes) if args.eval == "evaluation" else (mpc.tuning_seed, mpc.tuning_episodes)
@@ -366,7 +371,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     from nodempc.io import write_json
 
     write_json(out_path, dict(sorted(out.items())))
-    print(f"wrote {args.out} ({', '.join(groups)})")
+    log.info("wrote %s (%s)", args.out, ", ".join(groups))
 
 
 TUNING_FILE = Path("benchmarks/loop_tuning.json")

@@ -66,6 +66,7 @@ from nodempc.planning.episodes import compare_entries, latency, run_episodes, su
 from nodempc.planning.optimizers import CEM
 from nodempc.plants import acrobot
 from nodempc.seeding import seed_everything
+from nodempc.studies import logs
 
 ENTRY = "src/nodempc/studies/observe.py"
 SUMMARY = Path("presets/results/observe.json")
@@ -366,6 +367,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true", help="a smoke run (1 seed, 200 iterations, 2 episodes) into --out")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
+    logs("observe")
     from nodempc.config import load_params
 
     params = load_params("params.yaml").model_dump(mode="json")

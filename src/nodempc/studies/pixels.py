@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import logging
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -59,6 +60,9 @@ from nodempc.planning.episodes import run_episodes, summarize_seeds
 from nodempc.planning.optimizers import CEM
 from nodempc.plants import acrobot
 from nodempc.seeding import seed_everything
+from nodempc.studies import logs
+
+log = logging.getLogger(__name__)
 
 ENTRY = "src/nodempc/studies/pixels.py"
 SUMMARY = Path("presets/results/pixels.json")
@@ -66,7 +70,7 @@ CACHE = Path("data/pixels")
 FRAMES = Path("data/frames")  # the frames stage's output (stages/pixels/dvc.yaml)
 FRAMES_STAGE = "stages/pixels/dvc.yaml"
 FRAMES_METRICS, FRAMES_TIMINGS = Path("metrics/frames.json"), Path("metrics/timings/frames.json")
-WHOLE_STUDY_SECONDS = 7200  # issue 28: render, train, evaluate and control in <= 2 hours on 2 cores
+WHOLE_STUDY_SECONDS = 7200  # the study's budget: render, train, evaluate and control in <= 2 hours on 2 cores
 MODELS = ("latent_ode", "gru", "mlp_stack")
 COSTS = ("steps_to_go", "privileged")
 
@@ -131,10 +135,6 @@ def check(cfg: StudyConfig, where: str) -> None:
                 "value_iterations", "predict_steps", "predict_every", "episodes", "privileged_episodes"):
         if getattr(cfg, key) < 1:
             raise SystemExit(f"{where}.{key}: must be >= 1, got {getattr(cfg, key)}")
-
-
-def say(msg: str) -> None:
-    print(f"{time.strftime('%H:%M:%S')} pixels: {msg}", flush=True)
 
 
 def digest(obj: Any) -> str:
@@ -354,19 +354,19 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
     tic = time.perf_counter()
     train, test, frames_digest, stage, counts = load_frames(cfg, frames, quick)
     seconds["render"] = stage.get("train_render_seconds", float("nan")) + stage.get("test_render_seconds", float("nan"))  # the stage's
-    say(f"frames: {train.frames.shape[0] * train.frames.shape[1]} training, {test.frames.shape[0] * test.frames.shape[1]} held out "
-        f"({cfg.size}x{cfg.size}; rendered by the frames stage in {seconds['render']:.0f} s)")
+    log.info(f"frames: {train.frames.shape[0] * train.frames.shape[1]} training, {test.frames.shape[0] * test.frames.shape[1]} held out "
+             f"({cfg.size}x{cfg.size}; rendered by the frames stage in {seconds['render']:.0f} s)")
     t = time.perf_counter()
     codec, ae_meta = fit_autoencoder(cfg, train, frames_digest)
     seconds["autoencoder"] = time.perf_counter() - t  # ~0 where cached (its own training time: autoencoder.train_seconds)
-    say(f"autoencoder: held-out loss {ae_meta['best_val_loss']:.5f} ({seconds['autoencoder']:.0f} s)")
+    log.info(f"autoencoder: held-out loss {ae_meta['best_val_loss']:.5f} ({seconds['autoencoder']:.0f} s)")
     z, z_test = codec.encode_frames(train.frames), codec.encode_frames(test.frames)
     up = digest([frames_digest, ae_meta["path"]])
     t = time.perf_counter()
     head, probe, heads_meta = fit_heads(cfg, codec, z, train, z_test, test, up)
     seconds["heads"] = time.perf_counter() - t
-    say(f"heads: probe median angle error {heads_meta['probe_angle_error_rad']['median']:.3f} rad, termination recall "
-        f"{heads_meta['termination_test']['recall']} on the held-out frames ({seconds['heads']:.0f} s)")
+    log.info(f"heads: probe median angle error {heads_meta['probe_angle_error_rad']['median']:.3f} rad, termination recall "
+             f"{heads_meta['termination_test']['recall']} on the held-out frames ({seconds['heads']:.0f} s)")
     latents = CACHE / "latents" / f"z-{up}.npz"
     latents.parent.mkdir(parents=True, exist_ok=True)
     np.savez(latents, z=z, actions=train.actions, terminated=train.terminated, z_test=z_test, actions_test=test.actions,
@@ -381,9 +381,9 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
                               desc="pixels: sequence models")
         value_meta = value_job.result()
     heads_meta.update({("value_cached" if k == "cached" else k): v for k, v in value_meta.items() if k != "td_curve"})
-    say(f"V: held-out TD error {value_meta['value_td_error']:.2f} steps")
+    log.info(f"V: held-out TD error {value_meta['value_td_error']:.2f} steps")
     seconds["sequence_models_and_value"] = time.perf_counter() - t
-    say(f"sequence models and V: {len(trained)} models trained or cached ({seconds['sequence_models_and_value']:.0f} s)")
+    log.info(f"sequence models and V: {len(trained)} models trained or cached ({seconds['sequence_models_and_value']:.0f} s)")
     t = time.perf_counter()
     context = max(int(a.get("context", 1)) for a in cfg.arch.values())
     preds = {}
@@ -400,8 +400,8 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
                                            for c in cfg.costs for m in cfg.models for s in range(cfg.seeds)], jobs,
                             desc="pixels: control")  # planning: the native kernels, as the mpc stage's
     seconds["control"] = time.perf_counter() - t
-    say(f"control: {len(controls)} runs ({cfg.episodes} episodes each, {cfg.privileged_episodes} privileged) "
-        f"({seconds['control']:.0f} s)")
+    log.info(f"control: {len(controls)} runs ({cfg.episodes} episodes each, {cfg.privileged_episodes} privileged) "
+             f"({seconds['control']:.0f} s)")
     seconds["total"] = time.perf_counter() - tic
     summary = summarize_study(cfg, params, trained, preds, controls)
     whole = seconds["total"] + seconds["render"]  # the render is the frames stage's
@@ -480,7 +480,7 @@ def register(run_id: str, codec: LatentCodec, trained: Sequence[dict[str, Any]])
 
 def summarize_study(cfg: StudyConfig, params: dict[str, Any], trained: Sequence[dict[str, Any]], preds: dict[tuple[str, int], dict[str, Any]],
                     controls: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """pixels.json's controllers, ``prediction``, ``training`` and ``targets`` (the contract of issue 28)."""
+    """pixels.json's controllers, ``prediction``, ``training`` and ``targets`` (the contract the report reads)."""
     st = params["stats"]
     prediction: dict[str, Any] = {}
     horizons = {}
@@ -575,6 +575,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--studies", type=Path, default=Path("presets/studies.yaml"), help="the file of the study's settings (entry pixels)")
     args = parser.parse_args(argv)
+    logs("pixels")
     from nodempc.config import load_params
 
     params = load_params("params.yaml").model_dump(mode="json")

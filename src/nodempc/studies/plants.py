@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -52,6 +53,9 @@ from nodempc.planning.episodes import compare_entries
 from nodempc.planning.plant_control import REFERENCE, control_one, run_all, summarize_controls
 from nodempc.plants import get_plant
 from nodempc.plants.settings import DEFAULTS, PlantSettings, as_dict
+from nodempc.studies import logs
+
+log = logging.getLogger(__name__)
 
 ENTRY = "src/nodempc/studies/plants.py"
 SUMMARY = Path("presets/results/plants.json")
@@ -61,8 +65,10 @@ MODELS = ("gru", "mlp", "node", "node_free")
 PIPELINE_MODELS = ("gru", "mlp", "node")  # the pipeline's; ``node_free`` is this study's: the NODE with mechanical_prior false
 FREE = "node_free"
 
-# Published scores of RL Baselines3 Zoo, as issue 29 quotes them: plant -> (agent, mean return, env transitions it
-# trained on); None where the issue names none (CartPole's 500 is the cap, which several of the zoo's agents reach).
+# Published scores of RL Baselines3 Zoo: its benchmark.md, table "Performance of trained agents" (one run per agent,
+# as its note says; rows td3 and sac Pendulum-v1, dqn MountainCar-v0, qrdqn Acrobot-v1, the mean return rounded to a
+# tenth): plant -> (agent, mean return, env transitions it trained on); None for CartPole, whose 500 is the cap that
+# several of the table's agents reach.
 RL_ZOO: dict[str, tuple[str | None, float, int | None]] = {
     "pendulum": ("TD3", -151.9, 20_000),
     "cartpole": (None, 500.0, None),
@@ -205,9 +211,9 @@ def run(cfg: StudyConfig, params: dict[str, Any], jobs: int, out: Path = SUMMARY
     tic = time.perf_counter()
     sections = {}
     for name in cfg.plants:
-        print(f"plants: {name} ...", flush=True)
+        log.info("%s ...", name)
         sections[name] = run_plant(name, cfg, params, jobs, folder)
-        print(f"plants: {name} done in {sections[name]['seconds']['total']:.0f} s", flush=True)
+        log.info("%s done in %.0f s", name, sections[name]["seconds"]["total"])
     summary: dict[str, Any] = {name: sec["control"] for name, sec in sections.items()}
     summary["acrobot"] = acrobot_row()["control"]
     summary["horizon"] = {name: sec["horizon"] for name, sec in sections.items()} | {"acrobot": acrobot_row()["horizon"]}
@@ -265,6 +271,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--plants", nargs="+", default=None, help="a subset of the study's plants")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
+    logs("plants")
     from nodempc.config import load_params
 
     params_model = load_params("params.yaml")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import json
+import logging
 import shutil
 import subprocess
 import sys
@@ -25,6 +26,9 @@ from typing import Any
 import yaml
 
 from nodempc.config import Params, ParamsError, load_params, parse_params, read_yaml
+from nodempc.studies import logs
+
+log = logging.getLogger(__name__)
 
 STUDIES = Path("presets/studies.yaml")  # stand-alone experiments (not cumulative)
 
@@ -198,12 +202,12 @@ def ablation(steps: dict[str, dict[str, Any]], jobs: int, only: list[str] | None
             # DVC's workers sometimes exit after a task with others still queued (treeverse/dvc#10562; its
             # "Worker status" line is unreliable too, #8614): `dvc queue start -j N` tops the pool up to N.
             subprocess.run(["dvc", "queue", "start", "-j", str(jobs)], capture_output=True, check=False)
-        print(f"{(time.monotonic() - tic) / 60:5.1f} min: " + ", ".join(f"{n} {states.get(n, '?')}" for n in names), flush=True)
+        log.info("%5.1f min: %s", (time.monotonic() - tic) / 60, ", ".join(f"{n} {states.get(n, '?')}" for n in names))
         time.sleep(poll)
     failed = [n for n in names if states.get(n) != "Success"]
     for name in names:
         if name not in failed:
-            print(f"{name}: exported to {export(name)}")
+            log.info("%s: exported to %s", name, export(name))
     if failed:
         raise SystemExit(f"ablation steps failed: {failed}; see `dvc queue logs NAME`")
 
@@ -221,6 +225,7 @@ def main(argv: list[str]) -> None:
     if argv[:1] in (["-h"], ["--help"]):  # asked for: the usage, exit status 0
         print(__doc__)
         return
+    logs("presets")
     steps, studies = load(), load_studies()
     if argv[:1] == ["list"]:
         for name, spec in {**steps, **studies}.items():
@@ -237,12 +242,12 @@ def main(argv: list[str]) -> None:
         subprocess.run(cmd, check=True)
         if argv[0] == "run":  # a study may name another folder (smoke: not under presets/results, which the report reads)
             target = Path(studies.get(argv[1], {}).get("export_to", RESULTS))
-            print(f"{name}: exported to {export(name, target)}")
+            log.info("%s: exported to %s", name, export(name, target))
     elif argv[:1] == ["ablation"]:
         ablation(steps, int(argv[1]) if len(argv) > 1 else 2, argv[2:] or None)
     elif argv[:1] == ["export"] and len(argv) >= 2:
         for name in argv[1:]:
-            print(f"{name}: exported to {export(name)}")
+            log.info("%s: exported to %s", name, export(name))
     elif argv[:1] == ["check"]:
         base = read_yaml(Path("params.yaml").read_text())
         for name in steps:
