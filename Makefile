@@ -120,7 +120,7 @@ test: venv
 	$(RUN) python -m pytest -q
 
 lint: venv
-	$(BIN)/ruff check src stages tests benchmarks
+	$(BIN)/ruff check src stages tests benchmarks examples
 
 UI_PORT ?= 5000
 ui: venv

@@ -5,11 +5,13 @@ Every pool of the project that trains or plans goes through here, so each one ha
 - **Kernels chosen before torch computes.** ``pin=True`` (training) runs each item with ``kernels.PINS`` in
   effect: in spawned workers that start with them in their environment (a spawned worker imports torch before any
   initializer runs), or in this process only where they already hold here (``kernels.in_effect()``: the entry point
-  pinned before it imported torch, as the train stage does). A process that did not pin, such
+  pinned before it imported torch, as the train stage does). ``pin=None``: work that computes nothing with torch,
+  which runs wherever it is. A process that did not pin, such
   as a study driver that has imported and used torch, sends even ``jobs=1`` to one spawned worker rather than
   train on native kernels. ``pin=False`` (planning, prediction) keeps the native kernels, as their stages do.
-- **The same numbers for any ``jobs``.** Each item runs with ``threads`` torch threads (1 by default), in a
-  worker or here; results come back in the order of ``items``.
+- **The same numbers for any ``jobs``.** Each item runs with ``threads`` torch threads (1 by default; ``None``
+  for work without torch, which then is not imported), in a worker or here; results come back in the order of
+  ``items``.
 - **Progress with an ETA.** Each finished item logs ``desc: k/n done, elapsed, ETA`` (at most every
   ``every`` seconds, and always the last), through ``logging`` as the stages do.
 
@@ -39,21 +41,26 @@ log = logging.getLogger(__name__)
 LOG_FORMAT = "%(asctime)s %(levelname)s [worker %(process)d] %(name)s: %(message)s"
 
 
-def _init_worker(pin: bool, threads: int, level: int) -> None:
+def _init_worker(pin: bool | None, threads: int | None, level: int) -> None:
     """A spawned worker, started with the pins in its environment or without them (``_environment``): its torch
     threads and its log lines."""
     if pin and kernels.pinned() and not kernels.in_effect():  # a broken pool: the caller's map raises BrokenProcessPool
         raise RuntimeError("a pinned worker started without the pins in effect (nodempc.parallel._environment)")
-    import torch
+    if threads is not None:
+        import torch
 
-    torch.set_num_threads(threads)
+        torch.set_num_threads(threads)
     logging.basicConfig(level=level, format=LOG_FORMAT, datefmt="%H:%M:%S")
 
 
 @contextlib.contextmanager
-def _environment(pin: bool) -> Iterator[None]:
-    """This process's environment with the pins set (``pin``, where ``kernels.pinned()``) or removed, while workers
-    are spawned: a spawned worker imports torch before its initializer runs, so it must start with them."""
+def _environment(pin: bool | None) -> Iterator[None]:
+    """This process's environment with the pins set (``pin``, where ``kernels.pinned()``) or removed (not ``pin``;
+    ``None``: as it is), while workers are spawned: a spawned worker imports torch before its initializer runs, so
+    it must start with them."""
+    if pin is None:
+        yield
+        return
     saved = {k: os.environ.get(k) for k in kernels.PINS}
     if pin and kernels.pinned():
         os.environ.update(kernels.PINS)
@@ -106,13 +113,13 @@ class Executor:
     ...     weights = ex.map(train_one, seeds, desc="train gru seeds")
     """
 
-    def __init__(self, jobs: int, *, pin: bool = False, threads: int = 1) -> None:
+    def __init__(self, jobs: int, *, pin: bool | None = False, threads: int | None = 1) -> None:
         if jobs < 1:
             raise ValueError(f"jobs must be at least 1, got {jobs}")
-        if threads < 1:
+        if threads is not None and threads < 1:
             raise ValueError(f"threads must be at least 1, got {threads}")
         self.jobs, self.pin, self.threads = jobs, pin, threads
-        self.here = jobs == 1 and kernels.here(pin)
+        self.here = jobs == 1 and (pin is None or kernels.here(pin))
         self._pool: ProcessPoolExecutor | None = None
 
     def __enter__(self) -> Executor:
@@ -164,17 +171,20 @@ class Executor:
             raise
 
     def _here(self, fn: Callable[[T], R], items: Sequence[T], progress: Progress) -> Iterator[R]:
-        import torch
+        torch = None
+        if self.threads is not None:
+            import torch
 
-        threads = torch.get_num_threads()
-        torch.set_num_threads(self.threads)
+            threads = torch.get_num_threads()
+            torch.set_num_threads(self.threads)
         try:
             for x in items:
                 out = fn(x)
                 progress.step()
                 yield out
         finally:
-            torch.set_num_threads(threads)
+            if torch is not None:
+                torch.set_num_threads(threads)
 
     def map(self, fn: Callable[[T], R], items: Iterable[T], desc: str = "work", every: float = 10.0) -> list[R]:
         """``[fn(x) for x in items]``, by this executor's workers (module docstring)."""
@@ -195,7 +205,7 @@ class Executor:
             pool.shutdown(wait=True)
 
 
-def map(fn: Callable[[T], R], items: Iterable[T], jobs: int, *, pin: bool = False, threads: int = 1, desc: str = "work",  # noqa: A001
+def map(fn: Callable[[T], R], items: Iterable[T], jobs: int, *, pin: bool | None = False, threads: int | None = 1, desc: str = "work",  # noqa: A001
         every: float = 10.0) -> list[R]:
     """``[fn(x) for x in items]`` in ``min(jobs, len(items))`` workers, results in order (module docstring)."""
     items = list(items)

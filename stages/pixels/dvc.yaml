@@ -13,6 +13,8 @@ stages:
       - src/nodempc/cli.py
       - src/nodempc/config.py
       - src/nodempc/io.py
+      - src/nodempc/kernels.py
+      - src/nodempc/parallel.py
       - src/nodempc/data
       - src/nodempc/models/__init__.py
       - src/nodempc/models/base.py

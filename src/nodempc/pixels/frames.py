@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import yaml
 
+from nodempc import parallel
 from nodempc.data.table import NEXT_COLUMNS, STATE_COLUMNS, DataError
 from nodempc.io import atomic_path
 from nodempc.plants import acrobot
@@ -152,13 +152,7 @@ def render_states(states: np.ndarray, size: int, workers: int = 1) -> np.ndarray
     chunks = [(states[i : i + CHUNK], size) for i in range(0, len(states), CHUNK)]
     if not chunks:
         return np.empty((0, size, size), dtype=np.uint8)
-    if workers <= 1 or len(chunks) == 1:
-        parts = [_render_chunk(c) for c in chunks]
-    else:
-        import multiprocessing
-
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            parts = list(pool.map(_render_chunk, chunks))
+    parts = parallel.map(_render_chunk, chunks, workers, pin=None, threads=None, desc=f"render {len(states)} frames", every=30)
     return np.concatenate(parts)
 
 
