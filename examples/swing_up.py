@@ -19,10 +19,10 @@ Run (after ``make venv``)::
 It prints the data collected, the model's test MSE (standardised one-step error on held-out episodes), and for each
 controller its success rate (episodes whose tip reaches the line, one link length above the pivot, where Acrobot-v1
 ends an episode, within the step cap) and mean steps on the same episode seeds, with the NODE's paired difference to
-the oracle. At the defaults it took 45 s on 2 cores shared with another job (training 30 s): the NODE (test MSE 9e-5)
-swung up all 10 episodes in 67.1 steps on average, the oracle in 67.5.
-``--tiny`` (1000 transitions, 100 iterations, 2 episodes of at most 80 steps) takes about 15 s, most of it importing
-torch: it checks that everything runs and that the oracle swings up, not that the NODE does (at that size it did not).
+the oracle. At the defaults it runs in about a minute on 2 cores, and the NODE swings up as the oracle does: run it
+to see the numbers (``--out`` keeps them); the pipeline's own, over model seeds with intervals, are the README's.
+``--tiny`` (1000 transitions, 100 iterations, 2 episodes of at most 80 steps) takes seconds, most of it importing
+torch: it checks that everything runs and that the oracle swings up, not that the NODE does (at that size it need not).
 The full pipeline (``make repro``: 50k transitions, 10k iterations, 5 seeds, 20 episodes) is in dvc.yaml.
 """
 
