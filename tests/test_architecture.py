@@ -162,3 +162,59 @@ def test_checkpoints_are_found_by_the_one_loader_in_seed_order():
         for k in (0, 1, 2, 10, 11):
             (Path(tmp) / "node" / f"seed{k}.pt").write_bytes(b"")
         assert [p.stem for p in seed_files(tmp, "node")] == ["seed0", "seed1", "seed2", "seed10", "seed11"]
+
+
+# One path (issue one-path): what only one plant or observation kind has hangs off the plant (plants/), the observation
+# kind (observation/) or the task registry (planning/tasks/), never off a branch elsewhere. A branch is a comparison
+# with a plant's or an observation kind's name (`plant == "acrobot"`, `kind != "angles"`) or an identity test with a
+# plant module (`plant is acrobot`). The branches that stand today are counted per file below: the count may only
+# fall (lower it when you remove one; a file gone from the list must stay at zero), never rise.
+BRANCH_NAMES = {*PLANTS, "state", "angles", "frames"}
+BRANCH_FREE = ("plants/", "observation/", "planning/tasks/")
+STANDING_BRANCHES = {
+    "src/nodempc/config.py": 2, "src/nodempc/data/codec.py": 2, "src/nodempc/models/base.py": 1, "src/nodempc/models/training.py": 1,
+    "src/nodempc/models/value.py": 2, "src/nodempc/planning/episodes.py": 1, "src/nodempc/planning/fused.py": 1,
+    "src/nodempc/report/from_plants.py": 2, "src/nodempc/studies/observe.py": 1, "src/nodempc/studies/pixels.py": 1,
+    "src/nodempc/studies/plants.py": 1, "stages/collect.py": 1, "stages/horizon.py": 2, "stages/mpc.py": 1, "stages/report.py": 1,
+    "stages/split.py": 1, "stages/train.py": 1, "stages/value.py": 2,
+}
+
+
+def branches(source: str) -> list[int]:
+    """The lines of ``source`` that branch on a particular plant or observation kind (see ``BRANCH_NAMES``)."""
+    import ast
+
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if not isinstance(node, ast.Compare):
+            continue
+        sides = [node.left, *node.comparators]
+        sides += [e for side in sides if isinstance(side, (ast.Tuple, ast.List, ast.Set)) for e in side.elts]
+        named = any(isinstance(s, ast.Constant) and s.value in BRANCH_NAMES for s in sides)
+        equality = any(isinstance(op, (ast.Eq, ast.NotEq, ast.In, ast.NotIn)) for op in node.ops)
+        identity = any(isinstance(op, (ast.Is, ast.IsNot)) for op in node.ops) and any(
+            isinstance(s, ast.Name) and s.id in PLANTS for s in sides)
+        if (named and equality) or identity:
+            found.append(node.lineno)
+    return found
+
+
+def test_no_new_branch_on_a_particular_plant_or_observation_kind():
+    counts = {}
+    for path in sorted([*PACKAGE.rglob("*.py"), *(ROOT / "stages").glob("*.py")]):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel.removeprefix("src/nodempc/").startswith(BRANCH_FREE):
+            continue
+        if n := len(branches(path.read_text())):
+            counts[rel] = n
+    risen = {f: (n, STANDING_BRANCHES.get(f, 0)) for f, n in counts.items() if n > STANDING_BRANCHES.get(f, 0)}
+    fallen = {f: (counts.get(f, 0), n) for f, n in STANDING_BRANCHES.items() if counts.get(f, 0) < n}
+    assert not risen, f"new branches on a plant or observation kind (file: (now, allowed)); hang them off the plant, the kind or a task: {risen}"
+    assert not fallen, f"branches removed: lower STANDING_BRANCHES to what stands (file: (now, listed)): {fallen}"
+
+
+@pytest.mark.parametrize("planted", ['if params.plant == "pendulum":\n    x = 1\n', "if plant is not acrobot:\n    x = 1\n",
+                                     'x = 1 if kind != "angles" else 2\n', 'if name in ("acrobot",):\n    pass\n'])
+def test_the_branch_rule_catches_a_planted_branch(planted):
+    assert branches(planted) == [1]
+    assert branches('if params.plant_settings("x"):\n    pass\nif plant.NAME:\n    pass\n') == []  # asking the plant is no branch
