@@ -36,7 +36,7 @@ RUN := PATH=$(CURDIR)/$(BIN):$$PATH
 # First the outputs a remote holds for this dvc.lock (REMOTE=name, default: .dvc/config's default remote), by their
 # hashes: a model trained on another CPU model differs in the last digits (docs/pipeline.md), so a pulled output is
 # the only way to the committed bytes, and what is pulled is not run again. Then `dvc repro` runs what is missing or
-# changed. Where no remote answers, every stage runs here (about 36 min on 2 cores). PULL=0: train from scratch.
+# changed. Where no remote answers, every stage runs here (each stage's last time: metrics/timings/). PULL=0: train from scratch.
 PULL ?= 1
 REMOTE ?=
 repro: venv
