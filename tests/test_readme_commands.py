@@ -47,7 +47,8 @@ STAND_INS = {
     # a whole pipeline on another plant or under partial observation: queued here (tests/test_plant_pipeline.py and
     # tests/test_observe_pipeline.py run such presets for real)
     "python -m nodempc.studies.presets run pendulum": "python -m nodempc.studies.presets queue pendulum",
-    "python -m nodempc.studies.presets run hidden": "python -m nodempc.studies.presets queue hidden",
+    # (the tiny params set full-state training keys that the partial-observation preset refuses: its flags only)
+    "python -m nodempc.studies.presets run hidden": "python -m nodempc.studies.presets args hidden",
     "dvc exp run --temp -n cartpole -S plant=cartpole -S 'mpc.controllers=[oracle,gru,mlp,node]' -S mpc.cost.kind=goal "
     "-S 'mpc.extra_costs=[]' -S 'mpc.rates=[]' -S 'horizon.dts=[]' -S 'tasks.suite=[]' -S train.common.seeds=3":
         "dvc exp run --queue -n cartpole -S plant=cartpole -S 'mpc.controllers=[oracle,gru,mlp,node]' -S mpc.cost.kind=goal "
@@ -90,7 +91,7 @@ def make_user_copy(pipeline_repo: Repo, tmp_path: Path) -> tuple[Repo, dict[str,
     store = Path(pipeline_repo.uri.removeprefix("sqlite:///"))
     repo = copy_repo(pipeline_repo, tmp_path, store)
     shutil.copy(store, repo.root / "mlflow.db")  # the project's default store: <repo>/mlflow.db
-    for name in ("README.md", "docs", "Makefile", "requirements.lock", "benchmarks", "tests"):
+    for name in ("README.md", "docs", "Makefile", "requirements.lock", "benchmarks", "tests", "examples"):
         src = ROOT / name
         if src.is_dir():
             shutil.copytree(src, repo.root / name, dirs_exist_ok=True, ignore=shutil.ignore_patterns("__pycache__"))

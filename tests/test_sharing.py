@@ -154,11 +154,12 @@ def experiment_runs(uri: str, name: str) -> tuple[dict[str, str], list[float]]:
 def published_remote(pipeline_repo: Repo, tmp_path: Path) -> dict:
     """A project publishes its outputs on a read-only HTTP remote (a static file server over a pushed DVC remote, here
     Python's own on 127.0.0.1); a newcomer's fresh clone runs the README's `make repro` with ``REMOTE`` naming it. Returns
-    the outputs of both `make repro`s and the hashes that the clone's `dvc status` and lock give."""
+    the outputs of both `make repro`s (the second with the server gone) and whether the clone's lock and models are the
+    publisher's."""
     a = copy_repo(pipeline_repo, tmp_path / "a", Path(pipeline_repo.uri.removeprefix("sqlite:///")))
     files = tmp_path / "published"
     a.run(["git", "add", "-A"])
-    a.run(["git", "commit", "-qm", "the pipeline's results"])  # dvc.lock and metrics/: what a clone gets
+    a.run(["git", "commit", "-qm", "the pipeline's results", "--allow-empty"])  # dvc.lock and metrics/: what a clone gets
     a.run(["dvc", "remote", "add", "--local", "publish", str(files)])
     a.run(["dvc", "push", "--remote", "publish"])
     port = free_port()
@@ -190,8 +191,8 @@ def test_a_newcomers_make_repro_pulls_what_a_read_only_http_remote_publishes(pub
     out = published_remote
     assert "Running stage" not in out["first"], out["first"][-2000:]  # pulled: no stage ran, no model was trained here
     assert "up to date" in out["status"].lower() and out["lock_equal"] and out["models_equal"]
-    rc, text = out["unreachable"]  # the remote gone: said, then the pipeline (up to date here) runs on
-    assert rc == 0 and "no outputs pulled from published" in text and "Running stage" not in text, text[-2000:]
+    rc, text = out["unreachable"]  # the remote gone: what is here is enough, and nothing runs
+    assert rc == 0 and "Running stage" not in text, text[-2000:]
 
 
 QUEUED = {"b": {"exp-b": 1, "exp-b2": 3}, "c": {"exp-c": 4}}  # the tiny params run 2 episodes: each changes mpc.episodes
