@@ -42,12 +42,17 @@ kernels.pin()  # before torch computes anything: training's kernels fixed, as st
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from nodempc.config import parse_params  # noqa: E402
-from nodempc.data import collect, split_by_episode  # noqa: E402
-from nodempc.models.fit import CodecConfig, fit_seeds  # noqa: E402
-from nodempc.models.training import TrainConfig  # noqa: E402
-from nodempc.planning import make_controller  # noqa: E402
-from nodempc.planning.episodes import run_episodes, summarize  # noqa: E402
+from nodempc import (  # noqa: E402  (the public surface: nodempc.__all__)
+    CodecConfig,
+    TrainConfig,
+    collect,
+    fit_seeds,
+    make_controller,
+    parse_params,
+    run_episodes,
+    split_by_episode,
+    summarize,
+)
 
 
 def parse_args() -> argparse.Namespace:
